@@ -49,26 +49,11 @@ from isac_mission import load_scenario  # noqa: E402
 from isac_mission import beamforming as bf  # noqa: E402
 
 from baseline_sca import baseline_sca  # noqa: E402
+from common import load, provenance  # noqa: E402
 
 SEED = 20240607
 WARM_DISTANCE_M = 20.0
 
-
-def load() -> str:
-    return "/".join(f"{x:.2f}" for x in os.getloadavg())
-
-def provenance() -> str:
-    """Commit and the package files modified in the working tree (shared tree: others edit)."""
-    import subprocess
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                              capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "isac_mission"], cwd=ROOT,
-                               capture_output=True, text=True).stdout.split("\n")
-        dirty = [l[3:] for l in dirty if l.strip()]
-    except OSError:
-        return "git unavailable"
-    return f"commit {head}" + (f", modified: {', '.join(dirty)}" if dirty else ", clean")
 
 
 

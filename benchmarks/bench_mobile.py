@@ -43,22 +43,15 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 os.environ.setdefault("ISAC_NO_PROGRESS", "1")
 
+from common import cpu_s, load, provenance  # noqa: E402
 from isac_mission import load_scenario  # noqa: E402
 from isac_mission.trajectory import plan_mobile  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "bench_mobile.json"
 
 
-def load() -> str:
-    return "/".join(f"{x:.2f}" for x in os.getloadavg())
 
 
-def cpu_s() -> float:
-    """CPU time (user + system) of this process and its finished children (pool workers)."""
-    import resource
-    a = resource.getrusage(resource.RUSAGE_SELF)
-    b = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def split(sol) -> dict:
@@ -78,6 +71,7 @@ def record(label: str, sol, t_wall: float, load_before: str, cpu: float) -> dict
          "objective": sol.avg_weighted_sum_rate, "history": list(sol.history),
          "iterations": sol.iterations, "stopped": sol.extra.get("stopped"),
          "wall_s": t_wall, "load_before": load_before, "load_after": load(),
+         "provenance": provenance(),
          "violations": sol.violations(), **split(sol),
          "method": sol.extra.get("method"), "acceptance": sol.extra.get("acceptance"),
          "hover_point_m": (sol.extra.get("init") or {}).get("hover_point_m")
@@ -155,8 +149,9 @@ def table(res: dict) -> str:
         i = p["isac"]
         lines += ["### Mobile UAV (P2): `plan_mobile` on paper.toml (K=8, M=12, J=18, N=25, T=25 s)",
                   "",
-                  f"2 cores, `method=\"fast\"`, load average before/after {i['load_before']} / "
-                  f"{i['load_after']} (the machine was shared).",
+                  f"2 cores, `method=\"fast\"`, {i.get('provenance', 'commit not recorded')}; "
+                  f"load average (1/5/15 min) before/after {i['load_before']} / "
+                  f"{i['load_after']}.",
                   "",
                   "| run | wall [s] | CPU [s] | Gamma_max map [s] | P1 hover [s] | "
                   "beams [s] (rounds) | trajectory [s] (solves) | objective [bps/Hz] | outer it. |",

@@ -29,24 +29,10 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 os.environ.setdefault("ISAC_NO_PROGRESS", "1")
 
+from common import cpu_s, load, provenance  # noqa: E402
 from isac_mission import load_scenario, plan_hover  # noqa: E402
 
 
-def load() -> str:
-    return "/".join(f"{x:.2f}" for x in os.getloadavg())
-
-def provenance() -> str:
-    """Commit and the package files modified in the working tree (shared tree: others edit)."""
-    import subprocess
-    try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT,
-                              capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "isac_mission"], cwd=ROOT,
-                               capture_output=True, text=True).stdout.split("\n")
-        dirty = [l[3:] for l in dirty if l.strip()]
-    except OSError:
-        return "git unavailable"
-    return f"commit {head}" + (f", modified: {', '.join(dirty)}" if dirty else ", clean")
 
 
 
@@ -75,12 +61,6 @@ def case(label: str, sc, repeat: int, **kw) -> dict:
     return res
 
 
-def cpu_s() -> float:
-    """CPU time (user + system) of this process and its finished children (pool workers)."""
-    import resource
-    a = resource.getrusage(resource.RUSAGE_SELF)
-    b = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
 
 
 def optima_text(r: dict) -> str:

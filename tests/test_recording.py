@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import rerun as rr
 from numpy.testing import assert_allclose
 
 from isac_mission import channel, recording
+from isac_mission.link import TelemetrySample
 from isac_mission.scenario import load_scenario
 from isac_mission.solution import Solution
 
@@ -36,27 +36,15 @@ def make_solution(gamma: float | None = None, seed: int = 0) -> Solution:
                           mode="mobile", gamma=gamma, history=[0.5, 1.0, 1.1, 1.15])
 
 
-@dataclasses.dataclass(frozen=True)
-class Sample:
-    """Stand-in for link.TelemetrySample (same attribute names)."""
-
-    time_s: float
-    lat_deg: float
-    lon_deg: float
-    rel_alt_m: float
-    roll_rad: float = 0.0
-    pitch_rad: float = 0.0
-    yaw_rad: float = 0.0
-    current_seq: int = 0
-    vx_mps: float = 0.0
-    vy_mps: float = 0.0
-    vz_mps: float = 0.0
-
-
-def sample_at(sol: Solution, t: float, xy, alt: float, seq: int = 0, **kw) -> Sample:
+def sample_at(sol: Solution, t: float, xy, alt: float, seq: int = 0,
+              **kw) -> TelemetrySample:
+    """A telemetry sample at local east/north ``xy`` [m], ``alt`` [m] above home."""
     lat0, lon0, h0 = sol.origin
     lat, lon, _ = pymap3d.enu2geodetic(float(xy[0]), float(xy[1]), alt, lat0, lon0, h0)
-    return Sample(t, float(lat), float(lon), alt, current_seq=seq, **kw)
+    fields = {"roll_rad": 0.0, "pitch_rad": 0.0, "yaw_rad": 0.0, "vx_mps": 0.0,
+              "vy_mps": 0.0, "vz_mps": 0.0, **kw}
+    return TelemetrySample(time_s=t, lat_deg=float(lat), lon_deg=float(lon), rel_alt_m=alt,
+                           current_seq=seq, **fields)
 
 
 @pytest.fixture(scope="module")
@@ -297,8 +285,8 @@ def test_open_viewer_without_display(monkeypatch, tmp_path):
     assert started and started[0][-1] == str(tmp_path / "x.rrd")
 
 
-def test_telemetry_protocol():
-    assert isinstance(Sample(0.0, 0.0, 0.0, 0.0), recording.TelemetryLike)
+def test_link_telemetry_sample_is_what_the_recorder_reads(sol):
+    assert isinstance(sample_at(sol, 0.0, sol.q[0], 10.0), recording.TelemetryLike)
 
 
 def test_hover_solution(tmp_path):
