@@ -59,7 +59,9 @@ def split(sol) -> dict:
     beams = t.get("beams_s", [])
     beams = beams if isinstance(beams, list) else [beams]
     traj = t.get("trajectory_s", [])
-    return {"total_s": sol.solve_s, "gamma_map_s": t.get("gamma_map_s", 0.0),
+    solved = sol.extra.get("beam_problems_per_round") or []
+    return {"beam_problems": int(sum(solved)),
+            "beam_problems_round0": int(solved[0]) if solved else 0,"total_s": sol.solve_s, "gamma_map_s": t.get("gamma_map_s", 0.0),
             "hover_s": t.get("hover_s", 0.0), "init_s": t.get("init_s", 0.0),
             "fp2_s": t.get("fp2_s", 0.0), "beam_rounds": len(beams),
             "beams_s": float(sum(beams)), "beams_round0_s": float(beams[0]) if beams else 0.0,
@@ -91,7 +93,9 @@ def run(label: str, sc, design: str, **kw) -> tuple[dict, object]:
     t0 = time.perf_counter()
     sol = plan_mobile(sc, design, **kw)
     t = time.perf_counter() - t0
-    return record(label, sol, t, lb, cpu_s() - c0), sol
+    r = record(label, sol, t, lb, cpu_s() - c0)
+    r["workers"] = kw.get("workers")
+    return r, sol
 
 
 def part_quick(workers: int) -> dict:
@@ -175,6 +179,13 @@ def table(res: dict) -> str:
             f"beams (round 0 cold: {i['beams_round0_s']:.0f} s) and {i['trajectory_s']:.1f} s "
             f"in the convex trajectory models. CPU time (all processes) is the less "
             f"load-dependent figure.",
+            *([f"* Per-slot beam problems warm-started from the previous round (rounds >= 1 and "
+               f"trust-region trials): {i['beam_problems'] - i['beam_problems_round0']} problems "
+               f"in {i['beams_s'] - i['beams_round0_s']:.1f} s on {i['workers']} workers, i.e. at "
+               f"most {(i['beams_s'] - i['beams_round0_s']) * i['workers'] / max(1, i['beam_problems'] - i['beam_problems_round0']):.3f} s "
+               f"per problem (an upper bound: idle workers count); round 0 (cold): "
+               f"{i['beam_problems_round0']} problems in {i['beams_round0_s']:.1f} s."]
+              if i.get("beam_problems") and i.get("workers") else []),
             f"* ISAC gains {100 * (i['objective'] / p['fly-hover-fly']['objective'] - 1):.2f} % "
             f"over FHF and {100 * (i['objective'] / p['straight']['objective'] - 1):.1f} % over "
             f"SF. The paper's literal Algorithm 1 (`acceptance=\"fixed-beams\"`) stops at its "
@@ -199,7 +210,8 @@ def table(res: dict) -> str:
     d = res.get("sdr")
     if d:
         rel = d.get("relative_to_fast")
-        lines += [f"`method=\"sdr\"` (same hover point, 2 workers, load {d['load_before']} .. "
+        lines += [f"`method=\"sdr\"` (same hover point, {d.get('workers', 2)} worker(s), load "
+                  f"{d['load_before']} .. "
                   f"{d['load_after']}): {d['wall_s']:.0f} s wall, {d['cpu_s']:.0f} s CPU "
                   f"(map {d['gamma_map_s']:.0f} s, beams {d['beams_s']:.0f} s in "
                   f"{d['beam_rounds']} rounds), {d['iterations']} outer iterations, objective "
