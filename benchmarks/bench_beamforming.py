@@ -55,8 +55,6 @@ SEED = 20240607
 WARM_DISTANCE_M = 20.0
 
 
-
-
 def draw_locations(sc, n: int, seed: int = SEED) -> tuple[np.ndarray, int]:
     """n feasible locations (Gamma_max >= Gamma) and how many draws it took."""
     rng = np.random.default_rng(seed)

@@ -50,18 +50,15 @@ from isac_mission.trajectory import plan_mobile  # noqa: E402
 OUT = ROOT / "benchmarks" / "results" / "bench_mobile.json"
 
 
-
-
-
-
 def split(sol) -> dict:
     t = sol.extra.get("timing", {})
     beams = t.get("beams_s", [])
     beams = beams if isinstance(beams, list) else [beams]
     traj = t.get("trajectory_s", [])
     solved = sol.extra.get("beam_problems_per_round") or []
-    return {"beam_problems": int(sum(solved)),
-            "beam_problems_round0": int(solved[0]) if solved else 0,"total_s": sol.solve_s, "gamma_map_s": t.get("gamma_map_s", 0.0),
+    return {"total_s": sol.solve_s, "gamma_map_s": t.get("gamma_map_s", 0.0),
+            "beam_problems": int(sum(solved)),
+            "beam_problems_round0": int(solved[0]) if solved else 0,
             "hover_s": t.get("hover_s", 0.0), "init_s": t.get("init_s", 0.0),
             "fp2_s": t.get("fp2_s", 0.0), "beam_rounds": len(beams),
             "beams_s": float(sum(beams)), "beams_round0_s": float(beams[0]) if beams else 0.0,
@@ -146,6 +143,19 @@ def part_sdr(workers: int, hover: list | None, fast_objective: float | None) -> 
     return r
 
 
+def warm_slot_line(r: dict) -> list[str]:
+    """The per-problem time of the warm-started per-slot solves (rounds >= 1), if recorded."""
+    if not (r.get("beam_problems") and r.get("workers")):
+        return []
+    n_warm = r["beam_problems"] - r["beam_problems_round0"]
+    s_warm = r["beams_s"] - r["beams_round0_s"]
+    return [f"* Per-slot beam problems warm-started from the previous round (rounds >= 1 and "
+            f"trust-region trials): {n_warm} problems in {s_warm:.1f} s on {r['workers']} "
+            f"workers, i.e. at most {s_warm * r['workers'] / max(1, n_warm):.3f} s per problem "
+            f"(an upper bound: idle workers count); round 0 (cold): "
+            f"{r['beam_problems_round0']} problems in {r['beams_round0_s']:.1f} s."]
+
+
 def table(res: dict) -> str:
     lines = []
     p = res.get("paper")
@@ -179,13 +189,7 @@ def table(res: dict) -> str:
             f"beams (round 0 cold: {i['beams_round0_s']:.0f} s) and {i['trajectory_s']:.1f} s "
             f"in the convex trajectory models. CPU time (all processes) is the less "
             f"load-dependent figure.",
-            *([f"* Per-slot beam problems warm-started from the previous round (rounds >= 1 and "
-               f"trust-region trials): {i['beam_problems'] - i['beam_problems_round0']} problems "
-               f"in {i['beams_s'] - i['beams_round0_s']:.1f} s on {i['workers']} workers, i.e. at "
-               f"most {(i['beams_s'] - i['beams_round0_s']) * i['workers'] / max(1, i['beam_problems'] - i['beam_problems_round0']):.3f} s "
-               f"per problem (an upper bound: idle workers count); round 0 (cold): "
-               f"{i['beam_problems_round0']} problems in {i['beams_round0_s']:.1f} s."]
-              if i.get("beam_problems") and i.get("workers") else []),
+            *warm_slot_line(i),
             f"* ISAC gains {100 * (i['objective'] / p['fly-hover-fly']['objective'] - 1):.2f} % "
             f"over FHF and {100 * (i['objective'] / p['straight']['objective'] - 1):.1f} % over "
             f"SF. The paper's literal Algorithm 1 (`acceptance=\"fixed-beams\"`) stops at its "

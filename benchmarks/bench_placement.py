@@ -33,9 +33,6 @@ from common import cpu_s, load, provenance  # noqa: E402
 from isac_mission import load_scenario, plan_hover  # noqa: E402
 
 
-
-
-
 def case(label: str, sc, repeat: int, **kw) -> dict:
     times, cpus, sol, loads = [], [], None, []
     for _ in range(repeat):
@@ -59,8 +56,6 @@ def case(label: str, sc, repeat: int, **kw) -> dict:
           f"(load {loads[0]} .. {res['load_after']}), objective {res['objective']:.4f}, "
           f"{res['evaluated']} locations, optima {optima_text(res)}", flush=True)
     return res
-
-
 
 
 def optima_text(r: dict) -> str:

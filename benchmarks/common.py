@@ -17,19 +17,16 @@ def _live_children_cpu_s() -> float:
     They stay alive between calls, so ``RUSAGE_CHILDREN`` (finished children only) misses them;
     ``/proc/PID/stat`` fields 14 and 15 (utime, stime in clock ticks) have it.
     """
-    from isac_mission import parallel
+    from isac_mission.parallel import worker_pids
     tick = os.sysconf("SC_CLK_TCK")
     total = 0.0
-    for owner, pool in list(parallel._POOLS.values()):
-        if owner != os.getpid():
+    for pid in worker_pids():
+        try:
+            with open(f"/proc/{pid}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
             continue
-        for pid in list(getattr(pool, "_processes", {}) or {}):
-            try:
-                with open(f"/proc/{pid}/stat") as fh:
-                    fields = fh.read().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            total += (int(fields[11]) + int(fields[12])) / tick
+        total += (int(fields[11]) + int(fields[12])) / tick
     return total
 
 

@@ -27,7 +27,6 @@ sys.path.insert(0, str(HERE))
 from common import load  # noqa: E402
 
 
-
 def accepts_quick(script: Path) -> bool:
     try:
         out = subprocess.run([sys.executable, str(script), "--help"], capture_output=True,

@@ -74,6 +74,12 @@ def _pool(workers: int) -> ProcessPoolExecutor:
     return entry[1]
 
 
+def worker_pids() -> list[int]:
+    """Process ids of the kept workers this process owns (for CPU accounting in benchmarks)."""
+    return [pid for owner, pool in list(_POOLS.values()) if owner == os.getpid()
+            for pid in list(getattr(pool, "_processes", None) or {})]
+
+
 @atexit.register
 def shutdown_pools() -> None:
     """Stop the kept worker processes (also called at interpreter exit)."""

@@ -191,11 +191,14 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         results = pmap(ref, starts, workers=workers, description="P1 refinement")
         finals = [r[0] for r in results]
         n_eval += sum(r[1] for r in results)
-    if not exhaustive:
         # The search compared locations at the coarse tolerance; solve the winners fully.
         top = max(e.objective for e in finals)
-        finals = [evaluate_location(sc, e.q, design, method) if
-                  top - e.objective <= 10 * OPTIMA_RTOL * abs(top) else e for e in finals]
+        win = [i for i, e in enumerate(finals) if top - e.objective <= 10 * OPTIMA_RTOL * abs(top)]
+        full = functools.partial(_evaluate_points, sc=sc, design=design, method=method, rtol=None)
+        solved = pmap(full, [finals[i].q[None, :] for i in win], workers=workers,
+                      description="P1 optima")
+        for i, (ev,) in zip(win, solved):
+            finals[i] = ev
     optima = _distinct_optima(finals, 1.5 * sc.search_step_m)
     best = optima[0]
     b = best.beams
