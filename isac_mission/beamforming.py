@@ -13,9 +13,12 @@ Methods
     autocorrelation, and the PSD cone of each W_k and R_s can be replaced, exactly, by the cone
     of nonnegative trigonometric polynomials, which has a *real* Gram representation of size M
     (:mod:`trigpoly`). SDR5.l then has K + 1 real M x M cones instead of K + 1 real 2M x 2M
-    embeddings of complex M x M matrices. The beams are spectral factors (Fejer-Riesz), which
-    plays the role of Prop. 1's reconstruction; R_s comes out rank one. The iterates coincide
-    with the sdr method's (tests check it), only cheaper.
+    embeddings of complex M x M matrices. The SCA iterates on the polynomials themselves (the
+    solver's Gram matrices projected on the PSD cone), and the beams are their spectral
+    factors (Fejer-Riesz), computed once at the end, which plays the role of Prop. 1's
+    reconstruction; R_s comes out rank one. The iterates coincide with the sdr method's (tests
+    check it), only cheaper. Beams with (almost) no power are left out of a solve (active set);
+    a Lagrange-duality certificate, not a full solve, confirms that they could not gain.
 
 Designs: ``isac`` (Gamma of the scenario), ``comm-only`` (Gamma = 0), ``sensing-only`` (P9: R_s
 only, max-min gain / d^2).
@@ -61,6 +64,9 @@ SCA_MAX_ITER = 200
 THRESHOLD_MARGIN = 1e-7
 #: A repair aims this much (relative) above the thresholds (see ``_repair``).
 REPAIR_MARGIN = 1e-9
+#: The fast method's beams (spectral factors of its last iterate) may lose this much (relative)
+#: objective against the iterate itself, through round-off and the final repair.
+FACTOR_RTOL = 1e-6
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,7 +306,7 @@ def _initial_point(ld: LocationData, R_min: np.ndarray | None) -> tuple[np.ndarr
 #: Beams carrying less than this fraction of the power are frozen (kept as they are) in the next
 #: SCA solve: the optimum often serves a few users only, and a smaller conic problem is cheaper.
 #: Frozen beams stay in the total covariance, so the current point remains feasible and the
-#: step cannot lose; a full solve confirms convergence.
+#: step cannot lose; a dual certificate (GramProgram.certificate) confirms convergence.
 ACTIVE_FLOOR = 1e-4
 
 
@@ -331,7 +337,8 @@ def _gram_problem(M: int, K: int, J: int, sensing: bool, alpha: tuple, beams: in
         t = cp.Parameter(J, nonneg=True)
         cons.append(Bt @ S >= t)
         params.update(Bt=Bt, t=t)
-    return cp.Problem(cp.Maximize(objective), cons), Th, params
+    params["S_balance"] = cons[0]      # its multiplier certifies reduced solves
+    return cp.Problem(cp.Maximize(objective), cons), Qs, params
 
 
 class GramProgram:
@@ -344,29 +351,80 @@ class GramProgram:
 
     Active set: a beam the current point gives (almost) no power (< ``ACTIVE_FLOOR``) is frozen
     for the next solve (its autocorrelation enters as a constant), which shrinks the conic
-    problem to the users actually served while keeping the current point feasible; the driver
-    ends every run with a full solve (:attr:`last_reduced` tells it), so the returned point is a
-    fixed point of the full SCA map.
+    problem to the users actually served while keeping the current point feasible. When a
+    reduced step stops gaining (:attr:`last_reduced` tells the driver), :meth:`certificate`
+    bounds what the full step could gain from the reduced solve's multipliers; the driver
+    stops only if that bound is below its tolerance, otherwise it adds the beams that could
+    gain (or, if that was tried already, solves for all of them), so the returned point is a
+    fixed point of the full SCA map to the stated tolerance.
     """
 
-    def __init__(self, sc: Scenario, ld: LocationData, active_set: bool = True) -> None:
+    def __init__(self, sc: Scenario, ld: LocationData, active_set: bool = True,
+                 R_full: np.ndarray | None = None) -> None:
         self.ld = ld
         K, M = ld.g.shape
         self.K, self.M, self.J = K, M, ld.a.shape[0]
+        self.T = trigpoly.gram_map(M)
         self.active_set = active_set
         self.last_reduced = False
+        self._frozen = None
         spacing = sc.spacing_wavelengths
         om_u = trigpoly.phase(channel.cos_aod(ld.q, sc.users_m, sc.altitude_m), spacing)
         om_t = trigpoly.phase(channel.cos_aod(ld.q, sc.targets_m, sc.altitude_m), spacing)
         kappa = np.sum(np.abs(ld.g) ** 2, axis=1) / M          # g_k^H X g_k = kappa_k P_X(w_k)
         self.Bu = kappa[:, None] * trigpoly.basis(om_u, M)
         self.Bt = trigpoly.basis(om_t, M)
+        self.theta_full = None if R_full is None else trigpoly.autocorrelation(R_full)
 
-    def step(self, w: np.ndarray, R: np.ndarray, full: bool = False
-             ) -> tuple[np.ndarray, np.ndarray]:
-        """One SCA iteration (SDR5.l at the local point (w, R), scaled units)."""
+    # The iterate is Th (K + 1, 2M - 1): the beampattern polynomials of w_1..w_K and R_s. Rates,
+    # gains and power are linear in Th (see :mod:`trigpoly`), so the SCA runs on Th and the
+    # beams are factored once at the end (:meth:`beams`) instead of after every solve.
+
+    def theta(self, w: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """Th of beams w (K, M) and covariance R (M, M), scaled units."""
+        return np.vstack([trigpoly.autocorrelation_of_vectors(w), trigpoly.autocorrelation(R)])
+
+    def objective(self, Th: np.ndarray) -> float:
+        """sum_k alpha_k r_k [bps/Hz] (eqs 7, 8) from the polynomials: P[k, i] = g_k^H X_i g_k."""
+        P = self.Bu @ Th.T
+        signal = np.diag(P[:, :self.K])
+        sinr = signal / (1.0 + P.sum(axis=1) - signal)
+        return float(self.ld.alpha @ np.log2(1.0 + sinr))
+
+    def repair(self, Th: np.ndarray) -> np.ndarray | None:
+        """:func:`_repair` on polynomials: power <= 1 by scaling, gains >= t by mixing with the
+        full-power sensing covariance. None if it cannot."""
+        p = float(Th[:, 0].sum())
+        if p > 1.0:
+            Th = Th / p
+        if not self.ld.sensing:
+            return Th
+        gains = self.Bt @ Th.sum(axis=0)
+        if not np.any(gains < self.ld.t):
+            return Th
+        if self.theta_full is None:
+            return None
+        target = self.ld.t * (1.0 + REPAIR_MARGIN)
+        short = gains < target
+        denom = self.Bt @ self.theta_full - gains
+        if np.any(denom[short] <= 0):
+            return None
+        mix = min(1.0, float(np.max((target[short] - gains[short]) / denom[short])))
+        Th = (1.0 - mix) * Th
+        Th[self.K] += mix * self.theta_full
+        if np.any(self.Bt @ Th.sum(axis=0) < self.ld.t):
+            return None
+        return Th
+
+    def step(self, Th0: np.ndarray, full: bool = False,
+             force: np.ndarray | None = None) -> np.ndarray:
+        """One SCA iteration (SDR5.l at the local point Th0, scaled units).
+
+        ``full`` solves for every beam; ``force`` (K,) bool adds beams to the active set.
+        The solver's Gram matrices are projected on the PSD cone, so every returned row is
+        exactly a beampattern (a nonnegative polynomial), up to round-off.
+        """
         K, M = self.K, self.M
-        Th0 = np.vstack([trigpoly.autocorrelation_of_vectors(w), trigpoly.autocorrelation(R)])
         P = self.Bu @ Th0.T
         y = 1.0 + P.sum(axis=1) - np.diag(P[:, :K])            # interference + noise (eq. 20)
         b = self.ld.alpha * channel.LOG2E / y                  # B_k = b_k h_k h_k^H (eq. 21)
@@ -375,10 +433,12 @@ class GramProgram:
         keep = np.ones(K, bool)
         if self.active_set and not full:
             keep = Th0[:K, 0] > ACTIVE_FLOOR * max(float(Th0[:, 0].sum()), 1e-300)
+            if force is not None:
+                keep |= force
         rows = np.concatenate([np.flatnonzero(keep), [K]])
         self.last_reduced = bool(not keep.all())
-        prob, Th_var, par = _gram_problem(M, K, self.J, self.ld.sensing,
-                                          tuple(self.ld.alpha.tolist()), int(keep.sum()))
+        prob, Qs, par = _gram_problem(M, K, self.J, self.ld.sensing,
+                                      tuple(self.ld.alpha.tolist()), int(keep.sum()))
         par["Bu"].value = self.Bu
         par["Lin"].value = lin[rows]
         par["S_frozen"].value = Th0[:K][~keep].sum(axis=0)
@@ -386,14 +446,49 @@ class GramProgram:
             par["Bt"].value = self.Bt
             par["t"].value = self.ld.t * (1.0 + THRESHOLD_MARGIN)
         solve_checked(prob, f"fast beamforming at q=({self.ld.q[0]:.1f}, {self.ld.q[1]:.1f})")
-        Th = np.zeros((K + 1, Th0.shape[1]))
-        Th[rows] = np.asarray(Th_var.value)
-        Th[:K][~keep] = Th0[:K][~keep]
+        nu = par["S_balance"].dual_value
+        self._frozen = None if nu is None else (~keep, lin, Th0, np.asarray(nu, dtype=float))
+        Q = psd_part(np.stack([np.asarray(Qv.value) for Qv in Qs]))
+        Th = Th0.copy()
+        Th[rows] = np.swapaxes(Q, 1, 2).reshape(rows.size, -1) @ self.T.T   # T vec(Q), column-major
+        return Th
+
+    def beams(self, Th: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Beams w (K, M) and the rank-one R_s = r r^H: the spectral factors of the rows of Th."""
         total = float(Th[:, 0].sum())
-        xs = np.array([_factor(t, M, total) for t in Th[rows]])
-        w_new = w.copy()
-        w_new[keep] = xs[:-1]
-        return w_new, np.outer(xs[-1], xs[-1].conj())
+        xs = np.array([_factor(t, self.M, total) for t in Th])
+        return xs[:-1], np.outer(xs[-1], xs[-1].conj())
+
+    def certificate(self, tol: float) -> tuple[float, np.ndarray]:
+        """How much the *full* SCA step could beat the last reduced one, and which beams to add.
+
+        Lagrange duality with the multiplier nu of the last reduced solve's balance constraint
+        (S = sum_i theta_i + S_frozen): the full surrogate's maximum exceeds the reduced one by at
+        most  sum_k <Lin_k - nu, theta_k>  over the frozen beams, provided every
+        Y_k = mat(T^T (Lin_k - nu)) is PSD (nu is then dual feasible for the full problem: no
+        beam left out could gain). A negative eigenvalue -e of Y_k adds 2 e at most (power <= 1
+        bounds tr Q_k <= 2 theta_k[0] <= 2). Costs K eigenvalue problems of size M instead of a
+        K + 1 cone solve.
+
+        Returns
+        -------
+        bound : float, in objective units [bps/Hz]
+        add : (K,) bool, the frozen beams whose share of the bound exceeds ``tol`` / K
+        """
+        if self._frozen is None:
+            return math.inf, np.ones(self.K, bool)
+        frozen, lin, Th0, nu = self._frozen
+        add = np.zeros(self.K, bool)
+        if not frozen.any():
+            return 0.0, add
+        idx = np.flatnonzero(frozen)
+        Y = (self.T.T @ (lin[idx] - nu).T).T.reshape(idx.size, self.M, self.M, order="F")
+        lam = np.linalg.eigvalsh(0.5 * (Y + np.swapaxes(Y, 1, 2)))[:, 0]
+        contrib = np.maximum(np.einsum("kn,kn->k", lin[idx] - nu, Th0[idx]), 0.0)
+        share = contrib + 2.0 * np.maximum(-lam, 0.0)
+        bound = float(contrib.sum() + 2.0 * max(0.0, -float(lam.min())))
+        add[idx] = share > tol / self.K
+        return bound, add
 
 
 def _factor(theta: np.ndarray, M: int, total: float) -> np.ndarray:
@@ -422,6 +517,25 @@ def _factor(theta: np.ndarray, M: int, total: float) -> np.ndarray:
     if best_err > 1e-4:
         raise SolverFailed(f"spectral factorisation failed (relative error {best_err:.1e})")
     return best
+
+
+def _beams_of(prog: GramProgram, ld: LocationData, Th: np.ndarray, R_full: np.ndarray | None,
+              value: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The fast method's final beams: spectral factors of Th, checked with :mod:`channel`.
+
+    The factors reproduce Th to ~1e-13 (1e-9 where the polynomial has nulls and needs a lift);
+    the vectors are re-evaluated from scratch (rates, power, gains) and repaired if the
+    factorisation left a constraint short by round-off. Returns (w, R, objective of (w, R)),
+    or raises SolverFailed if that objective is more than ``FACTOR_RTOL`` below Th's.
+    """
+    w, R = prog.beams(Th)
+    fixed = _repair(ld, w, R, R_full)
+    if fixed is None:
+        raise SolverFailed(f"the spectral factors at q={ld.q} violate a constraint")
+    val = scaled_objective(ld, *fixed)
+    if val < value - FACTOR_RTOL * max(1.0, abs(value)):
+        raise SolverFailed(f"spectral factors at q={ld.q} lose objective: {value:.9g} -> {val:.9g}")
+    return (*fixed, val)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -575,7 +689,7 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
     if fixed is None:
         raise SolverFailed(f"could not build a feasible starting point at q={q}")
     w, R = fixed
-    best = scaled_objective(ld, w, R)
+    best = scaled_objective(ld, w, R)     # to choose between the cold and the warm start
     if warm is not None:
         ws, Rs_ = np.asarray(warm[0]) / math.sqrt(P), np.asarray(warm[1]) / P
         fixed = _repair(ld, ws, Rs_, R_full)
@@ -584,16 +698,41 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
             if val >= best:
                 (w, R), best = fixed, val
 
-    prog = GramProgram(sc, ld, active_set) if method == "fast" else None
+    confirm = False          # the next step is the full solve that confirms convergence
+    force = None             # beams the certificate says to add to the next reduced solve
+    # One SCA driver for both methods; the iterate is (w, R) for sdr and the polynomials Th
+    # for fast (rates, gains, power are evaluated from either exactly, see GramProgram).
+    if method == "fast":
+        prog = GramProgram(sc, ld, active_set, R_full)
+        state = prog.theta(w, R)
+        step = lambda s: prog.step(s, full=confirm, force=force)
+        repair, value = prog.repair, prog.objective
+    else:
+        prog = None
+        state = (w, R)
+        step = lambda s: _sdr_step(ld, *s)
+        repair = lambda s: _repair(ld, *s, R_full)
+        value = lambda s: scaled_objective(ld, *s)
+    best = value(state)
     history = [best]
     status, converged, it = "max_iterations", False, 0
-    confirm = False          # the next step is the full solve that confirms convergence
+
+    def stationary_for_served_users() -> bool:
+        """After a reduced step that gained (almost) nothing: converged, or what to solve next."""
+        nonlocal confirm, force
+        tol = rtol * max(1.0, abs(best))
+        bound, add = prog.certificate(tol)
+        if bound <= tol:
+            return True
+        if force is None and add.any():
+            force = add                  # add the beams that could gain, still a reduced solve
+        else:
+            confirm = True               # no progress from adding beams: solve them all
+        return False
+
     for it in range(1, max_iter + 1):
         try:
-            if prog is not None:
-                w_new, R_new = prog.step(w, R, full=confirm)
-            else:
-                w_new, R_new = _sdr_step(ld, w, R)
+            new_state = step(state)
         except SolverFailed as exc:
             if it == 1 and method == "fast":
                 # Robustness over speed: one location solved by the reference method.
@@ -608,12 +747,12 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
             log.debug("iteration %d at q=%s: %s", it, q, exc)
             status = "stalled"
             break
-        fixed = _repair(ld, w_new, R_new, R_full)
+        fixed = repair(new_state)
         if fixed is None:
             log.debug("iteration %d at q=%s: could not repair the step", it, q)
             status = "stalled"
             break
-        val = scaled_objective(ld, *fixed)
+        val = value(fixed)
         reduced = prog is not None and prog.last_reduced
         if val < best:
             log.debug("iteration %d at q=%s: objective %.9g < %.9g", it, q, val, best)
@@ -621,20 +760,33 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
             # look a hair worse: keep the better point; within 10 x rtol that is convergence.
             converged = (best - val) <= 10 * rtol * max(1.0, abs(best))
             if converged and reduced:
-                confirm = True
+                if stationary_for_served_users():
+                    status = "converged"
+                    break
                 continue
             status = "converged" if converged else "stalled"
             break
         gain = val - best
-        (w, R), best = fixed, val
+        state, best = fixed, val
         history.append(best)
         if gain <= rtol * max(1.0, abs(best)):
             if reduced:
-                confirm = True          # stationary for the served users: check all of them
+                if stationary_for_served_users():
+                    status, converged = "converged", True
+                    break
                 continue
             status, converged = "converged", True
             break
-        confirm = False
+        confirm, force = False, None
+    if prog is None:
+        w, R = state
+    elif len(history) > 1:
+        try:
+            w, R, best = _beams_of(prog, ld, state, R_full, best)
+        except SolverFailed as exc:
+            log.info("fast method at q=%s: %s; falling back to sdr", q, exc)
+            return optimize_beams(sc, q, method="sdr", design=design, warm=warm,
+                                  sensing=sensing, rtol=rtol, max_iter=max_iter)
     return BeamResult(q=q, w=w * math.sqrt(P), R=R * P, objective=best, history=tuple(history),
                       iterations=it, converged=converged, status=status, method=method,
                       design=design, gamma=gamma, gamma_max=gamma_max,

@@ -91,10 +91,10 @@ def real_inner_rows(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def psd_part(X: np.ndarray) -> np.ndarray:
-    """Nearest Hermitian PSD matrix (eigenvalues clipped at 0)."""
-    X = 0.5 * (X + X.conj().T)
+    """Nearest Hermitian PSD matrix (eigenvalues clipped at 0), of X (M, M) or a stack (..., M, M)."""
+    X = 0.5 * (X + np.swapaxes(X.conj(), -1, -2))
     vals, vecs = np.linalg.eigh(X)
-    return (vecs * np.clip(vals, 0.0, None)) @ vecs.conj().T
+    return (vecs * np.clip(vals, 0.0, None)[..., None, :]) @ np.swapaxes(vecs.conj(), -1, -2)
 
 
 def solve_checked(problem: cp.Problem, what: str) -> str:

@@ -20,6 +20,8 @@ of length 2M - 1.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -92,15 +94,31 @@ def spectral_factor(theta: np.ndarray, antennas: int) -> np.ndarray:
     r = theta[1:M] + 1j * theta[M:]
     # z^n P(z) = sum_{l=-n}^{n} rho_l z^{l+n}; np.roots wants the highest power first.
     coeffs = np.concatenate([r[::-1], [theta[0]], np.conj(r)])
-    roots = _factor_roots(np.roots(coeffs), n)
-    c = np.poly(roots).astype(complex)                      # prod (z - r_i), length M
-    # x_m = c_m gives |sum_m x_m e^{-j m w}|^2 proportional to P(w); fix the scale at w = 0 region
-    om = np.linspace(-np.pi, np.pi, 8 * M, endpoint=False)
-    A = np.exp(1j * np.outer(om, np.arange(M)))
-    px = np.abs(A.conj() @ c) ** 2
-    pt = basis(om, M) @ theta
-    scale = np.sqrt(np.sum(pt) / np.sum(px)) if np.sum(px) > 0 else 0.0
-    return _refine_factor(c * scale, theta)
+    all_roots = np.roots(coeffs)
+    goal = 1e-13 * max(theta[0], 1e-300)
+    best, best_err, tried = None, np.inf, []
+    # Which roots count as "on the circle" (a split double root) decides the factor: a
+    # beampattern with many deep nulls has genuine pairs (r, 1 / conj r) only ~1e-4 off the
+    # circle, which the widest band would merge (error ~1e-7). Narrower bands keep them apart;
+    # the candidate that reproduces theta best wins.
+    for band in (1e-3, 1e-5, 1e-7):
+        roots = _factor_roots(all_roots, n, band)
+        key = np.sort_complex(np.round(roots, 12))
+        if any(key.shape == k.shape and np.allclose(key, k) for k in tried):
+            continue
+        tried.append(key)
+        c = np.poly(roots).astype(complex)                  # prod (z - r_i), length M
+        # x_m = c_m gives |sum_m x_m e^{-j m w}|^2 proportional to P(w); Parseval fixes the
+        # scale: the mean of P over the circle is rho_0 = theta[0] = ||x||^2.
+        energy = float(np.sum(np.abs(c) ** 2))
+        scale = math.sqrt(max(theta[0], 0.0) / energy) if energy > 0 else 0.0
+        x = _refine_factor(c * scale, theta)
+        err = float(np.abs(_autocorr_vec(x) - theta).max())
+        if err < best_err:
+            best, best_err = x, err
+        if best_err <= goal:
+            break
+    return best
 
 
 def _autocorr_vec(x: np.ndarray) -> np.ndarray:

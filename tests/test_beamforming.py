@@ -111,6 +111,80 @@ def test_fast_follows_the_same_sca_iterates_as_sdr(quick):
     assert_allclose(fast.history[:n], sdr.history[:n], rtol=1e-3)
 
 
+def test_polynomial_iterate_evaluates_like_the_beams(quick):
+    """The fast method's iterate (beampattern polynomials) gives the rates, power and gains that
+    channel.py computes from the beams themselves."""
+    ld = bf.location_data(quick, (480.0, 520.0))
+    prog = bf.GramProgram(quick, ld)
+    rng = np.random.default_rng(3)
+    K, M = ld.g.shape
+    w = 0.3 * (rng.normal(size=(K, M)) + 1j * rng.normal(size=(K, M)))
+    B = rng.normal(size=(M, 2)) + 1j * rng.normal(size=(M, 2))
+    R = 0.05 * B @ B.conj().T
+    Th = prog.theta(w, R)
+    assert_allclose(prog.objective(Th), bf.scaled_objective(ld, w, R), rtol=1e-12)
+    assert_allclose(Th[:, 0].sum(), ch.transmit_power(w, R), rtol=1e-12)
+    assert_allclose(prog.Bt @ Th.sum(axis=0), ch.beampattern_gains(ld.a, w, R), rtol=1e-10)
+    # and the beams factored back out of the polynomials give the same objective
+    wf, Rf = prog.beams(Th)
+    assert_allclose(bf.scaled_objective(ld, wf, Rf), prog.objective(Th), rtol=1e-9)
+
+
+#: Both steps are interior-point solves with a relative gap tolerance of 1e-8 (conic.py); their
+#: surrogate values, and the multiplier the bound uses, are that accurate, not more.
+_SOLVER_SLACK = 1e-7
+
+
+def _surrogate(prog, Th0, Th):
+    """SDR5.l's objective (eqs 19-21) at Th, linearised at Th0, summed over every row."""
+    P0 = prog.Bu @ Th0.T
+    K = prog.K
+    y = 1.0 + P0.sum(axis=1) - np.diag(P0[:, :K])
+    b = prog.ld.alpha * ch.LOG2E / y
+    interference = sum(b[k] * prog.Bu[k] @ (Th.sum(axis=0) - Th[k]) for k in range(K))
+    return float(ch.LOG2E * prog.ld.alpha @ np.log(1.0 + prog.Bu @ Th.sum(axis=0)) - interference)
+
+
+def test_reduced_step_certificate_bounds_what_a_full_step_gains(quick):
+    """Lagrange duality: with a served user's beam frozen at zero, the certificate flags that
+    beam, and the full SCA step beats the reduced one by no more than its bound."""
+    q = (480.0, 520.0)
+    r = bf.optimize_beams(quick, q)
+    assert np.all(np.linalg.norm(r.w[:2], axis=1) > 0)          # users 0 and 1 are served
+    ld = bf.location_data(quick, q)
+    P = quick.max_power_w
+    w, R = r.w / math.sqrt(P), r.R / P
+    R = R + np.outer(w[0], w[0].conj())              # user 0's beam becomes sensing power:
+    w = w.copy()                                     # same gains and power, user 0 unserved
+    w[0] = 0.0
+    prog = bf.GramProgram(quick, ld)
+    Th0 = prog.theta(w, R)
+    reduced = prog.step(Th0)
+    assert prog.last_reduced
+    bound, add = prog.certificate(tol=0.0)
+    full = prog.step(Th0, full=True)
+    gain = _surrogate(prog, Th0, full) - _surrogate(prog, Th0, reduced)
+    assert add[0] and bound > 1e-3
+    assert gain > 1e-3                               # freezing user 0 was a real loss ...
+    assert gain <= bound + _SOLVER_SLACK * r.objective   # ... and the bound covers it
+
+
+def test_certificate_confirms_a_converged_point(quick):
+    """At the returned optimum a reduced step leaves nothing for the frozen beams to gain."""
+    q = (500.0, 450.0)                               # one user served of three
+    r = bf.optimize_beams(quick, q)
+    ld = bf.location_data(quick, q)
+    prog = bf.GramProgram(quick, ld)
+    Th0 = prog.theta(r.w / math.sqrt(quick.max_power_w), r.R / quick.max_power_w)
+    reduced = prog.step(Th0)
+    assert prog.last_reduced
+    bound, add = prog.certificate(tol=bf.SCA_RTOL * r.objective)
+    assert bound <= bf.SCA_RTOL * r.objective and not add.any()
+    full = prog.step(Th0, full=True)
+    assert _surrogate(prog, Th0, full) - _surrogate(prog, Th0, reduced) <= \
+        bound + _SOLVER_SLACK * r.objective
+
+
 def test_comm_only_beats_isac_and_ignores_sensing(quick):
     q = (500.0, 450.0)
     isac = bf.optimize_beams(quick, q)

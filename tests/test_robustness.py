@@ -66,7 +66,9 @@ def check_location(sc, q, method: str = "fast", warm=None):
     h = ch.channels(q, sc.users_m, sc.M, sc.spacing_wavelengths, sc.altitude_m, sc.ref_gain)
     assert_allclose(sc.alpha @ ch.rates(h, r.w, r.R, sc.noise_w), r.objective, rtol=1e-9)
     assert np.all(np.diff(r.history) >= 0), r.history
-    assert_allclose(r.history[-1], r.objective, rtol=1e-12)
+    # The fast method iterates on beampattern polynomials and returns their spectral factors:
+    # the factors' objective (recomputed above) matches the last iterate's to FACTOR_RTOL.
+    assert_allclose(r.history[-1], r.objective, rtol=1e-12 if method == "sdr" else bf.FACTOR_RTOL)
     return r
 
 

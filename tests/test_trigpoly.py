@@ -76,6 +76,19 @@ def test_spectral_factor_of_a_beampattern_with_nulls():
     assert_allclose(tp.basis(omega, M) @ theta, 0.0, atol=1e-9 * theta[0])
 
 
+def test_spectral_factor_with_many_roots_just_off_the_circle():
+    """A beam nulling many directions: genuine root pairs (r, 1 / conj r) ~5e-4 off the circle,
+    close enough to look like split double roots. Found on paper.toml (M = 12): merging them
+    onto the circle left a 4e-7 error; the factor must keep them apart."""
+    M = 12
+    rng = np.random.default_rng(7)
+    roots = (1 - 5e-4 * rng.uniform(0.5, 1.5, M - 1)) * np.exp(1j * rng.uniform(-np.pi, np.pi, M - 1))
+    x0 = np.poly(roots)
+    theta = tp.autocorrelation_of_vectors(x0)
+    x = tp.spectral_factor(theta, M)
+    assert_allclose(tp.autocorrelation_of_vectors(x), theta, rtol=0, atol=1e-12 * theta[0])
+
+
 def test_phase_of_steering_vector():
     cos_t = np.array([0.2, 0.9])
     a = ch.steering_from_cos(cos_t, 4, 0.5)
