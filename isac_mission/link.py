@@ -9,7 +9,8 @@ Mission protocol (https://mavlink.io/en/services/mission.html), mission_type set
 * upload: MISSION_COUNT -> answer every MISSION_REQUEST_INT (or legacy MISSION_REQUEST) with
   MISSION_ITEM_INT, in whatever order and as often as the autopilot asks -> MISSION_ACK. On a
   silent link (``item_timeout_s``, default 1.5 s) the last message is resent, at most
-  ``retries`` (default 5) times per step.
+  ``retries`` (default 5) times in a row (any request from the autopilot resets the count;
+  an overall limit bounds an autopilot that never stops asking).
 * download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT per item ->
   MISSION_ITEM_INT -> our final MISSION_ACK; same timeouts and retries.
 * :func:`verify` compares item by item with :meth:`MissionItem.differences` tolerances.
@@ -301,9 +302,11 @@ class MavlinkClient:
                                                               mission_type))
                     raise LinkError(f"autopilot requested item {seq} of a {count}-item mission")
                 self.send(items[seq].to_message(ts, tc))
-                last_sent = seq
+                # Retries count *consecutive* silent periods: an autopilot that answers, even by
+                # asking for the same item again, is not silent (the overall limit bounds that).
+                last_sent, timeouts = seq, 0
                 if seq > highest:
-                    highest, timeouts = seq, 0
+                    highest = seq
                     if progress is not None:
                         progress(seq + 1, count)
         except KeyboardInterrupt:

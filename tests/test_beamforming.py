@@ -169,6 +169,21 @@ def test_reduced_step_certificate_bounds_what_a_full_step_gains(quick):
     assert gain <= bound + _SOLVER_SLACK * r.objective   # ... and the bound covers it
 
 
+def test_a_frozen_beam_that_could_gain_is_brought_back(quick):
+    """Warm-started with a served user's beam turned into sensing power, the reduced steps
+    cannot serve that user; the certificate sends the beam back into the solve and the run
+    recovers the cold optimum instead of stopping at the reduced problem's fixed point."""
+    q = (480.0, 520.0)
+    cold = bf.optimize_beams(quick, q)
+    w, R = cold.w.copy(), cold.R + np.outer(cold.w[0], cold.w[0].conj())
+    w[0] = 0.0
+    r = bf.optimize_beams(quick, q, warm=(w, R))
+    assert r.history[0] < cold.objective * (1 - 1e-3)       # the start really is worse
+    assert r.objective >= cold.objective * (1 - 1e-5)
+    assert np.linalg.norm(r.w[0]) ** 2 > 0.1 * quick.max_power_w
+    _check_constraints(quick, r)
+
+
 def test_certificate_confirms_a_converged_point(quick):
     """At the returned optimum a reduced step leaves nothing for the frozen beams to gain."""
     q = (500.0, 450.0)                               # one user served of three
