@@ -264,19 +264,26 @@ def _repair(ld: LocationData, w: np.ndarray, R: np.ndarray,
         return w, R
     if R_full is None:
         return None
-    gf = channel.quadratic_forms(ld.a, R_full)
-    # Aim a hair above the thresholds: evaluated in floating point, the mixture can land an ulp
-    # below an exact target, and a repair that fails by round-off would stop the SCA.
-    target = ld.t * (1.0 + REPAIR_MARGIN)
-    short = gains < target
-    denom = gf - gains
-    if np.any(denom[short] <= 0):
+    theta = _sensing_mix(gains, channel.quadratic_forms(ld.a, R_full), ld.t)
+    if theta is None:
         return None
-    theta = min(1.0, float(np.max((target[short] - gains[short]) / denom[short])))
     w2, R2 = w * math.sqrt(1 - theta), (1 - theta) * R + theta * R_full
     if np.any(channel.beampattern_gains(ld.a, w2, R2) < ld.t):
         return None
     return w2, R2
+
+
+def _sensing_mix(gains: np.ndarray, gains_full: np.ndarray, t: np.ndarray) -> float | None:
+    """Smallest theta in (0, 1] with (1 - theta) gains + theta gains_full above every threshold
+    t (J,) that ``gains`` misses; None if the full-power covariance cannot lift a short point."""
+    # Aim a hair above the thresholds: evaluated in floating point, the mixture can land an ulp
+    # below an exact target, and a repair that fails by round-off would stop the SCA.
+    target = t * (1.0 + REPAIR_MARGIN)
+    short = gains < target
+    denom = gains_full - gains
+    if np.any(denom[short] <= 0):
+        return None
+    return min(1.0, float(np.max((target[short] - gains[short]) / denom[short])))
 
 
 def _initial_point(ld: LocationData, R_min: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -404,12 +411,9 @@ class GramProgram:
             return Th
         if self.theta_full is None:
             return None
-        target = self.ld.t * (1.0 + REPAIR_MARGIN)
-        short = gains < target
-        denom = self.Bt @ self.theta_full - gains
-        if np.any(denom[short] <= 0):
+        mix = _sensing_mix(gains, self.Bt @ self.theta_full, self.ld.t)
+        if mix is None:
             return None
-        mix = min(1.0, float(np.max((target[short] - gains[short]) / denom[short])))
         Th = (1.0 - mix) * Th
         Th[self.K] += mix * self.theta_full
         if np.any(self.Bt @ Th.sum(axis=0) < self.ld.t):
@@ -698,7 +702,7 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
             if val >= best:
                 (w, R), best = fixed, val
 
-    confirm = False          # the next step is the full solve that confirms convergence
+    confirm = False          # the next fast step solves for every beam (certificate fallback)
     force = None             # beams the certificate says to add to the next reduced solve
     # One SCA driver for both methods; the iterate is (w, R) for sdr and the polynomials Th
     # for fast (rates, gains, power are evaluated from either exactly, see GramProgram).

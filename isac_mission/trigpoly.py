@@ -103,17 +103,15 @@ def spectral_factor(theta: np.ndarray, antennas: int) -> np.ndarray:
     # the candidate that reproduces theta best wins.
     for band in (1e-3, 1e-5, 1e-7):
         roots = _factor_roots(all_roots, n, band)
-        key = np.sort_complex(np.round(roots, 12))
-        if any(key.shape == k.shape and np.allclose(key, k) for k in tried):
-            continue
-        tried.append(key)
+        if any(np.array_equal(roots, r) for r in tried):
+            continue                        # this band picks the same roots as a wider one
+        tried.append(roots)
         c = np.poly(roots).astype(complex)                  # prod (z - r_i), length M
         # x_m = c_m gives |sum_m x_m e^{-j m w}|^2 proportional to P(w); Parseval fixes the
         # scale: the mean of P over the circle is rho_0 = theta[0] = ||x||^2.
         energy = float(np.sum(np.abs(c) ** 2))
         scale = math.sqrt(max(theta[0], 0.0) / energy) if energy > 0 else 0.0
-        x = _refine_factor(c * scale, theta)
-        err = float(np.abs(_autocorr_vec(x) - theta).max())
+        x, err = _refine_factor(c * scale, theta)
         if err < best_err:
             best, best_err = x, err
         if best_err <= goal:
@@ -142,11 +140,12 @@ def _autocorr_jacobian(x: np.ndarray) -> np.ndarray:
     return np.concatenate([D[:1].real, D[1:].real, D[1:].imag], axis=0)
 
 
-def _refine_factor(x: np.ndarray, theta: np.ndarray, steps: int = 8) -> np.ndarray:
+def _refine_factor(x: np.ndarray, theta: np.ndarray, steps: int = 8) -> tuple[np.ndarray, float]:
     """Gauss-Newton on autocorrelation(x) = theta, from the root-based factor.
 
     Roots on the unit circle (beampattern nulls) are double and np.roots only finds them to
     ~sqrt(eps); a few Gauss-Newton steps bring the factor back to round-off level.
+    Returns the best factor and its max-abs autocorrelation error.
     """
     M = x.size
     goal = 1e-13 * max(theta[0], 1e-300)
@@ -162,7 +161,7 @@ def _refine_factor(x: np.ndarray, theta: np.ndarray, steps: int = 8) -> np.ndarr
         if err >= best_err:
             break                       # no further progress (a root on the circle)
         best, best_err = x, err
-    return best
+    return best, float(best_err)
 
 
 def half_basis(omega: np.ndarray, antennas: int) -> np.ndarray:
