@@ -18,30 +18,71 @@ from ._mavlink import COMPID, SYSID, mavlink, mavutil
 
 log = logging.getLogger("sitl_mock.link")
 
-_NETWORK_PREFIXES = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:", "mcast:")
+#: pymavlink ``mavlink_connection`` prefixes followed by HOST:PORT, in the order it tries them
+#: (case-sensitive, as there), and whether the socket listens (binds HOST) or connects to it.
+_HOST_PORT_PREFIXES = (("tcp:", "connects to"), ("tcpin:", "listens on"), ("udpin:", "listens on"),
+                       ("udpout:", "sends to"), ("wsserver:", "listens on"), ("udp:", "listens on"))
+#: Local-only transports (Unix domain sockets).
+_LOCAL_PREFIXES = ("uds:", "unix:")
+#: Broadcast and multicast are never loopback.
+_GROUP_PREFIXES = ("udpbcast:", "mcast:")
+_LOG_SUFFIXES = ("mavlink", "log", "raw", "tlog")
 
 
 class LinkError(RuntimeError):
     """The connection could not be opened."""
 
 
-def check_loopback(device: str) -> None:
-    """Raise ValueError unless a network connection string names a loopback address.
+def _network_host(device: str) -> tuple[str, str] | None:
+    """(how, host) for a connection string that pymavlink opens as a network socket, else None.
 
-    Serial ports, files and other non-network devices pass."""
+    Mirrors the dispatch of ``pymavlink.mavutil.mavlink_connection``: HOST:PORT after a known
+    prefix; ``ws:HOST:PORT`` / ``wss:HOST:PORT``; and a bare ``HOST:PORT`` (no known prefix, not
+    a log file name), which pymavlink opens as a *listening* UDP socket.  Serial ports, files
+    and Unix sockets give None."""
+    for prefix, how in _HOST_PORT_PREFIXES:
+        if device.startswith(prefix):
+            return how, device[len(prefix):]
+    if device.startswith(_LOCAL_PREFIXES):
+        return None
+    if device.startswith(("ws:", "wss:")):
+        parts = device.split(":")
+        return "connects to", (parts[1] + ":" + parts[2]) if len(parts) >= 3 else ""
+    if device.startswith(("udpbcast:", "mcast:")):
+        return "broadcasts on", device
     low = device.lower()
-    if not low.startswith(_NETWORK_PREFIXES):
+    if low.endswith((".bin", ".px4log", ".log")) or low.startswith("csv:"):
+        return None
+    if ":" in device and device.split(".")[-1].lower() not in _LOG_SUFFIXES:
+        return "listens on", device
+    return None
+
+
+def check_loopback(device: str) -> None:
+    """Raise ValueError unless every network address in a connection string is loopback.
+
+    Listening forms (udpin:, udp:, tcpin:, wsserver:, bare HOST:PORT) must bind a loopback
+    address, not 0.0.0.0, ``::`` or an empty host (all interfaces); connecting forms (udpout:,
+    tcp:, ws:, wss:) must name one; broadcast/multicast never pass.  Serial ports, files and
+    Unix sockets pass."""
+    found = _network_host(device)
+    if found is None:
         return
-    kind, _, rest = device.partition(":")
-    if kind.lower() in ("udpbcast", "mcast"):
+    how, hostport = found
+    if device.startswith(_GROUP_PREFIXES):
         raise ValueError(f"{device!r}: broadcast/multicast is not loopback (use --allow-remote)")
-    host = rest.rsplit(":", 1)[0] if ":" in rest else rest
+    host = hostport.rsplit(":", 1)[0] if ":" in hostport else hostport
+    host = host.strip("[]")
+    if not host:
+        raise ValueError(f"{device!r} {how} all interfaces, not loopback (use --allow-remote)")
     try:
-        addr = ipaddress.ip_address(socket.gethostbyname(host or "0.0.0.0"))
-    except (OSError, ValueError) as exc:
-        raise ValueError(f"{device!r}: cannot resolve host {host!r}: {exc}") from exc
-    if not addr.is_loopback:
-        raise ValueError(f"{device!r}: {addr} is not a loopback address (use --allow-remote)")
+        infos = socket.getaddrinfo(host, None, proto=socket.IPPROTO_UDP)
+        addrs = {ipaddress.ip_address(info[4][0].split("%")[0]) for info in infos}
+    except (OSError, ValueError, UnicodeError) as exc:
+        raise ValueError(f"{device!r}: cannot resolve host {host!r}: {exc}") from None
+    bad = sorted(str(a) for a in addrs if not a.is_loopback)
+    if bad or not addrs:
+        raise ValueError(f"{device!r} {how} {', '.join(bad) or host}, not a loopback address (use --allow-remote)")
 
 
 class Link:

@@ -8,21 +8,42 @@ socket, so it can be unit-tested with constructed messages.
 Upload (MISSION_COUNT -> MISSION_REQUEST_INT / MISSION_ITEM_INT ... -> MISSION_ACK):
 
 * items are requested one at a time with MISSION_REQUEST_INT; only the expected seq is taken,
-  anything else is ignored; a legacy MISSION_ITEM (float) answer is accepted as well;
+  anything else is ignored; a legacy MISSION_ITEM (float) answer is accepted as well, but one
+  with a NaN/inf x or y (outside MAV_FRAME_MISSION) ends the upload with
+  MAV_MISSION_INVALID_PARAM5_X / _PARAM6_Y instead of being stored as 0;
 * with no progress for ``retry_s`` the request is sent again; with no progress for
   ``timeout_s`` the upload is abandoned with MISSION_ACK(MAV_MISSION_OPERATION_CANCELLED);
-* a repeated MISSION_COUNT before the first item restarts the requests; a MISSION_COUNT from a
-  different partner during a live upload is refused (MAV_MISSION_DENIED);
-* a MISSION_ACK with an error from the uploading partner cancels the upload;
 * the new list replaces the stored one only when the last item has arrived and every item was
   valid: an aborted, refused or timed-out upload leaves the previous mission untouched;
 * the last item repeated after the final ACK (the ACK was lost) is ACKed again;
 * frames 0, 2 (non-navigation items), 3, 5, 6 (and 10/11, flown as relative) are accepted, lat/lon
   in degE7; anything else gets MAV_MISSION_UNSUPPORTED_FRAME.
 
+Ownership (one writer per vehicle, after PX4's ``mavlink_mission.cpp``): an upload belongs to the
+system/component that sent its MISSION_COUNT until it ends (accepted, refused, cancelled by that
+partner's MISSION_ACK, or timed out).  While it lasts:
+
+* a MISSION_COUNT from another system/component gets MISSION_ACK(MAV_MISSION_DENIED) (PX4 answers
+  MAV_MISSION_ERROR; DENIED is the result MAVLink defines for "not accepting mission commands
+  from this partner"), and the upload goes on;
+* MISSION_ITEM(_INT) and MISSION_ACK from anyone but the owner are ignored (as PX4);
+* a repeated MISSION_COUNT from the owner before its first item, with the same count and type,
+  re-sends the first request (our request was probably lost, as PX4);  any other MISSION_COUNT
+  from the owner (a different count or type, or after the first item) gets MAV_MISSION_ERROR
+  (as PX4) *and ends the upload*: two writers sharing one id (e.g. two ground stations both
+  255/190) cannot be told apart, so no item after that point may complete either mission.  PX4
+  keeps waiting for the old items until its timeout instead; either way nothing is accepted;
+* an item for an already received seq that differs from the stored one (a second writer with
+  the same id answering the same request) also ends the upload with MAV_MISSION_ERROR;
+* MISSION_CLEAR_ALL from anyone gets MAV_MISSION_DENIED and clears nothing (PX4 ignores it with
+  "IGN CLEAR CMD: Busy" and sends no ACK; a refusal tells the sender at once);
+* MISSION_REQUEST_LIST / MISSION_REQUEST(_INT) are ignored (PX4: "already active").
+
 Download: MISSION_REQUEST_LIST -> MISSION_COUNT; any MISSION_REQUEST_INT / MISSION_REQUEST
-with seq < count is answered at any time (MAVProxy pipelines several requests and sends no
-final ACK), out-of-range seq is logged and ignored.  Exactly the current item has current = 1.
+with seq < count is answered at any time outside an upload (MAVProxy pipelines several
+requests and sends no final ACK), out-of-range seq is logged and ignored.  Exactly the current
+item has current = 1.  Downloads hold no ownership (PX4's do): a download that straddles the end
+of someone's upload reads items of both lists, which a verifying client detects.
 
 Mission types: mission, fence and rally lists are stored separately; other types are
 refused with MAV_MISSION_UNSUPPORTED.  MISSION_CLEAR_ALL clears one type (or all for
@@ -122,6 +143,36 @@ def validate(item: MissionItem, mission_type: int) -> int:
     return mavlink.MAV_MISSION_ACCEPTED
 
 
+def _same_item(a: MissionItem, b: MissionItem) -> bool:
+    """Equal field by field, NaN equal to NaN (yaw is often NaN), ``current`` ignored."""
+    fa, fb = vars(a), vars(b)
+    for k, va in fa.items():
+        if k == "current":
+            continue
+        vb = fb[k]
+        if isinstance(va, float) and isinstance(vb, float) and math.isnan(va) and math.isnan(vb):
+            continue
+        if va != vb:
+            return False
+    return True
+
+
+def legacy_xy_result(msg) -> int:
+    """MAV_MISSION_RESULT for the float x/y of a legacy MISSION_ITEM (ACCEPTED if finite).
+
+    MISSION_ITEM_INT cannot carry NaN; a float NaN latitude/longitude (or local x/y) would
+    otherwise be stored as 0.  PX4's mavlink_mission.cpp copies the float as given and leaves
+    it to the mission feasibility check; the mock refuses it where it enters.  In
+    MAV_FRAME_MISSION x/y are plain params 5/6 and are left alone."""
+    if msg.get_type() != "MISSION_ITEM" or int(msg.frame) == mavlink.MAV_FRAME_MISSION:
+        return mavlink.MAV_MISSION_ACCEPTED
+    if not math.isfinite(float(msg.x)):
+        return mavlink.MAV_MISSION_INVALID_PARAM5_X
+    if not math.isfinite(float(msg.y)):
+        return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    return mavlink.MAV_MISSION_ACCEPTED
+
+
 class MissionStore:
     """Mission lists by type and the vehicle side of the mission transfer protocol.
 
@@ -177,7 +228,24 @@ class MissionStore:
         }.get(kind)
         if fn is None:
             return []
-        return fn(msg, peer, now)
+        return self._expire(now) + fn(msg, peer, now)
+
+    def _expire(self, now: float) -> list:
+        """Abandon an upload without progress for ``timeout_s`` (its owner gets CANCELLED)."""
+        up = self.upload
+        if up is None or now - up.last_progress < self.timeout_s:
+            return []
+        log.warning(
+            "%s upload from %s abandoned after %.1f s without progress (%d/%d items); previous list kept",
+            TYPE_NAMES[up.mission_type], up.peer, now - up.last_progress, up.next_seq, up.count,
+        )
+        self.upload = None
+        return [self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)]
+
+    def _end(self, up: _Upload, result: int, *mission_types: int) -> list:
+        """End ``up`` with an error MISSION_ACK to its owner for each of ``mission_types``."""
+        self.upload = None
+        return [self._ack(up.peer, result, t) for t in dict.fromkeys(mission_types)]
 
     def tick(self, now: float) -> list:
         """Re-request the expected item or abandon a stalled upload."""
@@ -185,12 +253,7 @@ class MissionStore:
         if up is None:
             return []
         if now - up.last_progress >= self.timeout_s:
-            log.warning(
-                "%s upload from %s abandoned after %.1f s without progress (%d/%d items); previous list kept",
-                TYPE_NAMES[up.mission_type], up.peer, now - up.last_progress, up.next_seq, up.count,
-            )
-            self.upload = None
-            return [self._ack(up.peer, mavlink.MAV_MISSION_OPERATION_CANCELLED, up.mission_type)]
+            return self._expire(now)
         if now - up.last_request >= self.retry_s:
             log.debug("re-requesting item %d from %s", up.next_seq, up.peer)
             return [self._request(up, now)]
@@ -203,22 +266,27 @@ class MissionStore:
         if mtype not in TYPES:
             log.info("MISSION_COUNT for unsupported mission_type %d from %s refused", mtype, peer)
             return [self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)]
-        up = self.upload
-        if up is not None and up.peer != peer and now - up.last_progress < self.timeout_s:
-            log.info("MISSION_COUNT from %s refused: upload from %s in progress", peer, up.peer)
+        up = self.upload  # a stalled one was expired by handle()
+        if up is not None and up.peer != peer:
+            log.warning("MISSION_COUNT from %s refused (MAV_MISSION_DENIED): %s upload from %s in progress",
+                        peer, TYPE_NAMES[up.mission_type], up.peer)
             return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mtype)]
+        if up is not None:
+            if up.mission_type == mtype and up.count == count and up.next_seq == 0:
+                return [self._request(up, now)]  # repeated COUNT: our first request was probably lost
+            # The owner's id starts another upload over its own: either a second writer with the
+            # same id or a restarted client.  No later item can be attributed, so end it.
+            log.warning("MISSION_COUNT %d (%s) from %s during its %s upload at item %d/%d: upload ended "
+                        "(MAV_MISSION_ERROR), previous list kept", count, TYPE_NAMES[mtype], peer,
+                        TYPE_NAMES[up.mission_type], up.next_seq, up.count)
+            return self._end(up, mavlink.MAV_MISSION_ERROR, up.mission_type, mtype)
         if count > self.max_items:
             log.info("upload of %d %s items refused: at most %d", count, TYPE_NAMES[mtype], self.max_items)
             return [self._ack(peer, mavlink.MAV_MISSION_NO_SPACE, mtype)]
         if count == 0:
-            self.upload = None
             self._replace(mtype, [])
             log.info("empty %s uploaded by %s: %s cleared", TYPE_NAMES[mtype], peer, TYPE_NAMES[mtype])
             return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype)]
-        if up is not None and up.peer == peer and up.mission_type == mtype and up.count == count and up.next_seq == 0:
-            return [self._request(up, now)]  # repeated COUNT: our first request was probably lost
-        if up is not None:
-            log.info("%s upload from %s restarted", TYPE_NAMES[up.mission_type], peer)
         self._done = None
         self.upload = _Upload(peer, mtype, count, started=now, last_progress=now)
         log.info("%s upload of %d items from %s started", TYPE_NAMES[mtype], count, peer)
@@ -231,14 +299,25 @@ class MissionStore:
         if up is None or up.peer != peer or up.mission_type != mtype:
             d = self._done
             if d is not None and d.peer == peer and d.mission_type == mtype and seq == d.last.seq and now - d.at < 30.0:
-                return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype)]  # our final ACK was lost
+                if legacy_xy_result(msg) == mavlink.MAV_MISSION_ACCEPTED and _same_item(MissionItem.from_msg(msg), d.last):
+                    return [self._ack(peer, mavlink.MAV_MISSION_ACCEPTED, mtype)]  # our final ACK was lost
+                log.warning("last %s item %d from %s repeated with different content after the upload was "
+                            "accepted (two writers with one id?): not acknowledged", TYPE_NAMES[mtype], seq, peer)
+                return [self._ack(peer, mavlink.MAV_MISSION_ERROR, mtype)]
             log.debug("unexpected %s seq %d from %s ignored (no upload)", msg.get_type(), seq, peer)
             return []
+        if seq < up.next_seq and legacy_xy_result(msg) == mavlink.MAV_MISSION_ACCEPTED:
+            if not _same_item(MissionItem.from_msg(msg), up.items[seq]):
+                log.warning("%s upload from %s ended (MAV_MISSION_ERROR): item %d received twice with different "
+                            "content (two writers with one id?); previous list kept", TYPE_NAMES[mtype], peer, seq)
+                return self._end(up, mavlink.MAV_MISSION_ERROR, mtype)
         if seq != up.next_seq:
             log.debug("%s seq %d from %s ignored: expecting %d", msg.get_type(), seq, peer, up.next_seq)
             return []
+        result = legacy_xy_result(msg)
         item = MissionItem.from_msg(msg)
-        result = validate(item, mtype)
+        if result == mavlink.MAV_MISSION_ACCEPTED:
+            result = validate(item, mtype)
         if result != mavlink.MAV_MISSION_ACCEPTED:
             name = mavlink.enums["MAV_MISSION_RESULT"][result].name
             log.warning("%s upload from %s rejected at item %d (command %d frame %d): %s; previous list kept",
@@ -276,6 +355,9 @@ class MissionStore:
         if mtype not in TYPES:
             log.info("MISSION_REQUEST_LIST for unsupported mission_type %d refused", mtype)
             return [self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)]
+        if self.upload is not None:
+            log.info("MISSION_REQUEST_LIST from %s ignored: upload from %s in progress", peer, self.upload.peer)
+            return []
         n = len(self.lists[mtype])
         log.debug("download of %s (%d items) by %s", TYPE_NAMES[mtype], n, peer)
         return [mavlink.MAVLink_mission_count_message(peer[0], peer[1], n, mtype)]
@@ -283,6 +365,9 @@ class MissionStore:
     def _on_request(self, msg, peer: Peer, now: float) -> list:
         mtype = self._mtype(msg)
         seq = int(msg.seq)
+        if self.upload is not None:
+            log.debug("%s from %s ignored: upload in progress", msg.get_type(), peer)
+            return []
         items = self.lists.get(mtype)
         if items is None or not 0 <= seq < len(items):
             log.info("%s for %s seq %d out of range (%d items) ignored", msg.get_type(),
@@ -304,8 +389,11 @@ class MissionStore:
             types = (mtype,)
         else:
             return [self._ack(peer, mavlink.MAV_MISSION_UNSUPPORTED, mtype)]
-        if self.upload is not None and self.upload.mission_type in types:
-            self.upload = None
+        up = self.upload
+        if up is not None:
+            log.warning("MISSION_CLEAR_ALL (%s) from %s refused (MAV_MISSION_DENIED): %s upload from %s in progress",
+                        "all" if mtype == ALL else TYPE_NAMES[mtype], peer, TYPE_NAMES[up.mission_type], up.peer)
+            return [self._ack(peer, mavlink.MAV_MISSION_DENIED, mtype)]
         for t in types:
             self._replace(t, [])
         log.info("%s cleared by %s", "all lists" if mtype == ALL else TYPE_NAMES[mtype], peer)

@@ -204,12 +204,11 @@ def test_upload_cut_off_halfway_keeps_old_mission(sitl):
             req = wait_for(gcs, "MISSION_REQUEST_INT", None, 2, "request")
             it = new[req.seq]
             gcs.mav.mission_item_int_send(1, 1, req.seq, it.frame, it.command, 0, 1, *it.params, it.x, it.y, it.z, 0)
-        # meanwhile, the stored mission is still the old one ...
-        got = gcs.download()
-        assert len(got) == len(old) and all(same_item(m, it) for m, it in zip(got, old))
-        # ... and stays so after the mock gives up on the upload
-        ack = wait_for(gcs, "MISSION_ACK", None, 5, "cancel ACK")
-        assert ack.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+        # meanwhile a download request is ignored, as PX4 does during an upload ("already active") ...
+        gcs.mav.mission_request_list_send(1, 1, 0)
+        first = wait_for(gcs, ["MISSION_ACK", "MISSION_COUNT"], None, 5, "cancel ACK")
+        assert first.get_type() == "MISSION_ACK" and first.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+        # ... and the stored mission is still the old one after the mock gives up on the upload
         got = gcs.download()
         assert len(got) == len(old) and all(same_item(m, it) for m, it in zip(got, old))
 
