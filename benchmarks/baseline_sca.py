@@ -37,13 +37,13 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from isac_mission import channel  # noqa: E402
-from isac_mission.beamforming import (SensingResult, _initial_point, _repair,  # noqa: E402
+from isac_mission.model import channel  # noqa: E402
+from isac_mission.beams.sca import (SensingResult, _initial_point, _repair,  # noqa: E402
                                       location_data, min_sensing_power,
                                       rank_one_reconstruction)
 from isac_mission.conic import SOLVER_ATTEMPTS  # noqa: E402
 from isac_mission.errors import InfeasibleProblem, SolverFailed  # noqa: E402
-from isac_mission.scenario import Scenario  # noqa: E402
+from isac_mission.model.scenario import Scenario  # noqa: E402
 
 
 @dataclass

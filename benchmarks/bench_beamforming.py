@@ -46,7 +46,7 @@ for p in (str(ROOT), str(ROOT / "benchmarks")):
 os.environ.setdefault("ISAC_NO_PROGRESS", "1")
 
 from isac_mission import load_scenario  # noqa: E402
-from isac_mission import beamforming as bf  # noqa: E402
+from isac_mission.beams import sca as bf  # noqa: E402
 
 from baseline_sca import baseline_sca  # noqa: E402
 from common import load, provenance  # noqa: E402

@@ -1,6 +1,6 @@
 """Full parameter sweeps on paper.toml (the paper's Figs 2, 3, 10, 11) with wall times.
 
-Runs :func:`isac_mission.sweep.run_sweep` for each requested (kind, mode) on the local process
+Runs :func:`isac_mission.analysis.sweep.run_sweep` for each requested (kind, mode) on the local process
 pool, then copies the figures and the CSV to ``benchmarks/figures/`` as
 ``<scenario>_<kind>_<mode>_<figure>.png`` / ``..._sweep.csv`` and prints a Markdown table
 (wall time, planner runs, rows, infeasible rows, load average) for ``benchmarks/RESULTS.md``.
@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from isac_mission import load_scenario  # noqa: E402
-from isac_mission import sweep as sw  # noqa: E402
+from isac_mission.analysis import sweep as sw  # noqa: E402
 
 FIGURES = ROOT / "benchmarks" / "figures"
 

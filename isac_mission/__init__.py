@@ -16,8 +16,8 @@ Python API::
 from __future__ import annotations
 
 from .errors import InfeasibleProblem, IsacError, LinkError, ScenarioError, SolverFailed
-from .placement import plan_hover, solve_beams
-from .scenario import Scenario, load_scenario, parse_scenario
+from .planning.placement import plan_hover, solve_beams
+from .model.scenario import Scenario, load_scenario, parse_scenario
 from .solution import Solution
 
 __version__ = "0.1.0"
@@ -25,7 +25,7 @@ __version__ = "0.1.0"
 
 def plan_mobile(scenario: Scenario, design: str = "isac", **kwargs) -> Solution:
     """P2: trajectory and beams of a mobile UAV (see :func:`isac_mission.trajectory.plan_mobile`)."""
-    from .trajectory import plan_mobile as _plan_mobile
+    from .planning.trajectory.planner import plan_mobile as _plan_mobile
 
     return _plan_mobile(scenario, design=design, **kwargs)
 

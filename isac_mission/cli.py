@@ -71,7 +71,7 @@ def user_errors(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        from .mission import MissionFileError
+        from .flight.mission import MissionFileError
         try:
             return fn(*args, **kwargs)
         except (ScenarioError, InfeasibleProblem, MissionFileError) as exc:
@@ -87,7 +87,7 @@ def user_errors(fn):
 
 
 def _load(path: Path):
-    from .scenario import load_scenario
+    from .model.scenario import load_scenario
     return load_scenario(path)
 
 
@@ -98,8 +98,9 @@ def _mid_slots(n: int) -> list[int]:
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
                        gamma_map=None) -> list[Path]:
     """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution."""
-    from . import plots, recording
-    from .mission import write_mission_files
+    from .analysis import plots
+    from .flight import recording
+    from .flight.mission import write_mission_files
 
     out_dir.mkdir(parents=True, exist_ok=True)
     sol.save(out_dir)
@@ -143,13 +144,13 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         if design.value not in HOVER_DESIGNS:
             _fail(2, f"--design {design.value} is a mobile benchmark; hover designs are "
                      f"{', '.join(HOVER_DESIGNS)}")
-        from .feasibility import gamma_max_map
-        from .placement import plan_hover
+        from .planning.feasibility import gamma_max_map
+        from .planning.placement import plan_hover
         sol = plan_hover(sc, design.value, method=method.value, exhaustive=exhaustive,
                          workers=workers)
         gamma_map = gamma_max_map(sc, method=method.value, workers=workers)
     else:
-        from .trajectory import plan_mobile
+        from .planning.trajectory.planner import plan_mobile
         sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
                           acceptance=acceptance.value)
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
@@ -168,7 +169,7 @@ def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
           method: Method = typer.Option(Method.fast),
           workers: Optional[int] = typer.Option(None, help="processes (default: all cores)")) -> None:
     """Feasibility report: Gamma_max over the search area, start and end, reachability (FP2)."""
-    from .feasibility import check_scenario
+    from .planning.feasibility import check_scenario
     sc = _load(scenario)
     report, _ = check_scenario(sc, method=method.value, workers=workers)
     for line in report.lines():
@@ -180,7 +181,7 @@ def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 def _first_waypoint_seq(plan_path: Path) -> int | None:
     from pymavlink import mavutil
 
-    from .mission import read_mission
+    from .flight.mission import read_mission
     for it in read_mission(plan_path).items:
         if it.command == mavutil.mavlink.MAV_CMD_NAV_WAYPOINT:
             return it.seq
@@ -191,10 +192,10 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
                 timeout_s: float | None = None, retries: int = 5, item_timeout_s: float = 1.5,
                 heartbeat_timeout_s: float = 10.0):
     """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd."""
-    from .link import upload_and_fly
+    from .flight.link import upload_and_fly
     recorder = None
     if record is not None:
-        from .recording import FlightRecorder
+        from .flight.recording import FlightRecorder
         from .solution import Solution
         sol_dir = plan_path.parent
         if not (sol_dir / "solution.npz").exists():
@@ -239,7 +240,7 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
 def review(rrd: Path = typer.Argument(..., help="plan.rrd or flight.rrd"),
            text: bool = typer.Option(False, "--text", help="print the summary, never open a viewer")) -> None:
     """Open a recording in the rerun viewer where a display exists, else print a text summary."""
-    from . import recording
+    from .flight import recording
     if not rrd.exists():
         raise ScenarioError(f"{rrd}: no such recording")
     if not text and recording.open_viewer(rrd):
@@ -259,7 +260,7 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
           workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
           dask: Optional[str] = typer.Option(None, help="run on this Dask scheduler (tcp://HOST:PORT)")) -> None:
     """Parameter sweeps of the paper's section VI (Figs 2, 3, 10, 11)."""
-    from . import sweep as sw
+    from .analysis import sweep as sw
     sc = _load(scenario)
     vals = sw.parse_values(kind.value, values)
     out_dir = out_dir or Path("out") / f"{sc.name}-sweep-{kind.value}-{mode.value}"
@@ -292,12 +293,12 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
     err.print(f"[1/4] planning {scenario} ({mode.value}, isac)", highlight=False)
     gamma_map = None
     if mode is Mode.hover:
-        from .feasibility import gamma_max_map
-        from .placement import plan_hover
+        from .planning.feasibility import gamma_max_map
+        from .planning.placement import plan_hover
         sol = plan_hover(sc, "isac", workers=workers)
         gamma_map = gamma_max_map(sc, workers=workers)
     else:
-        from .trajectory import plan_mobile
+        from .planning.trajectory.planner import plan_mobile
         sol = plan_mobile(sc, "isac", workers=workers)
     write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
     err.print(f"      average weighted sum rate {sol.avg_weighted_sum_rate:.3f} bps/Hz "
@@ -329,7 +330,7 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
                 mock.kill()
     err.print(f"[4/4] flight completed={res.flight_completed} in {res.flight_time_s or 0:.1f} s "
               f"simulated ({res.samples} samples); sitl-mock stopped", highlight=False)
-    from .recording import review_text
+    from .flight.recording import review_text
     out.print(review_text(out_dir / "flight.rrd"), highlight=False, soft_wrap=True)
     out.print(f"\nEverything is in {out_dir}/:\n"
               f"  solution.npz, summary.json      the plan (numbers)\n"

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from . import channel
-from .scenario import Scenario, to_jsonable
+from .model import channel
+from .model.scenario import Scenario, to_jsonable
 
 #: Relative tolerance of the constraint checks (power, beampattern gain) on stored solutions.
 CONSTRAINT_RTOL = 1e-6

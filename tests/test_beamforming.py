@@ -10,8 +10,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from isac_mission import InfeasibleProblem, parse_scenario, solve_beams
-from isac_mission import beamforming as bf
-from isac_mission import channel as ch
+from isac_mission.beams import sca as bf
+from isac_mission.model import channel as ch
 from isac_mission.solution import Solution
 
 QUICK_POINTS = [(500.0, 450.0), (480.0, 520.0), (430.0, 500.0), (560.0, 470.0)]

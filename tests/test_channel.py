@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from isac_mission import channel as ch
+from isac_mission.model import channel as ch
 
 H = 100.0
 

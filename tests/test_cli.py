@@ -141,7 +141,7 @@ def test_upload_and_fly_hover_plan_on_sitl_mock(hover_dir, tmp_path):
                     "--start", "--record", rec, timeout=300)
         assert r.returncode == 0, r.stderr
         assert "verified" in r.stderr and "flight completed" in r.stderr
-        from isac_mission.recording import summarize
+        from isac_mission.flight.recording import summarize
         s = summarize(rec)
         assert s["samples"] > 10
     finally:

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from isac_mission.recording import summarize
+from isac_mission.flight.recording import summarize
 from isac_mission.solution import Solution
 
 ROOT = Path(__file__).resolve().parents[1]

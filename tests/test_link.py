@@ -1,4 +1,4 @@
-"""Ground-station client (isac_mission.link) over real UDP on 127.0.0.1.
+"""Ground-station client (isac_mission.flight.link) over real UDP on 127.0.0.1.
 
 Protocol edge cases run against :class:`FakeAutopilot`, a tiny pymavlink responder thread in
 this module (duplicate / out-of-order / legacy requests, NACK, silence, corrupt read-back, a
@@ -24,10 +24,10 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest
 from pymavlink import mavutil
 
-from isac_mission import link as L
-from isac_mission import mission as M
+from isac_mission.flight import link as L
+from isac_mission.flight import mission as M
 from isac_mission.errors import LinkError
-from isac_mission.mission import MissionItem
+from isac_mission.flight.mission import MissionItem
 
 MAV = mavutil.mavlink
 ROOT = Path(__file__).resolve().parent.parent

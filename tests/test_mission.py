@@ -18,9 +18,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink import mavutil
 
-from isac_mission import mission as M
-from isac_mission.mission import MissionFileError, MissionItem
-from isac_mission.scenario import load_scenario
+from isac_mission.flight import mission as M
+from isac_mission.flight.mission import MissionFileError, MissionItem
+from isac_mission.model.scenario import load_scenario
 from isac_mission.solution import Solution
 
 MAV = mavutil.mavlink

@@ -9,8 +9,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from isac_mission import InfeasibleProblem, plan_hover
-from isac_mission import feasibility as fz
-from isac_mission.beamforming import min_sensing_power
+from isac_mission.planning import feasibility as fz
+from isac_mission.beams.sca import min_sensing_power
 from isac_mission.solution import Solution
 
 
@@ -46,7 +46,7 @@ def test_symmetric_layout_reports_both_mirror_optima(hover_isac):
 
 def test_hover_point_beats_every_coarse_grid_point(quick, hover_isac):
     """The refined optimum is at least as good as any grid point we can evaluate directly."""
-    from isac_mission.placement import evaluate_location
+    from isac_mission.planning.placement import evaluate_location
     for q in quick.search_grid(100.0):
         ev = evaluate_location(quick, q, "isac", "fast")
         assert ev.objective <= hover_isac.avg_weighted_sum_rate * (1 + 1e-6)

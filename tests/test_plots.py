@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from isac_mission import channel, plots
-from isac_mission.scenario import load_scenario
+from isac_mission.model import channel
+from isac_mission.analysis import plots
+from isac_mission.model.scenario import load_scenario
 from isac_mission.solution import Solution
 
 QUICK = Path(__file__).resolve().parents[1] / "missions" / "quick.toml"

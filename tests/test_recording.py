@@ -11,9 +11,10 @@ import pytest
 import rerun as rr
 from numpy.testing import assert_allclose
 
-from isac_mission import channel, recording
-from isac_mission.link import TelemetrySample
-from isac_mission.scenario import load_scenario
+from isac_mission.model import channel
+from isac_mission.flight import recording
+from isac_mission.flight.link import TelemetrySample
+from isac_mission.model.scenario import load_scenario
 from isac_mission.solution import Solution
 
 ROOT = Path(__file__).resolve().parents[1]

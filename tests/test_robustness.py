@@ -19,8 +19,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from isac_mission import InfeasibleProblem
-from isac_mission import beamforming as bf
-from isac_mission import channel as ch
+from isac_mission.beams import sca as bf
+from isac_mission.model import channel as ch
 
 SEED = 7
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from isac_mission import sweep as sw
+from isac_mission.analysis import sweep as sw
 from isac_mission.errors import ScenarioError
 
 GAMMAS = [-45.0, -40.0, -37.0]
@@ -128,7 +128,7 @@ def test_local_hover_sweep_writes_csv_and_figures(local_hover, quick):
 
 
 def test_local_sweep_matches_single_runs(local_hover, quick):
-    from isac_mission.placement import plan_hover
+    from isac_mission.planning.placement import plan_hover
     rows = local_hover.rows
     # the solver is history-free (conic: warm_start=False): a point solved here, after other
     # solves in this process, equals the one a pool worker solved, to the last digit
@@ -240,7 +240,7 @@ def test_infeasible_point_is_a_row_and_the_rest_continue(quick, tmp_path):
 
 
 def test_unexpected_error_is_a_row_and_is_retried(quick, tmp_path, monkeypatch):
-    import isac_mission.placement as placement
+    import isac_mission.planning.placement as placement
     real = placement.plan_hover
 
     def flaky(sc, design="isac", **kw):
@@ -279,7 +279,7 @@ def test_antennas_sweep_small(quick, tmp_path):
 # ------------------------------------------------------------------------------ mobile
 @pytest.mark.slow
 def test_mobile_sweep_matches_plan_mobile(quick, tmp_path):
-    traj = pytest.importorskip("isac_mission.trajectory")
+    traj = pytest.importorskip("isac_mission.planning.trajectory.planner")
     values = [-45.0, -40.0]
     res = sw.run_sweep(quick, "gamma", values, mode="mobile", out_dir=tmp_path, workers=2)
     assert sorted(p.name for p in res.figure_paths) == ["sweep_gamma.png"]
@@ -304,7 +304,7 @@ def test_mobile_sweep_matches_plan_mobile(quick, tmp_path):
 
 def test_planner_workers_not_nested(quick, tmp_path, monkeypatch):
     """Parallel sweep: the planner inside a point gets workers=1; a lone point gets them all."""
-    import isac_mission.placement as placement
+    import isac_mission.planning.placement as placement
     from isac_mission.errors import InfeasibleProblem
 
     def fake(sc, design="isac", *, method="fast", workers=None, **kw):

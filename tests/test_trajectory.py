@@ -1,4 +1,4 @@
-"""Mobile UAV planner (isac_mission.trajectory): Algorithm 1, benchmarks, P10, FP2, gradients.
+"""Mobile UAV planner (isac_mission.planning.trajectory.planner): Algorithm 1, benchmarks, P10, FP2, gradients.
 
 Default tests use missions/quick.toml (K=3, M=6, J=6, N=8); the paper.toml comparisons are
 marked slow. Every solution is checked from its saved files with channel.py directly.
@@ -14,11 +14,12 @@ import pytest
 from numpy.testing import assert_allclose
 
 import isac_mission as im
-from isac_mission import channel, feasibility
-from isac_mission import trajectory as tj
-from isac_mission.beamforming import min_sensing_power
+from isac_mission.model import channel
+from isac_mission.planning import feasibility
+from isac_mission.planning.trajectory import planner as tj
+from isac_mission.beams.sca import min_sensing_power
 from isac_mission.errors import InfeasibleProblem
-from isac_mission.scenario import parse_scenario
+from isac_mission.model.scenario import parse_scenario
 from isac_mission.solution import Solution
 
 DESIGNS = ("isac", "comm-only", "sensing-only", "straight", "fly-hover-fly")

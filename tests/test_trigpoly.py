@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from isac_mission import channel as ch
-from isac_mission import trigpoly as tp
+from isac_mission.model import channel as ch
+from isac_mission.model import trigpoly as tp
 
 
 def _random_psd(rng, M, rank):

@@ -4,7 +4,7 @@
 
 Writes ``golden_solution/`` (solution.npz + summary.json: a hand-made 8-slot trajectory on
 missions/quick.toml, NOT from the optimiser), ``golden_quick.plan`` and
-``golden_quick.waypoints`` made from it (what :func:`isac_mission.mission.write_mission_files` writes).
+``golden_quick.waypoints`` made from it (what :func:`isac_mission.flight.mission.write_mission_files` writes).
 The trajectory climbs from the start towards the sensing strip, hovers one slot (a repeated
 position -> hold time), and comes back down symmetrically to the end, so the mission has speed
 changes, a repeated speed (no DO_CHANGE_SPEED) and a hold.
@@ -30,7 +30,7 @@ TRAJECTORY_M = [(450.0, 525.0), (470.0, 560.0), (490.0, 585.0), (500.0, 590.0),
 def build_solution():
     """The golden Solution: deterministic beams (equal power split, isotropic R_s)."""
     sys.path.insert(0, str(ROOT))
-    from isac_mission.scenario import load_scenario
+    from isac_mission.model.scenario import load_scenario
     from isac_mission.solution import Solution
 
     sc = load_scenario(SCENARIO)
@@ -43,7 +43,7 @@ def build_solution():
 
 def write_all(directory: Path = HERE) -> list[Path]:
     """Write the golden Solution and mission files into ``directory``; returns the paths."""
-    from isac_mission.mission import mission_from_solution, write_plan, write_waypoints
+    from isac_mission.flight.mission import mission_from_solution, write_plan, write_waypoints
     from isac_mission.solution import Solution
 
     directory = Path(directory)

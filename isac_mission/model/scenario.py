@@ -15,7 +15,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .errors import ScenarioError
+from ..errors import ScenarioError
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -43,10 +43,10 @@ import logging
 import cvxpy as cp
 import numpy as np
 
-from . import channel, trigpoly
-from .conic import embed_functional, psd_part, solve_checked, unembed
-from .errors import InfeasibleProblem, SolverFailed
-from .scenario import Scenario
+from ..model import channel, trigpoly
+from ..conic import embed_functional, psd_part, solve_checked, unembed
+from ..errors import InfeasibleProblem, SolverFailed
+from ..model.scenario import Scenario
 
 log = logging.getLogger(__name__)
 

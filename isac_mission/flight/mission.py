@@ -50,7 +50,7 @@ import numpy as np  # noqa: E402
 import pymap3d  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from .errors import IsacError  # noqa: E402
+from ..errors import IsacError  # noqa: E402
 
 MAV = mavutil.mavlink
 

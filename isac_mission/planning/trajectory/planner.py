@@ -107,16 +107,16 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
-from . import channel
-from .beamforming import METHODS, Method, min_sensing_power, optimize_beams
-from .conic import solve_checked
-from .errors import InfeasibleProblem
-from .feasibility import (GammaMap, db, feasible_graph_path, gamma_max_at, gamma_max_map,
+from ...model import channel
+from ...beams.sca import METHODS, Method, min_sensing_power, optimize_beams
+from ...conic import solve_checked
+from ...errors import InfeasibleProblem
+from ..feasibility import (GammaMap, db, feasible_graph_path, gamma_max_at, gamma_max_map,
                           require_feasible_endpoints, shortest_feasible_duration)
-from .parallel import pmap
-from .placement import plan_hover
-from .scenario import Scenario
-from .solution import Solution
+from ...parallel import pmap
+from ..placement import plan_hover
+from ...model.scenario import Scenario
+from ...solution import Solution
 
 log = logging.getLogger(__name__)
 

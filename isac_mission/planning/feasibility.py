@@ -18,10 +18,10 @@ import math
 
 import numpy as np
 
-from .beamforming import Method, min_sensing_power
-from .errors import InfeasibleProblem
-from .parallel import pmap
-from .scenario import Scenario
+from ..beams.sca import Method, min_sensing_power
+from ..errors import InfeasibleProblem
+from ..parallel import pmap
+from ..model.scenario import Scenario
 
 
 def _gamma_max_chunk(points: np.ndarray, sc: Scenario, method: str) -> np.ndarray:

@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from . import channel
-from .solution import Solution
+from ..model import channel
+from ..solution import Solution
 
 #: Colours used throughout (the paper's legend words).
 USER_COLOR = "#c2185b"       # carmine

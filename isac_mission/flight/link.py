@@ -40,7 +40,7 @@ from pymavlink import mavutil  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn  # noqa: E402
 
-from .errors import LinkError  # noqa: E402
+from ..errors import LinkError  # noqa: E402
 from .mission import MissionItem, command_name, estimated_duration_s, read_mission  # noqa: E402
 
 MAV = mavutil.mavlink

@@ -85,9 +85,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from . import channel
-from .plots import heatmap_grid, to_db
-from .solution import Solution
+from ..model import channel
+from ..analysis.plots import heatmap_grid, to_db
+from ..solution import Solution
 
 APPLICATION_ID = "isac-mission"
 PLAN_TIMELINE = "slot"

@@ -84,9 +84,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import InfeasibleProblem, LinkError, ScenarioError
-from .parallel import Progress, default_workers
-from .scenario import Scenario
+from ..errors import InfeasibleProblem, LinkError, ScenarioError
+from ..parallel import Progress, default_workers
+from ..model.scenario import Scenario
 
 KINDS = ("gamma", "antennas")
 MODES = ("hover", "mobile")
@@ -234,10 +234,10 @@ def solve_point(task: Mapping[str, Any]) -> dict:
     t0 = time.perf_counter()
     try:
         if mode == "hover":
-            from .placement import plan_hover
+            from ..planning.placement import plan_hover
             sol = plan_hover(sc, design, method=method, workers=workers)
         elif mode == "mobile":
-            from .trajectory import plan_mobile
+            from ..planning.trajectory.planner import plan_mobile
             sol = plan_mobile(sc, design, method=method, workers=workers)
         else:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")

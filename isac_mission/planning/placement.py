@@ -33,12 +33,12 @@ from typing import Callable
 
 import numpy as np
 
-from .beamforming import (BeamResult, Design, Method, infeasible_here, min_sensing_power,
+from ..beams.sca import (BeamResult, Design, Method, infeasible_here, min_sensing_power,
                           optimize_beams)
-from .errors import InfeasibleProblem
-from .parallel import pmap
-from .scenario import Scenario
-from .solution import Solution
+from ..errors import InfeasibleProblem
+from ..parallel import pmap
+from ..model.scenario import Scenario
+from ..solution import Solution
 
 #: SCA tolerance of the coarse stage (ranking only; refinement uses the full tolerance).
 COARSE_RTOL = 1e-3
