@@ -45,7 +45,7 @@ os.environ.setdefault("ISAC_NO_PROGRESS", "1")
 
 from common import cpu_s, load, provenance  # noqa: E402
 from isac_mission import load_scenario  # noqa: E402
-from isac_mission.planning.trajectory.planner import plan_mobile  # noqa: E402
+from isac_mission.planning.trajectory import plan_mobile  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "bench_mobile.json"
 
@@ -120,7 +120,7 @@ def part_scaling(workers: int, hover: list | None) -> dict:
     sc = load_scenario(ROOT / "missions" / "paper.toml")
     if hover is None:
         from isac_mission import plan_hover
-        from isac_mission.planning.trajectory.planner import choose_hover_point
+        from isac_mission.planning.trajectory import choose_hover_point
         hover = choose_hover_point(sc, plan_hover(sc, "isac", workers=workers)).tolist()
     rows = []
     for n in (10, 25, 50, 100):

@@ -150,7 +150,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                          workers=workers)
         gamma_map = gamma_max_map(sc, method=method.value, workers=workers)
     else:
-        from .planning.trajectory.planner import plan_mobile
+        from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
                           acceptance=acceptance.value)
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
@@ -298,7 +298,7 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
         sol = plan_hover(sc, "isac", workers=workers)
         gamma_map = gamma_max_map(sc, workers=workers)
     else:
-        from .planning.trajectory.planner import plan_mobile
+        from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, "isac", workers=workers)
     write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
     err.print(f"      average weighted sum rate {sol.avg_weighted_sum_rate:.3f} bps/Hz "

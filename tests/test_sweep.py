@@ -279,7 +279,7 @@ def test_antennas_sweep_small(quick, tmp_path):
 # ------------------------------------------------------------------------------ mobile
 @pytest.mark.slow
 def test_mobile_sweep_matches_plan_mobile(quick, tmp_path):
-    traj = pytest.importorskip("isac_mission.planning.trajectory.planner")
+    traj = pytest.importorskip("isac_mission.planning.trajectory")
     values = [-45.0, -40.0]
     res = sw.run_sweep(quick, "gamma", values, mode="mobile", out_dir=tmp_path, workers=2)
     assert sorted(p.name for p in res.figure_paths) == ["sweep_gamma.png"]

@@ -1,4 +1,4 @@
-"""Mobile UAV planner (isac_mission.planning.trajectory.planner): Algorithm 1, benchmarks, P10, FP2, gradients.
+"""Mobile UAV planner (isac_mission.planning.trajectory): Algorithm 1, benchmarks, P10, FP2, gradients.
 
 Default tests use missions/quick.toml (K=3, M=6, J=6, N=8); the paper.toml comparisons are
 marked slow. Every solution is checked from its saved files with channel.py directly.
@@ -16,7 +16,7 @@ from numpy.testing import assert_allclose
 import isac_mission as im
 from isac_mission.model import channel
 from isac_mission.planning import feasibility
-from isac_mission.planning.trajectory import planner as tj
+from isac_mission.planning import trajectory as tj
 from isac_mission.beams.sca import min_sensing_power
 from isac_mission.errors import InfeasibleProblem
 from isac_mission.model.scenario import parse_scenario
@@ -179,7 +179,7 @@ def test_sensing_only_meets_the_isac_threshold_on_quick(quick, plans):
     # P10 beats P9 beams on the straight line and at the fly-hover-fly positions
     for other in ("straight", "fly-hover-fly"):
         q = plans[other].q
-        R = tj._p9_round(quick, q, "fast")
+        R = tj.FullPowerSensing(quick, "fast")(q)
         assert s.history[-1] >= tj.slot_min_normalised_gain(quick, q, R).mean() * (1 - 1e-9)
 
 
@@ -337,10 +337,10 @@ def test_duration_too_short_to_connect_start_and_end(quick, gmap):
 def test_fine_time_resolution_path_is_split_into_short_steps(quick, gmap):
     """V dt below the grid step: the FP2 path uses k-fold edges split into k checked steps."""
     sc = quick.replace(duration_s=16.0, slots=40)     # V dt = 12 m < 25 m grid step
-    pts, route = tj._fp2(sc, gmap, "fast")
+    pts, route = feasibility.fp2_route(sc, gmap, "fast")
     steps = np.linalg.norm(np.diff(route, axis=0), axis=1)
     assert np.all(steps <= sc.max_step_m)
-    assert np.all(tj.slot_gamma_max(sc, route) >= sc.gamma)
+    assert np.all(feasibility.slot_gamma_max(sc, route) >= sc.gamma)
     assert len(route) - 1 <= sc.slots - 1
 
 
@@ -348,16 +348,16 @@ def test_initial_trajectory_falls_back_to_the_feasible_grid_path(quick):
     """Gamma = -41 dB leaves a strip above the sensing area: FHF toward (450, 425) leaves it."""
     sc = quick.replace(gamma_db=-41.0)
     gm = feasibility.gamma_max_map(sc, workers=1)
-    pts, route = tj._fp2(sc, gm, "fast")
+    pts, route = feasibility.fp2_route(sc, gm, "fast")
     p = np.array([450.0, 425.0])
     fhf, _ = tj.fly_hover_fly_trajectory(sc, p)
-    assert np.any(tj.slot_gamma_max(sc, fhf) < sc.gamma)
+    assert np.any(feasibility.slot_gamma_max(sc, fhf) < sc.gamma)
     q, info = tj.initial_trajectory(sc, p, sc.gamma, feasible_points=pts, route=route)
     assert info["method"].startswith("graph-path")
     assert q.shape == (sc.slots, 2)
     assert_allclose(q[[0, -1]], [sc.start_m, sc.end_m], atol=0)
     assert np.linalg.norm(np.diff(q, axis=0), axis=1).max() <= sc.max_step_m
-    assert np.all(tj.slot_gamma_max(sc, q) >= sc.gamma)
+    assert np.all(feasibility.slot_gamma_max(sc, q) >= sc.gamma)
 
 
 def test_bad_arguments(quick):

@@ -237,7 +237,7 @@ def solve_point(task: Mapping[str, Any]) -> dict:
             from ..planning.placement import plan_hover
             sol = plan_hover(sc, design, method=method, workers=workers)
         elif mode == "mobile":
-            from ..planning.trajectory.planner import plan_mobile
+            from ..planning.trajectory import plan_mobile
             sol = plan_mobile(sc, design, method=method, workers=workers)
         else:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")

@@ -160,6 +160,10 @@ class SensingResult:
     def gamma_max_db(self) -> float:
         return 10.0 * math.log10(self.gamma_max)
 
+    def full_power(self, power_w: float = 1.0) -> np.ndarray:
+        """The P9 optimum at power ``power_w``: power_w R_unit / tr(R_unit), (M, M)."""
+        return power_w * self.R_unit / self.power_unit
+
 
 def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult:
     """FP4 / P9 at ``q``: the cheapest covariance meeting a_j^H R a_j >= d_j^2 for all j.
@@ -674,7 +678,7 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
     gamma_max = sensing.gamma_max if sensing is not None else math.inf
 
     if design == "sensing-only":
-        R = P * sensing.R_unit / sensing.power_unit
+        R = sensing.full_power(P)
         return BeamResult(q=q, w=np.zeros((K, M), complex), R=R, objective=sensing.gamma_max,
                           history=(sensing.gamma_max,), iterations=1, converged=True,
                           status="converged", method=method, design=design,
@@ -687,7 +691,7 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
     R_min = R_full = None
     if ld.sensing:
         R_min = gamma * sensing.R_unit / P          # scaled: meets t exactly
-        R_full = sensing.R_unit / sensing.power_unit  # scaled, full power, gains >= t
+        R_full = sensing.full_power()  # scaled, full power, gains >= t
     w, R = _initial_point(ld, R_min)
     fixed = _repair(ld, w, R, R_full)
     if fixed is None:

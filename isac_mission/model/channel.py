@@ -8,10 +8,15 @@ Conventions
 * Beams ``w`` have shape ``(..., K, M)`` (row k is w_k), the sensing covariance ``R`` ``(..., M, M)``.
 * The AoD only enters through cos(theta) = H / d (eq. 5), so a(q, p) depends on the distance only.
 
+The functions implement the model; :class:`LosUla` packages them with the scenario's
+geometry (built once, ``Scenario.channel``) behind the :class:`Channel` protocol.
 Nothing here imports I/O, plotting or a solver.
 """
 
 from __future__ import annotations
+
+import dataclasses
+from typing import Protocol
 
 import numpy as np
 
@@ -161,3 +166,77 @@ def rank_one_form_and_grad(q: np.ndarray, points: np.ndarray, w: np.ndarray, ant
     dfdc = -2.0 * 2.0 * np.pi * spacing * (s * sd.conj()).imag
     dcdq = -altitude_m * horizontal_offsets(q, points) / d[..., None] ** 3
     return f, dfdc[..., None] * dcdq[..., :, None, :]
+
+
+# ---------------------------------------------------------------------------------------------
+# Channel models: the seam where another propagation model goes
+# ---------------------------------------------------------------------------------------------
+
+class Channel(Protocol):
+    """A UAV-to-ground channel model as the planners, the Solution and the recorders use it.
+
+    Built once from the Scenario (``Scenario.channel``); positions ``q`` (..., 2) [m], beams
+    ``w`` (..., K, M), sensing covariance ``R`` (..., M, M). A second model (e.g. with a
+    Rician or a ground-reflection term) implements these methods and is returned by
+    ``Scenario.channel``; the fast beamforming method additionally relies on the ULA
+    steering structure (:mod:`trigpoly`).
+    """
+
+    antennas: int
+
+    def user_channels(self, q: np.ndarray) -> np.ndarray: ...
+
+    def steering(self, q: np.ndarray, points: np.ndarray) -> np.ndarray: ...
+
+    def target_steering(self, q: np.ndarray) -> np.ndarray: ...
+
+    def evaluate(self, q: np.ndarray, w: np.ndarray, R: np.ndarray,
+                 gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def at_altitude(self, altitude_m: float) -> "Channel": ...
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class LosUla:
+    """LoS channels of a vertical M-antenna ULA at altitude H (the paper's model, eqs 3-9)."""
+
+    users_m: np.ndarray
+    targets_m: np.ndarray
+    antennas: int
+    spacing_wavelengths: float
+    altitude_m: float
+    ref_gain: float
+    noise_w: float
+
+    def user_channels(self, q: np.ndarray) -> np.ndarray:
+        """h_k(q) (..., K, M) (eq. 3)."""
+        return channels(q, self.users_m, self.antennas, self.spacing_wavelengths,
+                        self.altitude_m, self.ref_gain)
+
+    def steering(self, q: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """a(q, p) toward any ground points (..., P, M) (eqs 4-5)."""
+        return steering(q, points, self.antennas, self.spacing_wavelengths, self.altitude_m)
+
+    def target_steering(self, q: np.ndarray) -> np.ndarray:
+        """a(q, m_j) toward the sensing points (..., J, M)."""
+        return self.steering(q, self.targets_m)
+
+    def target_distances(self, q: np.ndarray) -> np.ndarray:
+        """d(q, m_j) (..., J) [m]."""
+        return distances(q, self.targets_m, self.altitude_m)
+
+    def rates(self, q: np.ndarray, w: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """r_k (..., K) [bps/Hz] (eq. 8)."""
+        return rates(self.user_channels(q), w, R, self.noise_w)
+
+    def evaluate(self, q: np.ndarray, w: np.ndarray, R: np.ndarray,
+                 gamma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rates (..., K), gains (..., J), thresholds Gamma d^2 (..., J)) (eqs 8-10a)."""
+        h = self.user_channels(q)
+        a = self.target_steering(q)
+        return (rates(h, w, R, self.noise_w), beampattern_gains(a, w, R),
+                sensing_thresholds(q, self.targets_m, self.altitude_m, gamma))
+
+    def at_altitude(self, altitude_m: float) -> "LosUla":
+        """The same model with the UAV at another altitude (a flown position)."""
+        return dataclasses.replace(self, altitude_m=float(altitude_m))

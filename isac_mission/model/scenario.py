@@ -7,6 +7,7 @@ linear gains and metres. Local coordinates: x = east, y = north [m], origin at `
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from ..errors import ScenarioError
+from . import channel, vehicle
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -178,6 +180,19 @@ class Scenario:
     def max_step_m(self) -> float:
         """Largest displacement between consecutive slots, V_max = V~max * Delta_t [m] (eq. 13)."""
         return self.max_speed_mps * self.slot_s
+
+    @functools.cached_property
+    def channel(self) -> channel.LosUla:
+        """The channel model of this scenario (:class:`channel.Channel`; LoS ULA, eqs 3-9)."""
+        return channel.LosUla(users_m=self.users_m, targets_m=self.targets_m,
+                              antennas=self.antennas, spacing_wavelengths=self.spacing_wavelengths,
+                              altitude_m=self.altitude_m, ref_gain=self.ref_gain,
+                              noise_w=self.noise_w)
+
+    @functools.cached_property
+    def vehicle_limits(self) -> tuple:
+        """The UAV's limits on a trajectory (:mod:`vehicle`; the speed, eq. 13)."""
+        return vehicle.limits(self.max_speed_mps, self.slot_s)
 
     @property
     def gamma_db(self) -> float:

@@ -7,7 +7,8 @@
 * FP2: a trajectory exists iff the end can be reached from the start inside Q^h in N - 1 steps
   of at most V_max dt. The paper checks connectivity by DFS; connectivity is not enough when N
   is fixed, so this uses a shortest-hop search on the graph of grid points closer than
-  V_max dt, with the start and end added as nodes.
+  V_max dt, with the start and end added as nodes. The routing the planners need (the
+  Gamma_max map of the reachable region, the route itself, the slot checks) is here too.
 """
 
 from __future__ import annotations
@@ -220,3 +221,140 @@ def require_feasible_endpoints(sc: Scenario, method: Method = "fast") -> None:
                 f"threshold Gamma = {db(sc.gamma):.2f} dB: its largest feasible Gamma is "
                 f"{res.gamma_max_db:.2f} dB; lower radio.gamma_db or move the point",
                 gamma_max=res.gamma_max, where_m=(float(p[0]), float(p[1])))
+
+
+# ---------------------------------------------------------------------------------------------
+# FP2 for the trajectory planner: reachable region, routes, slot checks
+# ---------------------------------------------------------------------------------------------
+
+def speed_infeasible(sc: Scenario, what: str) -> InfeasibleProblem:
+    L = float(np.linalg.norm(sc.end_m - sc.start_m))
+    n = max(sc.slots - 1, 1)
+    t_min = L * sc.slots / (n * sc.max_speed_mps)
+    return InfeasibleProblem(
+        f"{what}: the end ({sc.end_m[0]:.1f}, {sc.end_m[1]:.1f}) m is {L:.1f} m from the start, "
+        f"more than the {sc.slots - 1} steps of at most V_max dt = {sc.max_step_m:.2f} m allow "
+        f"({math.ceil(L / sc.max_step_m - 1e-9)} steps needed); the shortest feasible duration "
+        f"is about {t_min:.1f} s (uav.duration_s = {sc.duration_s:g} s): raise uav.duration_s "
+        f"or uav.max_speed_mps")
+
+
+def require_reachable(sc: Scenario, what: str = "no feasible trajectory") -> None:
+    """Raise InfeasibleProblem when the end is farther from the start than N - 1 steps allow."""
+    if sc.slots > 1 and (np.linalg.norm(sc.end_m - sc.start_m)
+                         > (sc.slots - 1) * sc.max_step_m * (1 + 1e-12)):
+        raise speed_infeasible(sc, what)
+
+
+def _unique_rows(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    keys = np.round(q, 9)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    order = np.sort(first)
+    remap = {int(f): i for i, f in enumerate(order)}
+    inv = np.array([remap[int(first[j])] for j in np.asarray(inverse).reshape(-1)])
+    return q[order], inv
+
+
+def slot_gamma_max(sc: Scenario, q: np.ndarray, method: Method = "fast") -> np.ndarray:
+    """Gamma_max(q[n]) (linear) at every slot (repeated positions solved once)."""
+    uq, inv = _unique_rows(np.asarray(q, dtype=float))
+    g = np.array([min_sensing_power(sc, p, method).gamma_max for p in uq])
+    return g[inv]
+
+
+def graph_route(sc: Scenario, pts: np.ndarray, a, b, method: Method) -> np.ndarray | None:
+    """Shortest-hop route a -> b through feasible points with steps <= V_max dt; nodes or None.
+
+    Edges are kept strictly below V_max dt (the graph search adds 1 mm). When V_max dt is
+    shorter than the grid step, edges of k V_max dt are used and split into k steps whose
+    intermediate points must pass the FP4 check themselves (None otherwise).
+    """
+    V = sc.max_step_m
+    link = V * (1 - 1e-9) - 1.001e-3
+    k = 1
+    if link < sc.search_step_m * (1 + 1e-9):
+        k = int(math.ceil(sc.search_step_m * (1 + 1e-6) / link))
+    path = feasible_graph_path(pts, np.asarray(a, float), np.asarray(b, float), k * link)
+    if path is None:
+        return None
+    nodes = path.points
+    if k > 1 and len(nodes) > 1:
+        fine = [nodes[0]]
+        for p0, p1 in zip(nodes[:-1], nodes[1:]):
+            fine += [p0 + (p1 - p0) * (i / k) for i in range(1, k + 1)]
+        nodes = np.array(fine)
+        if sc.gamma > 0:
+            mid = np.ones(len(nodes), bool)
+            mid[::k] = False
+            if np.any(slot_gamma_max(sc, nodes[mid], method) < sc.gamma):
+                return None
+    return nodes
+
+
+def reachable_mask(sc: Scenario, points: np.ndarray) -> np.ndarray:
+    """Points some trajectory can visit: |p - start| + |p - end| <= (N - 1) V_max dt."""
+    pts = np.asarray(points, dtype=float)
+    budget = max(sc.slots - 1, 0) * sc.max_step_m
+    return (np.linalg.norm(pts - sc.start_m, axis=1) + np.linalg.norm(pts - sc.end_m, axis=1)
+            <= budget * (1 + 1e-9) + 1e-6)
+
+
+def plan_gamma_map(sc: Scenario, *, method: Method = "fast",
+                   workers: int | None = None) -> tuple[GammaMap, bool]:
+    """The Gamma_max map one plan needs: only grid points inside the reachable ellipse
+    (:func:`reachable_mask`) are evaluated, the others are set to 0 (infeasible for any
+    Gamma > 0), which does not change FP2 or the graph paths. Returns (map, pruned)."""
+    pts = sc.search_grid()
+    reach = reachable_mask(sc, pts)
+    if reach.all():
+        return gamma_max_map(sc, method=method, workers=workers), False
+    g = np.zeros(len(pts))
+    if reach.any():
+        g[reach] = gamma_max_at(sc, pts[reach], method=method, workers=workers)
+    xs, ys = np.unique(pts[:, 0]), np.unique(pts[:, 1])
+    return GammaMap(xs=xs, ys=ys, gamma_max=g.reshape(ys.size, xs.size)), True
+
+
+def fp2_route(sc: Scenario, gm: GammaMap, method: Method,
+         full_map=None) -> tuple[np.ndarray, np.ndarray]:
+    """FP2 reachability; returns (feasible grid points, route nodes) or raises.
+
+    ``full_map()`` gives the unpruned map for the shortest-duration estimate of the message
+    when ``gm`` was pruned to the reachable ellipse.
+    """
+    pts = gm.points[gm.feasible(sc.gamma).ravel()]
+    nodes = graph_route(sc, pts, sc.start_m, sc.end_m, method)
+    available = sc.slots - 1
+    if nodes is None or len(nodes) - 1 > available:
+        if full_map is not None:
+            full = full_map()
+            pts = full.points[full.feasible(sc.gamma).ravel()]
+        t_min = shortest_feasible_duration(sc, pts)
+        need = (f"the shortest feasible path needs {len(nodes) - 1} steps of at most "
+                f"{sc.max_step_m:.2f} m, {available} are available"
+                if nodes is not None else "no feasible path connects them at this speed")
+        dur = (f"the shortest feasible duration is about {t_min:.1f} s (uav.duration_s = "
+               f"{sc.duration_s:g} s): raise uav.duration_s or uav.max_speed_mps"
+               if t_min is not None else
+               "no duration suffices: start and end lie in different feasible regions "
+               "(lower radio.gamma_db)")
+        raise InfeasibleProblem(
+            f"no feasible trajectory: start ({sc.start_m[0]:.1f}, {sc.start_m[1]:.1f}) m and end "
+            f"({sc.end_m[0]:.1f}, {sc.end_m[1]:.1f}) m cannot be connected inside the feasible "
+            f"set of Gamma = {db(sc.gamma):.2f} dB in {available} steps: {need}; {dur}",
+            gamma_max=None, where_m=None)
+    return pts, nodes
+
+
+def require_feasible_slots(sc: Scenario, q: np.ndarray, method: Method, what: str) -> None:
+    if sc.gamma <= 0:
+        return
+    g = slot_gamma_max(sc, q, method)
+    bad = np.flatnonzero(g < sc.gamma)
+    if bad.size:
+        n = int(bad[np.argmin(g[bad])])
+        raise InfeasibleProblem(
+            f"{what}: slot {n + 1} at ({q[n, 0]:.1f}, {q[n, 1]:.1f}) m violates the sensing "
+            f"threshold Gamma = {db(sc.gamma):.2f} dB (its largest feasible Gamma is "
+            f"{db(g[n]):.2f} dB; {bad.size} of {len(q)} slots are infeasible)",
+            gamma_max=float(g[n]), where_m=(float(q[n, 0]), float(q[n, 1])))

@@ -1,0 +1,93 @@
+"""Vehicle limits on a trajectory of N slot positions q (N, 2) [m].
+
+The paper's kinematic model bounds the speed only (eq. 13). Each limit is one class that
+
+* checks a trajectory exactly (:meth:`holds`, :meth:`first_violation`, :meth:`violations`), as
+  the planners' acceptance tests and :meth:`Solution.violations` do, and
+* compiles itself into the convex trajectory step in the displacement ``delta = q - q^l``
+  (:meth:`constraints` builds cvxpy expressions with Parameters once per shape, DPP;
+  :meth:`set_parameters` writes the values at q^l before every solve).
+
+:func:`limits` lists the limits of a scenario; the trajectory planner collects them from there,
+so another limit (an acceleration bound, say) is one more class here and one more entry in
+:func:`limits`.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, Sequence
+
+import cvxpy as cp
+import numpy as np
+
+#: The convex model uses a speed bound this much tighter, so solver tolerance never shows up
+#: as a speed violation (accepted steps are checked against V_max dt exactly).
+SPEED_MARGIN = 1e-7
+#: Relative slack of the exact checks inside the planners.
+CHECK_RTOL = 1e-9
+
+
+class TrajectoryLimit(Protocol):
+    """What the planner needs from a vehicle limit."""
+
+    def holds(self, q: np.ndarray, rtol: float = CHECK_RTOL) -> bool: ...
+
+    def first_violation(self, q: np.ndarray, rtol: float = CHECK_RTOL) -> tuple[int, ...] | None:
+        """Slots involved in the first violation (moving one of them back can fix it)."""
+
+    def violations(self, q: np.ndarray, rtol: float) -> list[str]: ...
+
+    @staticmethod
+    def constraints(delta: cp.Variable, N: int) -> tuple[list, dict]:
+        """cvxpy constraints on ``delta`` (N, 2) and the Parameters they use (by name)."""
+
+    def set_parameters(self, params: dict, q: np.ndarray) -> None: ...
+
+
+class SpeedLimit:
+    """||q[n+1] - q[n]|| <= V_max dt = V~max * slot_s for every step (eq. 13)."""
+
+    def __init__(self, max_speed_mps: float, slot_s: float) -> None:
+        self.max_speed_mps = float(max_speed_mps)
+        self.max_step_m = float(max_speed_mps) * float(slot_s)
+
+    @staticmethod
+    def steps_m(q: np.ndarray) -> np.ndarray:
+        """Step lengths ||q[n+1] - q[n]|| (N - 1,) [m]."""
+        return np.linalg.norm(np.diff(np.asarray(q, dtype=float), axis=0), axis=1)
+
+    def holds(self, q: np.ndarray, rtol: float = CHECK_RTOL) -> bool:
+        s = self.steps_m(q)
+        return bool(s.size == 0 or s.max() <= self.max_step_m * (1 + rtol))
+
+    def first_violation(self, q: np.ndarray, rtol: float = CHECK_RTOL) -> tuple[int, ...] | None:
+        too_long = np.flatnonzero(self.steps_m(q) > self.max_step_m * (1 + rtol))
+        return None if too_long.size == 0 else (int(too_long[0]), int(too_long[0]) + 1)
+
+    def violations(self, q: np.ndarray, rtol: float) -> list[str]:
+        s = self.steps_m(q)
+        return [f"step {n}->{n + 1}: {s[n]:.6g} m > V_max dt = {self.max_step_m:.6g} m"
+                for n in np.flatnonzero(s > self.max_step_m * (1 + rtol))]
+
+    @staticmethod
+    def constraints(delta: cp.Variable, N: int) -> tuple[list, dict]:
+        base = cp.Parameter((N - 1, 2), name="steps")        # q^l[n+1] - q^l[n]
+        vmax = cp.Parameter(nonneg=True, name="vmax")
+        return [cp.norm(base + delta[1:] - delta[:-1], 2, axis=1) <= vmax], \
+            {"base": base, "vmax": vmax}
+
+    def set_parameters(self, params: dict, q: np.ndarray) -> None:
+        steps = np.diff(q, axis=0)
+        params["base"].value = steps
+        # q^l itself may sit a hair above the tightened bound (it was accepted exactly).
+        params["vmax"].value = max(self.max_step_m * (1.0 - SPEED_MARGIN),
+                                   float(np.linalg.norm(steps, axis=1).max()))
+
+
+def limits(max_speed_mps: float, slot_s: float) -> tuple[TrajectoryLimit, ...]:
+    """The vehicle limits of a scenario (or of a solution), in the order they are compiled."""
+    return (SpeedLimit(max_speed_mps, slot_s),)
+
+
+def all_hold(lims: Sequence[TrajectoryLimit], q: np.ndarray, rtol: float = CHECK_RTOL) -> bool:
+    return all(lim.holds(q, rtol) for lim in lims)

@@ -1,0 +1,174 @@
+"""Initial and benchmark trajectories (Algorithm 1, line 1; the SF and FHF benchmarks).
+
+* :func:`straight_trajectory` -- SF: constant speed from start to end.
+* :func:`fly_hover_fly_trajectory` -- FHF: at V_max to the hover point, hover, at V_max to the
+  end (or hover at the furthest point of that segment from which the end is still reachable).
+* :func:`initial_trajectory` -- fly-hover-fly toward the P1 hover point when every slot of it
+  is feasible, else the shortest feasible grid route (:func:`feasibility.fp2_route`), retimed to
+  N slots by hovering.
+* :func:`choose_hover_point` -- which of P1's equally good optima the trajectory heads for.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from ...beams.sca import Method, min_sensing_power
+from ...errors import InfeasibleProblem
+from ...model.scenario import Scenario
+from ...solution import Solution
+from ..feasibility import graph_route, slot_gamma_max, speed_infeasible
+
+
+def hops(dist_m: float, step_m: float) -> int:
+    """Steps of at most ``step_m`` needed to cover ``dist_m`` (1e-9 slack against round-off)."""
+    return int(math.ceil(dist_m / step_m - 1e-9)) if dist_m > 0 else 0
+
+
+def straight_trajectory(sc: Scenario) -> np.ndarray:
+    """SF: N equally spaced positions from start to end (constant speed), (N, 2) [m]."""
+    N = sc.slots
+    if N == 1:
+        if not np.allclose(sc.start_m, sc.end_m):
+            raise speed_infeasible(sc, "straight flight")
+        return sc.start_m[None].copy()
+    L = float(np.linalg.norm(sc.end_m - sc.start_m))
+    if L / (N - 1) > sc.max_step_m * (1 + 1e-12):
+        raise speed_infeasible(sc, "straight flight")
+    t = np.arange(N) / (N - 1)
+    q = sc.start_m + t[:, None] * (sc.end_m - sc.start_m)
+    q[0], q[-1] = sc.start_m, sc.end_m
+    return q
+
+
+def fly_hover_fly_trajectory(sc: Scenario, hover_point) -> tuple[np.ndarray, dict]:
+    """FHF: at V_max toward ``hover_point``, hover, at V_max to the end; (N, 2) and info.
+
+    When the hover point cannot be reached and left in N - 1 steps, the UAV hovers at the
+    furthest point x of the segment start -> hover point with
+    ceil(|x - start| / V) + ceil(|end - x| / V) <= N - 1 (V = V_max dt); ``info["hover_reached"]``
+    says which case applies. The last outbound step and the first inbound step may be shorter
+    than V so that the hover point and the endpoints are exact.
+    """
+    s, e = sc.start_m.astype(float), sc.end_m.astype(float)
+    p = np.asarray(hover_point, dtype=float).reshape(2)
+    N = sc.slots
+    steps = N - 1
+    V = sc.max_step_m
+    if N == 1:
+        if not np.allclose(s, e):
+            raise speed_infeasible(sc, "fly-hover-fly")
+        return s[None].copy(), {"hover_point_m": p.tolist(), "hover_at_m": s.tolist(),
+                                "hover_reached": bool(np.allclose(s, p)), "hover_slots": 1}
+    L1 = float(np.linalg.norm(p - s))
+    u = (p - s) / L1 if L1 > 0 else np.zeros(2)
+    t = None
+    if hops(L1, V) + hops(float(np.linalg.norm(e - p)), V) <= steps:
+        t, m1 = L1, hops(L1, V)
+    else:
+        # largest t in ((m1 - 1) V, m1 V] n [0, L1] with |e - (s + t u)| <= (steps - m1) V
+        b = float(u @ (s - e))
+        c = float((s - e) @ (s - e))
+        for m1 in range(min(hops(L1, V), steps), -1, -1):
+            r = (steps - m1) * V
+            disc = b * b - c + r * r
+            if disc < 0:
+                continue
+            hi = min(-b + math.sqrt(disc), m1 * V, L1)
+            lo = max(-b - math.sqrt(disc), (m1 - 1) * V if m1 > 0 else 0.0, 0.0)
+            if hi >= lo and hi >= 0:
+                t = hi if m1 > 0 else 0.0
+                break
+        if t is None:
+            raise speed_infeasible(sc, "fly-hover-fly")
+        m1 = hops(t, V)
+    x = s + t * u
+    D = float(np.linalg.norm(e - x))
+    m2 = hops(D, V)
+    if m1 + m2 > steps:   # round-off at the boundary: the analytic t was a hair too far
+        raise speed_infeasible(sc, "fly-hover-fly")
+    out = [s + min(n * V, t) * u for n in range(m1 + 1)]
+    v = (x - e) / D if D > 0 else np.zeros(2)
+    back = [e + min(m * V, D) * v for m in range(m2 - 1, -1, -1)]   # after x, ends at e
+    hover = steps - m1 - m2                                          # extra slots at x
+    q = np.array(out + [x] * hover + back) if back else np.array(out + [x] * hover)
+    assert q.shape == (N, 2)
+    q[0], q[-1] = s, e
+    q[m1:m1 + hover + 1] = x
+    return q, {"hover_point_m": p.tolist(), "hover_at_m": x.tolist(),
+               "hover_reached": bool(t == L1), "hover_slots": int(hover + 1)}
+
+
+def _retime(sc: Scenario, nodes: np.ndarray, hover_index: int) -> np.ndarray:
+    """Path nodes -> N slot positions: the spare slots hover at ``nodes[hover_index]``."""
+    N = sc.slots
+    extra = N - len(nodes)
+    assert extra >= 0
+    q = np.vstack([nodes[:hover_index + 1], np.repeat(nodes[hover_index:hover_index + 1], extra, 0),
+                   nodes[hover_index + 1:]])
+    q[0], q[-1] = sc.start_m, sc.end_m
+    return q
+
+
+def initial_trajectory(sc: Scenario, hover_point, gamma: float, *, method: Method = "fast",
+                       feasible_points: np.ndarray | None = None,
+                       route: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """Algorithm 1's starting trajectory (see the module docstring): (N, 2) and info."""
+    p = np.asarray(hover_point, dtype=float).reshape(2)
+    try:
+        q, info = fly_hover_fly_trajectory(sc, p)
+    except InfeasibleProblem:
+        if gamma <= 0 or route is None:
+            raise
+        q, info = None, {"hover_point_m": p.tolist()}
+    if gamma <= 0:
+        return q, {**info, "method": "fly-hover-fly"}
+    if q is not None:
+        gmax = slot_gamma_max(sc, q, method)
+        if np.all(gmax >= gamma):
+            return q, {**info, "method": "fly-hover-fly"}
+        info["fhf_infeasible_slots"] = np.flatnonzero(gmax < gamma).tolist()
+    if feasible_points is None or route is None:
+        raise InfeasibleProblem("the fly-hover-fly trajectory leaves the feasible set and no "
+                                "feasibility map was given for the graph-path fallback")
+    scg = sc.replace(gamma=gamma) if gamma != sc.gamma else sc
+    nodes = None
+    if min_sensing_power(sc, p, method).gamma_max >= gamma:
+        r1 = graph_route(scg, feasible_points, sc.start_m, p, method)
+        r2 = graph_route(scg, feasible_points, p, sc.end_m, method)
+        if r1 is not None and r2 is not None and len(r1) + len(r2) - 2 <= sc.slots - 1:
+            nodes = np.vstack([r1, r2[1:]])
+            hover_index = len(r1) - 1
+            info["method"] = "graph-path via hover point"
+    if nodes is None:
+        nodes = route
+        hover_index = int(np.argmin(np.linalg.norm(nodes - p, axis=1)))
+        info["method"] = "graph-path, hovering at the node nearest the hover point"
+    q = _retime(sc, nodes, hover_index)
+    info["hover_at_m"] = q[hover_index].tolist()
+    return q, info
+
+
+def choose_hover_point(sc: Scenario, hover: Solution) -> np.ndarray:
+    """The hover point of a P1 solution for the FHF / initial trajectory.
+
+    P1 often has several equally good optima (mirror images in symmetric layouts; placement
+    lists every optimum within its OPTIMA_RTOL in ``extra["optima_m"]``). Which one ranks first
+    can hinge on solver round-off, so the choice here does not use the objective: the optimum
+    whose FHF trajectory hovers longest (fewest flight steps), then the lexicographically
+    smallest (x, y). Deterministic whatever the number of workers.
+    """
+    optima = [np.asarray(p, dtype=float) for p in hover.extra.get("optima_m") or []]
+    if not optima:
+        return hover.q[0].astype(float)
+    return min(optima, key=functools.partial(_hover_rank, sc))
+
+
+def _hover_rank(sc: Scenario, p: np.ndarray) -> tuple:
+    """Flight steps start -> p -> end, then (x, y): the order of :func:`choose_hover_point`."""
+    V = sc.max_step_m
+    flight = hops(float(np.linalg.norm(p - sc.start_m)), V) + hops(float(np.linalg.norm(sc.end_m - p)), V)
+    return flight, round(float(p[0]), 6), round(float(p[1]), 6)

@@ -1,0 +1,137 @@
+"""Per-slot problems of a trajectory: P6 (the beams of every slot, across processes) and the
+full-power sensing-only covariances (P9 per slot) that P10 and the sensing rows of P8.l use.
+
+Identical problems (hovering slots with identical warm starts) are solved once; the worker
+processes are kept between rounds (:mod:`isac_mission.parallel`). Results do not depend on the
+worker count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import time
+
+import numpy as np
+
+from ...beams.sca import Method, min_sensing_power, optimize_beams
+from ...errors import InfeasibleProblem
+from ...model.scenario import Scenario
+from ...parallel import pmap
+
+#: SCA tolerance of the per-slot beam problems inside Algorithm 1 (every round warm-starts from
+#: the last, so the final beams are polished over the rounds anyway).
+BEAM_RTOL = 1e-4
+
+
+def _slot_beams(item, sc: Scenario, method: Method, design: str):
+    q, warm = item
+    try:
+        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=BEAM_RTOL)
+    except InfeasibleProblem:
+        if warm is None:
+            raise
+        return None, None, 0, "infeasible"
+    return r.w, r.R, r.iterations, r.status
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BeamRound:
+    """P6 result: beams (N, K, M), (N, M, M); ``feasible`` (N,) False where Gamma_max(q[n]) <
+    Gamma (those slots keep their warm-start beams); ``solved`` distinct problems solved."""
+
+    w: np.ndarray
+    R: np.ndarray
+    iterations: np.ndarray
+    feasible: np.ndarray
+    statuses: dict
+    solved: int
+    seconds: float
+
+
+def _key(q: np.ndarray, warm) -> bytes:
+    k = np.round(np.asarray(q, dtype=float), 9).tobytes()
+    if warm is not None:
+        k += np.ascontiguousarray(warm[0]).tobytes() + np.ascontiguousarray(warm[1]).tobytes()
+    return k
+
+
+def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fast",
+               workers: int | None = None, warm: tuple[np.ndarray, np.ndarray] | None = None,
+               only: np.ndarray | None = None, description: str = "P6 beams") -> BeamRound:
+    """P6 at a trajectory: N per-slot P3 problems, across processes (order-preserving).
+
+    ``warm`` = (w, R) per slot warm-starts every slot from its own previous beams; ``only``
+    (N,) bool restricts the solves to some slots (the others keep ``warm``). Identical problems
+    (same position and warm start, e.g. hovering slots) are solved once; the worker processes
+    are kept between rounds (:mod:`parallel`), so each compiles its cvxpy problems once.
+    Deterministic: the result does not depend on ``workers``.
+    """
+    t0 = time.perf_counter()
+    q = np.asarray(q, dtype=float)
+    N = q.shape[0]
+    todo = np.ones(N, bool) if only is None else np.asarray(only, bool).copy()
+    if warm is None and not todo.all():
+        raise ValueError("only= needs warm= beams for the slots that are not solved")
+    keys: dict[bytes, int] = {}
+    items, which = [], np.full(N, -1)
+    for n in np.flatnonzero(todo):
+        wm = None if warm is None else (warm[0][n], warm[1][n])
+        k = _key(q[n], wm)
+        if k not in keys:
+            keys[k] = len(items)
+            items.append((q[n], wm))
+        which[n] = keys[k]
+    fn = functools.partial(_slot_beams, sc=sc, method=method, design=design)
+    res = pmap(fn, items, workers=workers, description=description) if items else []
+    if warm is not None:
+        w, R = np.array(warm[0], dtype=complex), np.array(warm[1], dtype=complex)
+    else:
+        w = np.zeros((N, sc.K, sc.M), complex)
+        R = np.zeros((N, sc.M, sc.M), complex)
+    its = np.zeros(N, int)
+    feasible = np.ones(N, bool)
+    statuses: dict[str, int] = {}
+    for n in range(N):
+        if which[n] < 0:
+            statuses["unchanged"] = statuses.get("unchanged", 0) + 1
+            continue
+        wn, Rn, itn, st = res[which[n]]
+        statuses[st] = statuses.get(st, 0) + 1
+        its[n] = itn
+        if wn is None:
+            feasible[n] = False
+            continue
+        w[n], R[n] = wn, Rn
+    return BeamRound(w=w, R=R, iterations=its, feasible=feasible, statuses=statuses,
+                     solved=len(items), seconds=time.perf_counter() - t0)
+
+
+class FullPowerSensing:
+    """The full-power sensing-only covariance P_max R_unit / tr R_unit (P9) per slot position.
+
+    Used as the P10 per-slot solution and, linearised in (34), as the first-order model of
+    q in Q^h in the re-optimised acceptance: Gamma_max(q') >= min_j zeta_full,j(q') / d_j^2(q').
+    Positions are cached across calls (the solves are deterministic).
+    """
+
+    def __init__(self, sc: Scenario, method: Method) -> None:
+        self.sc, self.method = sc, method
+        self.cache: dict[bytes, np.ndarray] = {}
+
+    def at(self, p: np.ndarray) -> np.ndarray:
+        k = _key(p, None)
+        if k not in self.cache:
+            self.cache[k] = min_sensing_power(self.sc, p, self.method).full_power(
+                self.sc.max_power_w)
+        return self.cache[k]
+
+    def __call__(self, q: np.ndarray, only: np.ndarray | None = None,
+                 R_old: np.ndarray | None = None) -> np.ndarray:
+        """(N, M, M) at every slot, or at the ``only`` slots (the others keep ``R_old``)."""
+        q = np.asarray(q, dtype=float)
+        R = np.zeros((len(q), self.sc.M, self.sc.M), complex) if R_old is None else R_old.copy()
+        todo = np.ones(len(q), bool) if only is None else only
+        for n in np.flatnonzero(todo):
+            R[n] = self.at(q[n])
+        return R
