@@ -8,9 +8,9 @@ for ``benchmarks/bench_beamforming.py`` (it is not used by the package):
   W_1..W_K and R_s, the objective of eqs (19)-(21) written literally with traces, and solved
   with Clarabel's default settings;
 * the rank-one solution is rebuilt with Prop. 1 (eqs 38-40);
-* it starts from the same point as ``optimize_beams`` (``beamforming._initial_point`` on the
+* it starts from the same point as ``optimize_beams`` (``beams.location._initial_point`` on the
   cheapest sensing covariance of ``min_sensing_power``, made exactly feasible by
-  ``beamforming._repair``) and stops by the same rule: relative gain of the true objective
+  ``beams.location._repair``) and stops by the same rule: relative gain of the true objective
   <= ``rtol`` (1e-5) or a step that does not improve.
 
 Scaling: none of the package's scaling (unit power, thresholds / P_max) is applied. Only the
@@ -38,9 +38,9 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from isac_mission.model import channel  # noqa: E402
-from isac_mission.beams.sca import (SensingResult, _initial_point, _repair,  # noqa: E402
-                                      location_data, min_sensing_power,
-                                      rank_one_reconstruction)
+from isac_mission.beams import (SensingResult, location_data, min_sensing_power,  # noqa: E402
+                                rank_one_reconstruction)
+from isac_mission.beams.location import _initial_point, _repair  # noqa: E402
 from isac_mission.conic import SOLVER_ATTEMPTS  # noqa: E402
 from isac_mission.errors import InfeasibleProblem, SolverFailed  # noqa: E402
 from isac_mission.model.scenario import Scenario  # noqa: E402

@@ -46,7 +46,7 @@ for p in (str(ROOT), str(ROOT / "benchmarks")):
 os.environ.setdefault("ISAC_NO_PROGRESS", "1")
 
 from isac_mission import load_scenario  # noqa: E402
-from isac_mission.beams import sca as bf  # noqa: E402
+from isac_mission import beams as bf  # noqa: E402
 
 from baseline_sca import baseline_sca  # noqa: E402
 from common import load, provenance  # noqa: E402
@@ -320,8 +320,8 @@ def profile_fast(sc, qs, warm_pairs=None, top: int = 20) -> str:
     via_data = cum("clarabel_conif.py", "solve_via_data")
     cvx_solve = cum("problem.py", "solve")
     spectral = cum("trigpoly.py", "spectral_factor")
-    factor = cum("beamforming.py", "_factor")
-    sens = cum("beamforming.py", "min_sensing_power")
+    factor = cum("beams/fast.py", "_factor")
+    sens = cum("beams/sensing.py", "min_sensing_power")
     ncalls = sum(v[1] for k, v in raw.items() if k[0].endswith("problem.py") and k[2] == "solve")
     parts = [
         ("Clarabel native (DefaultSolver.solve/update)", native),

@@ -2,7 +2,7 @@
 
 Runs, each ``--repeat`` times (median wall time reported, load average recorded):
 
-* quick.toml and paper.toml (search area and step of the scenario files = DESIGN.md) with
+* quick.toml and paper.toml (search area and step of the scenario files = docs/design.md) with
   ``method="fast"`` on ``--workers`` processes (2 = the machine);
 * quick.toml with ``method="sdr"`` (the paper's SCA + SDR per location) and with
   ``exhaustive=True`` (every point of the step grid), to compare the objective;

@@ -66,7 +66,7 @@ def paper_settings(sc, kind: str, mode: str):
 
 def one_point(sc, mode: str, workers: int) -> None:
     """Time every design at the scenario's own point, planner with ``workers`` processes."""
-    for d in sw.DESIGNS[mode]:
+    for d in sw.DEFAULT_DESIGNS[mode]:
         t = time.perf_counter()
         r = sw.solve_point({"scenario": sc, "mode": mode, "design": d, "method": "fast",
                             "workers": workers})

@@ -24,7 +24,7 @@ __version__ = "0.1.0"
 
 
 def plan_mobile(scenario: Scenario, design: str = "isac", **kwargs) -> Solution:
-    """P2: trajectory and beams of a mobile UAV (see :func:`isac_mission.trajectory.plan_mobile`)."""
+    """P2: trajectory and beams of a mobile UAV (:func:`.planning.trajectory.plan_mobile`)."""
     from .planning.trajectory import plan_mobile as _plan_mobile
 
     return _plan_mobile(scenario, design=design, **kwargs)

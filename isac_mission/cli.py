@@ -1,4 +1,4 @@
-"""Command line ``isac-mission`` (DESIGN.md "Command line").
+"""Command line ``isac-mission`` (docs/design.md "Command line").
 
 Exit codes: 0 ok; 2 bad input (invalid file, infeasible problem); 3 link failure (no
 heartbeat, timeout, NACK, verification mismatch); 130 interrupted. User errors print one line,
@@ -35,7 +35,7 @@ class Mode(str, enum.Enum):
     hover = "hover"
 
 
-class Design(str, enum.Enum):
+class DesignChoice(str, enum.Enum):
     isac = "isac"
     comm_only = "comm-only"
     sensing_only = "sensing-only"
@@ -43,7 +43,7 @@ class Design(str, enum.Enum):
     fly_hover_fly = "fly-hover-fly"
 
 
-class Method(str, enum.Enum):
+class MethodChoice(str, enum.Enum):
     fast = "fast"
     sdr = "sdr"
 
@@ -57,8 +57,6 @@ class SweepKind(str, enum.Enum):
     gamma = "gamma"
     antennas = "antennas"
 
-
-HOVER_DESIGNS = ("isac", "comm-only", "sensing-only")
 
 
 def _fail(code: int, message: str) -> None:
@@ -113,7 +111,7 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
             kw = dict(grid_x_m=gamma_map.xs, grid_y_m=gamma_map.ys,
                       gamma_max_map=gamma_map.gamma_max, scenario_gamma=sc.gamma)
         written.append(plots.plot_hover_map(sol, out_dir / "hover_map.png",
-                                            optima_m=sol.extra.get("optima_m", ()), **kw))
+                                            optima_m=[p.tolist() for p in sol.hover_points_m], **kw))
     else:
         written.append(plots.plot_trajectory({sol.design: sol}, out_dir / "trajectory.png"))
         written.append(plots.plot_convergence(sol, out_dir / "convergence.png"))
@@ -127,8 +125,8 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
 def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder (default out/<name>)"),
          mode: Mode = typer.Option(Mode.mobile, help="mobile (P2) or hover (P1)"),
-         design: Design = typer.Option(Design.isac, help="proposed design or a benchmark"),
-         method: Method = typer.Option(Method.fast, help="beamforming method (sdr = the paper's reference)"),
+         design: DesignChoice = typer.Option(DesignChoice.isac, help="proposed design or a benchmark"),
+         method: MethodChoice = typer.Option(MethodChoice.fast, help="beamforming method (sdr = the paper's reference)"),
          workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
          exhaustive: bool = typer.Option(False, help="hover: evaluate every search.step_m grid point"),
          acceptance: Acceptance = typer.Option(
@@ -141,6 +139,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     t0 = time.perf_counter()
     gamma_map = None
     if mode is Mode.hover:
+        from .planning.placement import HOVER_DESIGNS
         if design.value not in HOVER_DESIGNS:
             _fail(2, f"--design {design.value} is a mobile benchmark; hover designs are "
                      f"{', '.join(HOVER_DESIGNS)}")
@@ -158,7 +157,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
               f"{sol.iterations} iterations, {time.perf_counter() - t0:.1f} s", highlight=False)
     if sol.mode == "hover":
-        opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.extra.get("optima_m", [sol.q[0]]))
+        opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.hover_points_m)
         err.print(f"hover location(s): {opt} m", highlight=False)
     err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False)
 
@@ -166,7 +165,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 @app.command()
 @user_errors
 def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
-          method: Method = typer.Option(Method.fast),
+          method: MethodChoice = typer.Option(MethodChoice.fast),
           workers: Optional[int] = typer.Option(None, help="processes (default: all cores)")) -> None:
     """Feasibility report: Gamma_max over the search area, start and end, reachability (FP2)."""
     from .planning.feasibility import check_scenario
@@ -256,7 +255,7 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
           values: Optional[str] = typer.Option(None, help="comma-separated values (gamma in dB)"),
           mode: Mode = typer.Option(Mode.mobile),
           out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder"),
-          method: Method = typer.Option(Method.fast),
+          method: MethodChoice = typer.Option(MethodChoice.fast),
           workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
           dask: Optional[str] = typer.Option(None, help="run on this Dask scheduler (tcp://HOST:PORT)")) -> None:
     """Parameter sweeps of the paper's section VI (Figs 2, 3, 10, 11)."""

@@ -1,6 +1,6 @@
 """Typed failures. Each message says what was wrong and how to fix the input.
 
-The CLI maps them to exit codes (DESIGN.md): ``ScenarioError`` and ``InfeasibleProblem`` -> 2,
+The CLI maps them to exit codes (docs/design.md): ``ScenarioError`` and ``InfeasibleProblem`` -> 2,
 ``LinkError`` -> 3. ``SolverFailed`` is a bug or numerical breakdown, not a user error.
 """
 

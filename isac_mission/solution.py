@@ -1,8 +1,9 @@
-"""The Solution record and its files: ``solution.npz`` + ``summary.json`` (DESIGN.md schema).
+"""The Solution record and its files: ``solution.npz`` + ``summary.json`` (docs/design.md).
 
-A Solution stores the decision variables (``q``, ``w``, ``Rs``) and the per-slot performance
-(``rates``, ``gains``, ``thresholds``) *recomputed from them* with :mod:`channel`, so the arrays
-are self-consistent by construction: anyone recomputing them from the file gets the same values.
+A Solution stores the decision variables (``q``, ``w``, ``Rs``), the Scenario it solved, and the
+per-slot performance (``rates``, ``gains``, ``thresholds``) *recomputed from them* with the
+scenario's channel model, so the arrays are self-consistent by construction: anyone recomputing
+them from the file gets the same values.
 """
 
 from __future__ import annotations
@@ -10,12 +11,11 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from .model import channel
-from .model.scenario import Scenario, to_jsonable
+from .model import channel, vehicle
+from .model.scenario import Scenario, parse_scenario, to_jsonable
 
 #: Relative tolerance of the constraint checks (power, beampattern gain) on stored solutions.
 CONSTRAINT_RTOL = 1e-6
@@ -26,9 +26,29 @@ _SCALARS = ("altitude_m", "antennas", "spacing_wavelengths", "max_power_w", "ref
             "noise_w", "gamma", "slot_s", "max_speed_mps")
 
 
+def _delegate(attr: str, doc: str) -> property:
+    """A read-only Solution attribute that is the solved scenario's ``attr``."""
+    def get(self: "Solution"):
+        return getattr(self.scenario, attr)
+    return property(get, doc=doc)
+
+
+@dataclasses.dataclass(frozen=True)
+class HoverOptima:
+    """P1's optima: every location within placement's OPTIMA_RTOL of the best, best first.
+
+    ``points_m`` ((x, y), ...) [m]; ``objectives`` their average weighted sum rates [bps/Hz].
+    Symmetric layouts give both mirror images. Written to summary.json as ``extra.optima_m``
+    and ``extra.optima_objective``.
+    """
+
+    points_m: tuple[tuple[float, float], ...]
+    objectives: tuple[float, ...]
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Solution:
-    """A planned hover point or trajectory with its beams.
+    """A planned hover point or trajectory with its beams, and the scenario it solved.
 
     Attributes
     ----------
@@ -38,12 +58,16 @@ class Solution:
     rates : (N, K) float [bps/Hz]   r_k[n] (eq. 8)
     gains : (N, J) float            beampattern gains a^H G a (eq. 9)
     thresholds : (N, J) float       Gamma d^2 (eq. 10a) for the enforced ``gamma``
+    scenario : Scenario             what was solved (users, targets, radio, UAV, origin, ...)
     gamma : float                   threshold the design enforced (0 for comm-only; the achieved
                                     max-min gain / d^2 for sensing-only)
     slot_s : float [s]              T / N; T for a hover solution
     design, mode : str              e.g. ("isac", "mobile")
-    history : list[float]           objective per outer iteration (avg weighted sum rate or,
+    history : tuple[float]          objective per outer iteration (avg weighted sum rate or,
                                     for sensing-only, the max-min gain / d^2)
+    hover_optima : HoverOptima      P1's optima (hover solutions of the P1 search), else None
+    diagnostics : dict              the planner's run record (timings, iteration logs, method),
+                                    written as summary.json ``extra``; read it, never branch on it
     """
 
     q: np.ndarray
@@ -52,36 +76,25 @@ class Solution:
     rates: np.ndarray
     gains: np.ndarray
     thresholds: np.ndarray
-    users: np.ndarray
-    targets: np.ndarray
-    alpha: np.ndarray
-    origin: np.ndarray
-    start_m: np.ndarray
-    end_m: np.ndarray
-    altitude_m: float
-    antennas: int
-    spacing_wavelengths: float
-    max_power_w: float
-    ref_gain: float
-    noise_w: float
+    scenario: Scenario
     gamma: float
     slot_s: float
-    max_speed_mps: float
     design: str = "isac"
     mode: str = "hover"
     iterations: int = 0
     history: tuple = ()
     solve_s: float = 0.0
     feasible: bool = True
-    scenario: dict = dataclasses.field(default_factory=dict)
-    extra: dict = dataclasses.field(default_factory=dict)
+    hover_optima: HoverOptima | None = None
+    diagnostics: dict = dataclasses.field(default_factory=dict)
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def build(cls, scenario: Scenario, q: np.ndarray, w: np.ndarray, Rs: np.ndarray, *,
               design: str, mode: str, gamma: float | None = None, slot_s: float | None = None,
               iterations: int = 0, history: list[float] | tuple = (), solve_s: float = 0.0,
-              feasible: bool = True, extra: dict | None = None) -> "Solution":
+              feasible: bool = True, hover_optima: HoverOptima | None = None,
+              diagnostics: dict | None = None) -> "Solution":
         """Assemble a Solution, computing rates, gains and thresholds from ``q``, ``w``, ``Rs``."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
         w = np.asarray(w, dtype=complex).reshape(q.shape[0], scenario.K, scenario.M)
@@ -92,19 +105,46 @@ class Solution:
             slot_s = scenario.duration_s if q.shape[0] == 1 else scenario.slot_s
         empty = np.empty((q.shape[0], 0))
         sol = cls(q=q, w=w, Rs=Rs, rates=empty, gains=empty, thresholds=empty,
-                   users=scenario.users_m.copy(), targets=scenario.targets_m.copy(),
-                   alpha=scenario.alpha.copy(), origin=np.asarray(scenario.origin, dtype=float),
-                   start_m=scenario.start_m.copy(), end_m=scenario.end_m.copy(),
-                   altitude_m=scenario.altitude_m, antennas=scenario.M,
-                   spacing_wavelengths=scenario.spacing_wavelengths,
-                   max_power_w=scenario.max_power_w, ref_gain=scenario.ref_gain,
-                   noise_w=scenario.noise_w, gamma=g, slot_s=float(slot_s),
-                   max_speed_mps=scenario.max_speed_mps, design=design, mode=mode,
-                   iterations=int(iterations), history=tuple(float(x) for x in history),
-                   solve_s=float(solve_s), feasible=bool(feasible), scenario=scenario.to_dict(),
-                   extra=dict(extra or {}))
+                  scenario=scenario, gamma=g, slot_s=float(slot_s), design=design, mode=mode,
+                  iterations=int(iterations), history=tuple(float(x) for x in history),
+                  solve_s=float(solve_s), feasible=bool(feasible), hover_optima=hover_optima,
+                  diagnostics=dict(diagnostics or {}))
         rates, gains, thresholds = sol.recompute()
         return dataclasses.replace(sol, rates=rates, gains=gains, thresholds=thresholds)
+
+    # ------------------------------------------------------------------ the scenario's values
+    users = _delegate("users_m", "(K, 2) user positions [m]")
+    targets = _delegate("targets_m", "(J, 2) sensing points [m]")
+    alpha = _delegate("alpha", "(K,) rate weights")
+    start_m = _delegate("start_m", "(2,) q^I [m]")
+    end_m = _delegate("end_m", "(2,) q^F [m]")
+    altitude_m = _delegate("altitude_m", "H [m]")
+    antennas = _delegate("antennas", "M")
+    spacing_wavelengths = _delegate("spacing_wavelengths", "d / lambda")
+    max_power_w = _delegate("max_power_w", "P_max [W]")
+    ref_gain = _delegate("ref_gain", "beta (linear)")
+    noise_w = _delegate("noise_w", "sigma^2 [W]")
+    max_speed_mps = _delegate("max_speed_mps", "V~max [m/s]")
+
+    @property
+    def origin(self) -> np.ndarray:
+        """[lat_deg, lon_deg, alt_amsl_m] of local (0, 0)."""
+        return np.asarray(self.scenario.origin, dtype=float)
+
+    @property
+    def extra(self) -> dict:
+        """summary.json ``extra``: the diagnostics, plus the hover optima when there are any."""
+        if self.hover_optima is None:
+            return self.diagnostics
+        return {"optima_m": [list(p) for p in self.hover_optima.points_m],
+                "optima_objective": list(self.hover_optima.objectives), **self.diagnostics}
+
+    @property
+    def hover_points_m(self) -> list[np.ndarray]:
+        """The hover optima (best first), or the hover location itself."""
+        if self.hover_optima is not None and self.hover_optima.points_m:
+            return [np.asarray(p, dtype=float) for p in self.hover_optima.points_m]
+        return [self.q[0].astype(float)]
 
     # ------------------------------------------------------------------ derived values
     @property
@@ -135,14 +175,16 @@ class Solution:
         return channel.transmit_power(self.w, self.Rs)
 
     def recompute(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(rates, gains, thresholds) recomputed from q, w, Rs with :mod:`channel`."""
-        h = channel.channels(self.q, self.users, self.antennas, self.spacing_wavelengths,
-                             self.altitude_m, self.ref_gain)
-        a = channel.steering(self.q, self.targets, self.antennas, self.spacing_wavelengths,
-                             self.altitude_m)
-        return (channel.rates(h, self.w, self.Rs, self.noise_w),
-                channel.beampattern_gains(a, self.w, self.Rs),
-                channel.sensing_thresholds(self.q, self.targets, self.altitude_m, self.gamma))
+        """(rates, gains, thresholds) recomputed from q, w, Rs with the scenario's channel."""
+        return self.evaluate(self.q, self.w, self.Rs)
+
+    def evaluate(self, q: np.ndarray, w: np.ndarray, Rs: np.ndarray,
+                 altitude_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(rates, gains, thresholds) of beams ``w``, ``Rs`` with the UAV at ``q`` (and
+        ``altitude_m``, default H): what :meth:`recompute` does for the planned positions."""
+        ch = self.scenario.channel if altitude_m is None else \
+            self.scenario.channel.at_altitude(altitude_m)
+        return ch.evaluate(q, w, Rs, self.gamma)
 
     def violations(self, rtol: float = CONSTRAINT_RTOL, speed_rtol: float = 1e-6) -> list[str]:
         """Constraints that do not hold, recomputed from q, w and Rs (empty list = all hold).
@@ -167,15 +209,13 @@ class Solution:
                 out.append(f"q[1] = {self.q[0]} is not the start {self.start_m}")
             if not np.allclose(self.q[-1], self.end_m, atol=1e-6):
                 out.append(f"q[N] = {self.q[-1]} is not the end {self.end_m}")
-            step = np.linalg.norm(np.diff(self.q, axis=0), axis=1)
-            vmax = self.max_speed_mps * self.slot_s
-            for n in np.flatnonzero(step > vmax * (1 + speed_rtol)):
-                out.append(f"step {n}->{n + 1}: {step[n]:.6g} m > V_max dt = {vmax:.6g} m")
+            for lim in vehicle.limits(self.max_speed_mps, self.slot_s):
+                out += lim.violations(self.q, speed_rtol)
         return out
 
     # ------------------------------------------------------------------ files
     def summary(self) -> dict:
-        """The summary.json content (DESIGN.md)."""
+        """The summary.json content (docs/design.md)."""
         return {
             "design": self.design,
             "mode": self.mode,
@@ -184,7 +224,7 @@ class Solution:
             "history": list(self.history),
             "solve_s": self.solve_s,
             "feasible": self.feasible,
-            "scenario": self.scenario,
+            "scenario": self.scenario.to_dict(),
             **({"extra": to_jsonable(self.extra)} if self.extra else {}),
         }
 
@@ -200,15 +240,32 @@ class Solution:
 
     @classmethod
     def load(cls, directory: str | Path) -> "Solution":
-        """Read a Solution written by :meth:`save`."""
+        """Read a Solution written by :meth:`save`.
+
+        The scenario is re-validated from summary.json's ``scenario`` tables; the arrays and
+        scalars of solution.npz (what the beams were computed for) take precedence over them.
+        """
         d = Path(directory)
-        with np.load(d / "solution.npz") as z:
-            kw: dict[str, Any] = {name: z[name] for name in _ARRAYS}
-            for name in _SCALARS:
-                kw[name] = z[name].item()
-        kw["antennas"] = int(kw["antennas"])
         summary = json.loads((d / "summary.json").read_text())
-        return cls(**kw, design=summary["design"], mode=summary["mode"],
+        with np.load(d / "solution.npz") as z:
+            arr = {name: z[name] for name in _ARRAYS}
+            sca = {name: z[name].item() for name in _SCALARS}
+        sc = dataclasses.replace(
+            parse_scenario(summary["scenario"], where=f"{d / 'summary.json'}: scenario"),
+            users_m=arr["users"], targets_m=arr["targets"], alpha=arr["alpha"],
+            origin=tuple(float(x) for x in arr["origin"]), start_m=arr["start_m"],
+            end_m=arr["end_m"], altitude_m=sca["altitude_m"], antennas=int(sca["antennas"]),
+            spacing_wavelengths=sca["spacing_wavelengths"], max_power_w=sca["max_power_w"],
+            ref_gain=sca["ref_gain"], noise_w=sca["noise_w"], max_speed_mps=sca["max_speed_mps"])
+        extra = dict(summary.get("extra", {}))
+        optima = None
+        if "optima_m" in extra:
+            optima = HoverOptima(
+                points_m=tuple(tuple(float(c) for c in p) for p in extra.pop("optima_m")),
+                objectives=tuple(float(v) for v in extra.pop("optima_objective", ())))
+        return cls(q=arr["q"], w=arr["w"], Rs=arr["Rs"], rates=arr["rates"], gains=arr["gains"],
+                   thresholds=arr["thresholds"], scenario=sc, gamma=sca["gamma"],
+                   slot_s=sca["slot_s"], design=summary["design"], mode=summary["mode"],
                    iterations=int(summary["iterations"]), history=tuple(summary["history"]),
                    solve_s=float(summary["solve_s"]), feasible=bool(summary["feasible"]),
-                   scenario=summary["scenario"], extra=summary.get("extra", {}))
+                   hover_optima=optima, diagnostics=extra)

@@ -10,7 +10,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from isac_mission import InfeasibleProblem, parse_scenario, solve_beams
-from isac_mission.beams import sca as bf
+from isac_mission import beams as bf
 from isac_mission.model import channel as ch
 from isac_mission.solution import Solution
 
@@ -49,7 +49,7 @@ def test_rank_one_reconstruction_keeps_objective_and_constraints(quick):
     Ws, R = X[:K], X[K]
     w, R_bar = bf.rank_one_reconstruction(ld.g, Ws, R)
     assert np.linalg.eigvalsh(R_bar).min() >= -1e-12
-    assert_allclose(bf.scaled_objective(ld, w, R_bar), bf._lifted_objective(ld, Ws, R), rtol=1e-6)
+    assert_allclose(bf.scaled_objective(ld, w, R_bar), bf.sdr._lifted_objective(ld, Ws, R), rtol=1e-6)
     G = Ws.sum(axis=0) + R
     assert_allclose(ch.beampattern_gains(ld.a, w, R_bar), ch.quadratic_forms(ld.a, G), rtol=1e-9)
     assert_allclose(ch.transmit_power(w, R_bar), 1.0, rtol=1e-9)

@@ -10,7 +10,7 @@ from numpy.testing import assert_allclose
 
 from isac_mission import InfeasibleProblem, plan_hover
 from isac_mission.planning import feasibility as fz
-from isac_mission.beams.sca import min_sensing_power
+from isac_mission.beams import min_sensing_power
 from isac_mission.solution import Solution
 
 

@@ -19,7 +19,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from isac_mission import InfeasibleProblem
-from isac_mission.beams import sca as bf
+from isac_mission import beams as bf
 from isac_mission.model import channel as ch
 
 SEED = 7
@@ -134,7 +134,7 @@ def test_repair_absorbs_tiny_threshold_shortfalls(paper):
         w2, R2 = w * math.sqrt(s * (1 - eps)), R_min * s * (1 - eps)
         if ch.transmit_power(w2, R2) > 1.0:
             continue
-        fixed = bf._repair(ld, w2, R2, R_full)
+        fixed = bf.location._repair(ld, w2, R2, R_full)
         if fixed is None:
             failed.append(eps)
             continue

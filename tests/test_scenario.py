@@ -1,4 +1,4 @@
-"""Scenario schema (DESIGN.md): reference values, dB -> linear, errors that name the field."""
+"""Scenario schema (docs/design.md): reference values, dB -> linear, errors that name the field."""
 
 from __future__ import annotations
 

@@ -20,7 +20,7 @@ from isac_mission.analysis import sweep as sw
 from isac_mission.errors import ScenarioError
 
 GAMMAS = [-45.0, -40.0, -37.0]
-HOVER_DESIGNS = ("isac", "comm-only", "sensing-only")
+from isac_mission.planning.placement import HOVER_DESIGNS  # noqa: E402
 
 
 def _centre(sc) -> np.ndarray:

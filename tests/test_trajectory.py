@@ -17,7 +17,7 @@ import isac_mission as im
 from isac_mission.model import channel
 from isac_mission.planning import feasibility
 from isac_mission.planning import trajectory as tj
-from isac_mission.beams.sca import min_sensing_power
+from isac_mission.beams import min_sensing_power
 from isac_mission.errors import InfeasibleProblem
 from isac_mission.model.scenario import parse_scenario
 from isac_mission.solution import Solution

@@ -7,7 +7,7 @@ maps, sweeps and hover optima are computed elsewhere and passed in.
 Matplotlib is used through :class:`matplotlib.figure.Figure` with the Agg canvas only (no pyplot
 state, no display needed, safe to call from worker threads). It is imported lazily, so importing
 this module is cheap; :func:`heatmap_grid` and :func:`ground_beampattern_db` (the ground
-beampattern over a grid, evaluated with :mod:`channel`) are shared with :mod:`recording`.
+beampattern over a grid, evaluated with :mod:`channel`) are shared with :mod:`isac_mission.flight.recording`.
 
 Conventions follow the paper's figures: users are carmine ``x`` labelled with their rate
 [bps/Hz], the sensing area is a red rectangle with its sample points as red dots, the UAV location
@@ -50,9 +50,10 @@ def heatmap_extent(solution: Solution, extent_m: Any = None) -> tuple[tuple[floa
     if extent_m is not None:
         (x0, x1), (y0, y1) = extent_m
         return (float(x0), float(x1)), (float(y0), float(y1))
-    area = (solution.scenario or {}).get("search", {}).get("area_m")
-    if area:
-        return (float(area["x"][0]), float(area["x"][1])), (float(area["y"][0]), float(area["y"][1]))
+    sc = solution.scenario
+    if sc.search_given:
+        return ((float(sc.search_x_m[0]), float(sc.search_x_m[1])),
+                (float(sc.search_y_m[0]), float(sc.search_y_m[1])))
     pts = np.vstack([solution.users, solution.targets, solution.q,
                      np.atleast_2d(solution.start_m), np.atleast_2d(solution.end_m)])
     lo = pts.min(axis=0) - DEFAULT_MARGIN_M
@@ -94,7 +95,7 @@ def ground_beampattern(solution: Solution, n: int, xs: np.ndarray, ys: np.ndarra
     pts = np.column_stack([gx.ravel(), gy.ravel()])
     q = solution.q[n] if position_m is None else np.asarray(position_m, dtype=float)[:2]
     H = solution.altitude_m if altitude_m is None else float(altitude_m)
-    a = channel.steering(q, pts, solution.antennas, solution.spacing_wavelengths, H)
+    a = solution.scenario.channel.at_altitude(H).steering(q, pts)
     g = channel.beampattern_gains(a, solution.w[n], solution.Rs[n])
     return g.reshape(gx.shape)
 
@@ -113,9 +114,8 @@ def ground_beampattern_db(solution: Solution, n: int, xs: np.ndarray, ys: np.nda
 
 def sensing_area(solution: Solution) -> tuple[tuple[float, float], tuple[float, float]] | None:
     """The sensing rectangle ``((x0, x1), (y0, y1))`` from the scenario, else the points' box."""
-    area = (solution.scenario or {}).get("sensing", {}).get("area_m")
-    if area:
-        return (float(area["x"][0]), float(area["x"][1])), (float(area["y"][0]), float(area["y"][1]))
+    if solution.scenario.sensing_area_m is not None:
+        return solution.scenario.sensing_area_m
     if solution.J == 0:
         return None
     lo, hi = solution.targets.min(axis=0), solution.targets.max(axis=0)

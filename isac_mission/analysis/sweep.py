@@ -91,8 +91,8 @@ from ..model.scenario import Scenario
 KINDS = ("gamma", "antennas")
 MODES = ("hover", "mobile")
 #: Designs planned per point, in CSV order (the proposed design first).
-DESIGNS = {"hover": ("isac", "comm-only", "sensing-only"),
-           "mobile": ("isac", "fly-hover-fly", "straight")}
+DEFAULT_DESIGNS = {"hover": ("isac", "comm-only", "sensing-only"),
+                   "mobile": ("isac", "fly-hover-fly", "straight")}
 #: Every design the planners accept, in CSV order (``designs=`` may pick any of them).
 ALL_DESIGNS = {"hover": ("isac", "comm-only", "sensing-only"),
                "mobile": ("isac", "fly-hover-fly", "straight", "comm-only", "sensing-only")}
@@ -204,11 +204,11 @@ def _min_sensing_gain_db(sol) -> float:
 
 def _hover_xy(sol) -> tuple[float | None, float | None, list]:
     if sol.mode == "hover":
-        optima = sol.extra.get("optima_m") or [sol.q[0].tolist()]
+        optima = [p.tolist() for p in sol.hover_points_m]
         return float(sol.q[0, 0]), float(sol.q[0, 1]), [[float(a), float(b)] for a, b in optima]
-    p = sol.extra.get("hover_point_m")
+    p = sol.diagnostics.get("hover_point_m")
     if sol.design == "fly-hover-fly" and p is not None:
-        optima = sol.extra.get("hover_optima_m") or [p]
+        optima = sol.diagnostics.get("hover_optima_m") or [p]
         return float(p[0]), float(p[1]), [[float(a), float(b)] for a, b in optima]
     return None, None, []
 
@@ -567,7 +567,7 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
     kind : "gamma" (values in dB, -inf allowed) or "antennas" (integers)
     values : the swept values (see :func:`parse_values`)
     mode : "hover" (P1) or "mobile" (P2)
-    designs : default :data:`DESIGNS` of the mode; any of :data:`ALL_DESIGNS`
+    designs : default :data:`DEFAULT_DESIGNS` of the mode; any of :data:`ALL_DESIGNS`
     workers : local processes (None: all cores); ignored with ``dask_address``
     dask_address : "tcp://HOST:PORT" of a running Dask scheduler
     retry_errors : re-plan points whose file records an unexpected error (not infeasibility)
@@ -586,7 +586,7 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
         raise ScenarioError(f"sweep mode must be one of {MODES}, not {mode!r}")
     if method not in ("fast", "sdr"):
         raise ScenarioError(f"method must be fast or sdr, not {method!r}")
-    designs = tuple(DESIGNS[mode] if designs is None else designs)
+    designs = tuple(DEFAULT_DESIGNS[mode] if designs is None else designs)
     bad = [d for d in designs if d not in ALL_DESIGNS[mode]]
     if bad:
         raise ScenarioError(f"{mode} sweeps plan designs {ALL_DESIGNS[mode]}, not {bad}")

@@ -1,6 +1,6 @@
 """Solution -> MAVLink mission items; QGroundControl ``.plan`` and ``.waypoints`` read and write.
 
-Mapping (DESIGN.md "Mission mapping")
+Mapping (docs/design.md "Mission mapping")
 -------------------------------------
 A mobile solution (N > 1 slots, slot length ``slot_s``) becomes::
 

@@ -204,21 +204,16 @@ def _grid_mesh(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _ground_gains(sol: Solution, n: int, pts: np.ndarray, q: np.ndarray, H: float) -> np.ndarray:
-    a = channel.steering(q, pts, sol.antennas, sol.spacing_wavelengths, H)
+    a = sol.scenario.channel.at_altitude(H).steering(q, pts)
     return channel.beampattern_gains(a, sol.w[n], sol.Rs[n])
 
 
 def evaluate_at(sol: Solution, n: int, position_m: Iterable[float],
                 altitude_m: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rates (K,), gains (J,), thresholds (J,)) of slot ``n``'s planned beams with the UAV at
-    horizontal ``position_m`` and ``altitude_m`` (default H), evaluated with :mod:`channel`."""
+    horizontal ``position_m`` and ``altitude_m`` (default H): :meth:`Solution.evaluate`."""
     q = np.asarray(list(position_m), dtype=float)[:2]
-    H = sol.altitude_m if altitude_m is None else float(altitude_m)
-    h = channel.channels(q, sol.users, sol.antennas, sol.spacing_wavelengths, H, sol.ref_gain)
-    a = channel.steering(q, sol.targets, sol.antennas, sol.spacing_wavelengths, H)
-    return (channel.rates(h, sol.w[n], sol.Rs[n], sol.noise_w),
-            channel.beampattern_gains(a, sol.w[n], sol.Rs[n]),
-            channel.sensing_thresholds(q, sol.targets, H, sol.gamma))
+    return sol.evaluate(q, sol.w[n], sol.Rs[n], altitude_m)
 
 
 class _Heatmap:
@@ -260,9 +255,8 @@ def _log_scene(rec: rr.RecordingStream, sol: Solution) -> None:
         tg = np.column_stack([sol.targets, np.zeros(sol.J)])
         rec.log("world/sensing_points", rr.Points3D(tg, labels=[f"m {j}" for j in range(sol.J)],
                                                     colors=_SENSING_RGB, radii=2.5), static=True)
-    area = (sol.scenario or {}).get("sensing", {}).get("area_m")
-    if area:
-        (x0, x1), (y0, y1) = area["x"], area["y"]
+    if sol.scenario.sensing_area_m is not None:
+        (x0, x1), (y0, y1) = sol.scenario.sensing_area_m
         rect = [[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0], [x0, y0, 0.0]]
         rec.log("world/sensing_area", rr.LineStrips3D([rect], colors=_SENSING_RGB, radii=1.0),
                 static=True)
@@ -304,7 +298,7 @@ def record_plan(solution: Solution, path: str | Path, *, scenario_text: str | No
     try:
         _log_scene(rec, sol)
         text = scenario_text if scenario_text is not None else json.dumps(
-            sol.scenario, indent=2, sort_keys=True, default=str)
+            sol.scenario.to_dict(), indent=2, sort_keys=True, default=str)
         rec.log("scenario", rr.TextDocument(text, media_type=rr.MediaType.TEXT), static=True)
         rec.log("summary", rr.TextDocument(_summary_doc(sol, "plan"), media_type=rr.MediaType.TEXT),
                 static=True)
@@ -429,7 +423,7 @@ class FlightRecorder:
         _log_scene(rec, sol)
         rec.log("summary", rr.TextDocument(_summary_doc(sol, "flight", origin=list(self._origin)),
                                            media_type=rr.MediaType.TEXT), static=True)
-        rec.log("scenario", rr.TextDocument(json.dumps(sol.scenario, indent=2, sort_keys=True,
+        rec.log("scenario", rr.TextDocument(json.dumps(sol.scenario.to_dict(), indent=2, sort_keys=True,
                                                        default=str),
                                             media_type=rr.MediaType.TEXT), static=True)
         L = BODY_AXES_M

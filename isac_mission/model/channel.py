@@ -237,6 +237,18 @@ class LosUla:
         return (rates(h, w, R, self.noise_w), beampattern_gains(a, w, R),
                 sensing_thresholds(q, self.targets_m, self.altitude_m, gamma))
 
+    def quadratic_form_and_grad(self, q: np.ndarray, points: np.ndarray,
+                                X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """a^H X a toward ``points`` and its gradient in q (eqs 24, 25, 35 / 28, 29, 36)."""
+        return quadratic_form_and_grad(q, points, X, self.antennas, self.spacing_wavelengths,
+                                       self.altitude_m)
+
+    def rank_one_form_and_grad(self, q: np.ndarray, points: np.ndarray,
+                               w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """|a^H w_i|^2 toward ``points`` for every beam and its gradient in q."""
+        return rank_one_form_and_grad(q, points, w, self.antennas, self.spacing_wavelengths,
+                                      self.altitude_m)
+
     def at_altitude(self, altitude_m: float) -> "LosUla":
         """The same model with the UAV at another altitude (a flown position)."""
         return dataclasses.replace(self, altitude_m=float(altitude_m))

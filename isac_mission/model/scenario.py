@@ -1,4 +1,4 @@
-"""Scenario files (TOML, schema in DESIGN.md) -> validated :class:`Scenario`.
+"""Scenario files (TOML, schema in docs/design.md) -> validated :class:`Scenario`.
 
 This is the only place where dB values become linear: everything downstream works in watts,
 linear gains and metres. Local coordinates: x = east, y = north [m], origin at ``[origin]``.
@@ -132,7 +132,7 @@ class Scenario:
     altitude_m, max_speed_mps, duration_s : float
     start_m, end_m : (2,) float [m] q^I, q^F
     slots : int                     N
-    search_x_m, search_y_m : (2,) float [m]   search box
+    search_x_m, search_y_m : (2,) float [m]   search box ([search] or the default box)
     search_step_m : float [m]
     origin : (lat_deg, lon_deg, alt_amsl_m)
     """
@@ -158,6 +158,10 @@ class Scenario:
     search_y_m: np.ndarray
     search_step_m: float
     source: dict = dataclasses.field(repr=False)
+    #: The [sensing] rectangle ((x0, x1), (y0, y1)) [m] when the points were given as an area.
+    sensing_area_m: tuple | None = None
+    #: True when the search box came from a [search] table (else it is the default box).
+    search_given: bool = False
 
     @property
     def K(self) -> int:  # noqa: N802 - the paper's symbol
@@ -278,7 +282,7 @@ _MESSAGES = {
     "greater_than": "must be > {gt}",
     "less_than_equal": "must be <= {le}",
     "less_than": "must be < {lt}",
-    "extra_forbidden": "unknown key (check the spelling against DESIGN.md)",
+    "extra_forbidden": "unknown key (check the spelling against docs/design.md)",
     "missing": "required field is missing",
     "int_type": "must be an integer",
     "float_type": "must be a number",
@@ -358,6 +362,8 @@ def parse_scenario(data: dict, *, where: str = "scenario") -> Scenario:
         if not np.all(np.isfinite(arr)):
             raise ScenarioError(f"{where}: {label}: coordinates must be finite numbers")
 
+    area = None if s.area_m is None else ((float(s.area_m.x[0]), float(s.area_m.x[1])),
+                                          (float(s.area_m.y[0]), float(s.area_m.y[1])))
     r = f.radio
     return Scenario(
         name=f.name,
@@ -377,6 +383,8 @@ def parse_scenario(data: dict, *, where: str = "scenario") -> Scenario:
         users_m=users,
         alpha=alpha,
         targets_m=targets,
+        sensing_area_m=area,
+        search_given=f.search is not None,
         search_x_m=sx,
         search_y_m=sy,
         search_step_m=float(step),

@@ -12,7 +12,7 @@ P_X is nonnegative on the whole circle, and conversely (Fejer-Riesz) every trigo
 polynomial of degree M - 1 that is nonnegative on the circle is |a(w)^H x|^2 for some vector x
 (its spectral factor). So in problems (P3)-(P10) the PSD cone of each W_k and R_s can be replaced,
 exactly, by the cone of nonnegative trigonometric polynomials, and the rank-one beams of Prop. 1
-are the spectral factors. This module holds that algebra; :mod:`beamforming` uses it.
+are the spectral factors. This module holds that algebra; :mod:`isac_mission.beams.fast` uses it.
 
 Coefficients are real vectors ``theta = [rho_0, Re rho_1..rho_{M-1}, Im rho_1..rho_{M-1}]``
 of length 2M - 1.

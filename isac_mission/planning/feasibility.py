@@ -2,7 +2,7 @@
 
 * FP3 / FP4 at a location: (P1) is feasible at q iff the sensing-only problem is, and the
   largest feasible threshold there is the P9 value Gamma_max(q) (one SDP, see
-  :func:`beamforming.min_sensing_power`).
+  :func:`isac_mission.beams.sensing.min_sensing_power`).
 * A Gamma_max map over the search grid, and the feasible set Q^h = {q : Gamma_max(q) >= Gamma}.
 * FP2: a trajectory exists iff the end can be reached from the start inside Q^h in N - 1 steps
   of at most V_max dt. The paper checks connectivity by DFS; connectivity is not enough when N
@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from ..beams.sca import Method, min_sensing_power
+from ..beams import Method, min_sensing_power
 from ..errors import InfeasibleProblem
 from ..parallel import pmap
 from ..model.scenario import Scenario

@@ -18,7 +18,7 @@
    P1 search with cold refinement finds the same optima in less CPU time. Neighbours are
    compared at ``COARSE_RTOL`` too; the winners are then solved to the full tolerance;
 3. every refined optimum within ``OPTIMA_RTOL`` of the best and at a distinct location is
-   reported: symmetric layouts give both mirror-image optima (``Solution.extra["optima_m"]``).
+   reported: symmetric layouts give both mirror-image optima (``Solution.hover_optima``).
 
 ``exhaustive=True`` evaluates every point of the ``step_m`` grid instead.
 """
@@ -33,17 +33,19 @@ from typing import Callable
 
 import numpy as np
 
-from ..beams.sca import (BeamResult, Design, Method, infeasible_here, min_sensing_power,
-                          optimize_beams)
+from ..beams import (BEAM_DESIGNS, BeamResult, Design, Method, infeasible_here,
+                         min_sensing_power, optimize_beams)
 from ..errors import InfeasibleProblem
 from ..parallel import pmap
 from ..model.scenario import Scenario
-from ..solution import Solution
+from ..solution import HoverOptima, Solution
 
 #: SCA tolerance of the coarse stage (ranking only; refinement uses the full tolerance).
 COARSE_RTOL = 1e-3
 #: Optima whose objective is within this relative distance of the best are all reported.
 OPTIMA_RTOL = 2e-3
+#: P1 plans every design the per-location beams know.
+HOVER_DESIGNS = BEAM_DESIGNS
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -206,9 +208,9 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         sc, best.q[None, :], b.w[None], b.R[None], design=design, mode="hover",
         gamma=b.gamma, iterations=b.iterations, history=b.history,
         solve_s=time.perf_counter() - t0, feasible=True,
-        extra={"optima_m": [o.q.tolist() for o in optima],
-               "optima_objective": [o.objective for o in optima],
-               "locations_evaluated": n_eval, "method": method, "exhaustive": exhaustive,
+        hover_optima=HoverOptima(points_m=tuple(tuple(o.q.tolist()) for o in optima),
+                                 objectives=tuple(o.objective for o in optima)),
+        diagnostics={"locations_evaluated": n_eval, "method": method, "exhaustive": exhaustive,
                "coarse_step_m": step, "gamma_max_db_at_hover": 10 * math.log10(best.gamma_max)
                if np.isfinite(best.gamma_max) else None})
 
@@ -221,4 +223,4 @@ def solve_beams(sc: Scenario, q, design: Design = "isac", *, method: Method = "f
     return Solution.build(sc, q[None], r.w[None], r.R[None], design=design, mode="hover",
                           gamma=r.gamma, iterations=r.iterations, history=r.history,
                           solve_s=time.perf_counter() - t0,
-                          extra={"method": method, "status": r.status})
+                          diagnostics={"method": method, "status": r.status})

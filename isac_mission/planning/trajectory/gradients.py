@@ -38,10 +38,10 @@ def slot_rates_and_grad(sc: Scenario, q: np.ndarray, w: np.ndarray,
     rates : (N, K) [bps/Hz];  grad : (N, K, 2) [bps/Hz per m]
     """
     q = np.asarray(q, dtype=float)
-    M, sp, H = sc.M, sc.spacing_wavelengths, sc.altitude_m
+    H = sc.altitude_m
     K = sc.K
-    P, dP = channel.rank_one_form_and_grad(q, sc.users_m, w, M, sp, H)   # (N,K,K), (N,K,K,2)
-    Q, dQ = channel.quadratic_form_and_grad(q, sc.users_m, R, M, sp, H)  # (N,K), (N,K,2)
+    P, dP = sc.channel.rank_one_form_and_grad(q, sc.users_m, w)   # (N,K,K), (N,K,K,2)
+    Q, dQ = sc.channel.quadratic_form_and_grad(q, sc.users_m, R)  # (N,K), (N,K,2)
     off = channel.horizontal_offsets(q, sc.users_m)                       # (N,K,2)
     c = sc.noise_w / sc.ref_gain
     d2 = H**2 + np.einsum("...i,...i->...", off, off)
@@ -68,22 +68,19 @@ def slot_gains_and_grad(sc: Scenario, q, w, R) -> tuple[np.ndarray, np.ndarray]:
     h_j[n] and i_j[n] of eqs 35-36 (G = sum_k w_k w_k^H + R_s).
     """
     G = channel.total_covariance(np.asarray(w), np.asarray(R))
-    return channel.quadratic_form_and_grad(np.asarray(q, dtype=float), sc.targets_m, G, sc.M,
-                                           sc.spacing_wavelengths, sc.altitude_m)
+    return sc.channel.quadratic_form_and_grad(np.asarray(q, dtype=float), sc.targets_m, G)
 
 
 def slot_objectives(sc: Scenario, q, w, R) -> np.ndarray:
     """sum_k alpha_k r_k[n] per slot (N,) [bps/Hz], recomputed with :mod:`channel`."""
-    h = channel.channels(q, sc.users_m, sc.M, sc.spacing_wavelengths, sc.altitude_m,
-                         sc.ref_gain)
-    return channel.rates(h, w, R, sc.noise_w) @ sc.alpha
+    return sc.channel.rates(q, w, R) @ sc.alpha
 
 
 def slot_sensing_ok(sc: Scenario, q, w, R, gamma: float) -> np.ndarray:
     """(N,) bool: every beampattern gain of the slot meets Gamma d^2 (eq. 14a), exactly."""
     if gamma <= 0:
         return np.ones(np.asarray(q).shape[0], bool)
-    a = channel.steering(q, sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
+    a = sc.channel.target_steering(q)
     gains = channel.beampattern_gains(a, w, R)
     thr = channel.sensing_thresholds(q, sc.targets_m, sc.altitude_m, gamma)
     return np.all(gains >= thr, axis=-1)
@@ -91,16 +88,15 @@ def slot_sensing_ok(sc: Scenario, q, w, R, gamma: float) -> np.ndarray:
 
 def slot_min_normalised_gain(sc: Scenario, q, R) -> np.ndarray:
     """min_j a^H R_s a / d^2 per slot (N,) (the P10 objective terms)."""
-    a = channel.steering(q, sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
-    d2 = channel.distances(q, sc.targets_m, sc.altitude_m) ** 2
+    a = sc.channel.target_steering(q)
+    d2 = sc.channel.target_distances(q) ** 2
     return (channel.quadratic_forms(a, R) / d2).min(axis=-1)
 
 
 def normalised_gains_and_grad(sc: Scenario, q, R) -> tuple[np.ndarray, np.ndarray]:
     """a^H R a / d^2 toward every point (N, J) and its gradient in q (N, J, 2)."""
     q = np.asarray(q, dtype=float)
-    g, dg = channel.quadratic_form_and_grad(q, sc.targets_m, R, sc.M, sc.spacing_wavelengths,
-                                            sc.altitude_m)
+    g, dg = sc.channel.quadratic_form_and_grad(q, sc.targets_m, R)
     off = channel.horizontal_offsets(q, sc.targets_m)
     d2 = sc.altitude_m**2 + np.einsum("...i,...i->...", off, off)
     val = g / d2

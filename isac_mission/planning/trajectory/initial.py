@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from ...beams.sca import Method, min_sensing_power
+from ...beams import Method, min_sensing_power
 from ...errors import InfeasibleProblem
 from ...model.scenario import Scenario
 from ...solution import Solution
@@ -156,19 +156,17 @@ def choose_hover_point(sc: Scenario, hover: Solution) -> np.ndarray:
     """The hover point of a P1 solution for the FHF / initial trajectory.
 
     P1 often has several equally good optima (mirror images in symmetric layouts; placement
-    lists every optimum within its OPTIMA_RTOL in ``extra["optima_m"]``). Which one ranks first
+    lists every optimum within its OPTIMA_RTOL in ``Solution.hover_optima``). Which one ranks first
     can hinge on solver round-off, so the choice here does not use the objective: the optimum
     whose FHF trajectory hovers longest (fewest flight steps), then the lexicographically
     smallest (x, y). Deterministic whatever the number of workers.
     """
-    optima = [np.asarray(p, dtype=float) for p in hover.extra.get("optima_m") or []]
-    if not optima:
-        return hover.q[0].astype(float)
-    return min(optima, key=functools.partial(_hover_rank, sc))
+    return min(hover.hover_points_m, key=functools.partial(_hover_rank, sc))
 
 
 def _hover_rank(sc: Scenario, p: np.ndarray) -> tuple:
     """Flight steps start -> p -> end, then (x, y): the order of :func:`choose_hover_point`."""
     V = sc.max_step_m
-    flight = hops(float(np.linalg.norm(p - sc.start_m)), V) + hops(float(np.linalg.norm(sc.end_m - p)), V)
+    flight = (hops(float(np.linalg.norm(p - sc.start_m)), V)
+              + hops(float(np.linalg.norm(sc.end_m - p)), V))
     return flight, round(float(p[0]), 6), round(float(p[1]), 6)

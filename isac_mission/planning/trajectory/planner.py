@@ -13,7 +13,7 @@ Designs (all return the same :class:`Solution` schema, ``mode="mobile"``, N = ``
                    reached and left in time, the UAV hovers at the furthest point of the
                    segment start -> hover point from which the end is still reachable.
 ``sensing-only``   P10: maximise the average over slots of min_j a^H R_s a / d^2 with R_s only:
-                   alternate per-slot P9 (:func:`beamforming.min_sensing_power`) and a
+                   alternate per-slot P9 (:class:`slots.FullPowerSensing`) and a
                    trust-region step on the linearised per-slot minimum (epigraph variables);
                    trials are judged with P9 re-solved at them (or, ``acceptance=
                    "fixed-beams"``, with the current R_s).
@@ -103,7 +103,7 @@ from typing import Any
 
 import numpy as np
 
-from ...beams.sca import METHODS, Method
+from ...beams import METHODS, Method
 from ...model import vehicle
 from ...model.scenario import Scenario
 from ...solution import Solution
@@ -140,7 +140,8 @@ def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tu
                      within=functools.partial(reachable_mask, sc))
     return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
                                          "hover_s": time.perf_counter() - t0,
-                                         "hover_optima_m": hov.extra.get("optima_m")}
+                                         "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
+                                         if hov.hover_optima is not None else None}
 
 
 def _explicit_init(sc: Scenario, init) -> tuple[np.ndarray, tuple | None] | None:
@@ -234,7 +235,7 @@ def _plan_benchmark(sc: Scenario, design: str, *, method: Method, workers, init)
     extra.update(timing=timing, beam_iterations=b.iterations.tolist(), beam_status=b.statuses)
     return Solution.build(sc, q, b.w, b.R, design=design, mode="mobile", gamma=sc.gamma,
                           iterations=1, history=[obj], solve_s=time.perf_counter() - t0,
-                          feasible=True, extra=extra)
+                          feasible=True, diagnostics=extra)
 
 
 def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer: int,
@@ -353,7 +354,7 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
     extra.update(timing=timing, outer_history=history, stopped=stopped)
     return Solution.build(sc, q, w, R, design=design, mode="mobile", gamma=gamma,
                           iterations=len(history) - 1, history=history,
-                          solve_s=time.perf_counter() - t0, feasible=True, extra=extra)
+                          solve_s=time.perf_counter() - t0, feasible=True, diagnostics=extra)
 
 
 def _plan_sensing_only(sc: Scenario, *, method: Method, workers, max_outer: int,
@@ -419,4 +420,4 @@ def _plan_sensing_only(sc: Scenario, *, method: Method, workers, max_outer: int,
                  achieved_gamma_db=db(achieved))
     return Solution.build(sc, q, w, R, design="sensing-only", mode="mobile", gamma=achieved,
                           iterations=len(history) - 1, history=history,
-                          solve_s=time.perf_counter() - t0, feasible=True, extra=extra)
+                          solve_s=time.perf_counter() - t0, feasible=True, diagnostics=extra)

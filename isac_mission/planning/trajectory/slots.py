@@ -14,7 +14,7 @@ import time
 
 import numpy as np
 
-from ...beams.sca import Method, min_sensing_power, optimize_beams
+from ...beams import Method, min_sensing_power, optimize_beams
 from ...errors import InfeasibleProblem
 from ...model.scenario import Scenario
 from ...parallel import pmap

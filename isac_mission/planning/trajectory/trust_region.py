@@ -19,8 +19,8 @@ import time
 import numpy as np
 
 from ...model.scenario import Scenario
-from .gradients import (normalised_gains_and_grad, slot_min_normalised_gain,
-                        slot_objective_and_grad, slot_objectives, slot_sensing_ok)
+from .gradients import (slot_min_normalised_gain, slot_objective_and_grad, slot_objectives,
+                        slot_sensing_ok)
 from .subproblems import limits_hold, p8_trial, p10_trial
 
 log = logging.getLogger(__name__)

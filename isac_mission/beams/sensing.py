@@ -1,0 +1,116 @@
+"""Sensing-only problem at one location: minimum power for unit thresholds (FP4 / P9).
+
+By homogeneity one SDP gives FP4 for every Gamma, the P9 optimum and Gamma_max(q)
+(:func:`min_sensing_power`); both beamforming methods start from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+
+import cvxpy as cp
+import numpy as np
+
+from ..conic import embed_functional, psd_part, solve_checked, unembed
+from ..errors import InfeasibleProblem, SolverFailed
+from ..model import channel, trigpoly
+from ..model.scenario import Scenario
+from .location import THRESHOLD_MARGIN, Method
+
+
+@functools.lru_cache(maxsize=None)
+def _sensing_problem_sdr(M: int, J: int):
+    """min tr R s.t. a_j^H R a_j >= s_j, R Hermitian PSD as a real 2M x 2M embedding."""
+    Z = cp.Variable((2 * M, 2 * M), PSD=True)
+    F = cp.Parameter((J, 4 * M * M))
+    s = cp.Parameter(J, nonneg=True)
+    prob = cp.Problem(cp.Minimize(cp.trace(Z)), [F @ cp.vec(Z, order="F") >= s])
+    return prob, Z, F, s
+
+
+@functools.lru_cache(maxsize=None)
+def _sensing_problem_fast(M: int, J: int):
+    """The same in autocorrelation coordinates: one real M x M Gram cone."""
+    T = trigpoly.gram_map(M)
+    Q = cp.Variable((M, M), PSD=True)
+    theta = T @ cp.vec(Q, order="F")
+    B = cp.Parameter((J, T.shape[0]))
+    s = cp.Parameter(J, nonneg=True)
+    prob = cp.Problem(cp.Minimize(theta[0]), [B @ theta >= s])
+    return prob, theta, B, s
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SensingResult:
+    """Solution of min tr(R) s.t. a_j^H R a_j >= d_j^2 (unit Gamma) at one location.
+
+    ``R_unit`` (M, M) [W per unit Gamma], ``power_unit`` = tr(R_unit). For a threshold Gamma the
+    minimum sensing power is Gamma * power_unit, and the largest feasible Gamma (P9 value) is
+    ``gamma_max = P_max / power_unit``.
+    """
+
+    q: np.ndarray
+    R_unit: np.ndarray
+    power_unit: float
+    gamma_max: float
+    solve_s: float
+
+    @property
+    def gamma_max_db(self) -> float:
+        return 10.0 * math.log10(self.gamma_max)
+
+    def full_power(self, power_w: float = 1.0) -> np.ndarray:
+        """The P9 optimum at power ``power_w``: power_w R_unit / tr(R_unit), (M, M)."""
+        return power_w * self.R_unit / self.power_unit
+
+
+def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult:
+    """FP4 / P9 at ``q``: the cheapest covariance meeting a_j^H R a_j >= d_j^2 for all j.
+
+    By homogeneity this one SDP gives FP4 for every Gamma, the P9 optimum
+    R = P_max R_unit / tr(R_unit), and Gamma_max(q) = P_max / tr(R_unit). ``method="sdr"``
+    solves it with a Hermitian M x M matrix (real 2M x 2M embedding); ``"fast"`` with a real
+    M x M Gram matrix of the beampattern polynomial, and returns the rank-one R = r r^H of its
+    spectral factor r.
+    """
+    t0 = time.perf_counter()
+    q = np.asarray(q, dtype=float).reshape(2)
+    cos_t = channel.cos_aod(q, sc.targets_m, sc.altitude_m)
+    a = channel.steering_from_cos(cos_t, sc.M, sc.spacing_wavelengths)
+    d2 = (sc.altitude_m / cos_t) ** 2
+    scale = float(d2.mean())
+    where = f"sensing SDP at q=({q[0]:.1f}, {q[1]:.1f})"
+    if method == "sdr":
+        prob, Z, F, s = _sensing_problem_sdr(sc.M, sc.J)
+        F.value = embed_functional(a)
+        s.value = d2 / scale * (1.0 + THRESHOLD_MARGIN)
+        solve_checked(prob, where)
+        R = psd_part(unembed(Z.value))
+    else:
+        prob, theta, B, s = _sensing_problem_fast(sc.M, sc.J)
+        B.value = trigpoly.basis(trigpoly.phase(cos_t, sc.spacing_wavelengths), sc.M)
+        s.value = d2 / scale * (1.0 + THRESHOLD_MARGIN)
+        solve_checked(prob, where)
+        r = trigpoly.spectral_factor(np.asarray(theta.value), sc.M)
+        R = np.outer(r, r.conj())
+    # Make the unit thresholds hold exactly on the recomputed gains (solver tolerance aside).
+    ratio = (channel.quadratic_forms(a, R) / (d2 / scale)).min()
+    if not ratio > 0:
+        raise SolverFailed(f"{where} returned a zero beampattern")
+    R = R * (scale / ratio)
+    p = float(np.trace(R).real)
+    return SensingResult(q=q, R_unit=R, power_unit=p, gamma_max=sc.max_power_w / p,
+                         solve_s=time.perf_counter() - t0)
+
+
+def infeasible_here(sc: Scenario, sens: SensingResult, gamma: float) -> InfeasibleProblem:
+    q = sens.q
+    return InfeasibleProblem(
+        f"sensing threshold Gamma = {10 * math.log10(gamma):.2f} dB is infeasible at "
+        f"q = ({q[0]:.1f}, {q[1]:.1f}) m: the largest feasible Gamma there is "
+        f"{sens.gamma_max_db:.2f} dB (lower radio.gamma_db, raise radio.max_power_w, or move "
+        f"the UAV closer to the sensing area)",
+        gamma_max=sens.gamma_max, where_m=(float(q[0]), float(q[1])))
