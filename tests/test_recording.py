@@ -281,7 +281,7 @@ def test_open_viewer_without_display(monkeypatch, tmp_path):
     assert recording.open_viewer(tmp_path / "x.rrd") is False
     started = []
     monkeypatch.setenv("DISPLAY", ":0")
-    monkeypatch.setattr(recording.subprocess, "Popen", lambda *a, **k: started.append(a[0]))
+    monkeypatch.setattr(recording.read.subprocess, "Popen", lambda *a, **k: started.append(a[0]))
     assert recording.open_viewer(tmp_path / "x.rrd") is True
     assert started and started[0][-1] == str(tmp_path / "x.rrd")
 

@@ -18,9 +18,9 @@ from numpy.testing import assert_allclose
 
 from isac_mission.analysis import sweep as sw
 from isac_mission.errors import ScenarioError
+from isac_mission.planning.placement import HOVER_DESIGNS
 
 GAMMAS = [-45.0, -40.0, -37.0]
-from isac_mission.planning.placement import HOVER_DESIGNS  # noqa: E402
 
 
 def _centre(sc) -> np.ndarray:

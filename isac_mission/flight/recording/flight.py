@@ -1,0 +1,224 @@
+"""``flight.rrd``: telemetry of a flight against its plan (timeline ``flight_time``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from ...solution import Solution
+from .common import (BODY_AXES_M, FLIGHT_TIMELINE, TelemetryLike, _FLOWN_RGB, _Heatmap, _UAV_RGB,
+                     _blueprint, _close_stream, _db, _log_scene, _new_stream,
+                     _summary_doc, evaluate_at)
+
+
+@dataclasses.dataclass(frozen=True)
+class FlightPoint:
+    """What :meth:`FlightRecorder.log_sample` logged for one telemetry sample."""
+
+    time_s: float
+    position_m: np.ndarray        # (3,) east, north, up [m] from the origin
+    slot: int
+    plan_time_s: float | None     # time since mission start (None before it)
+    planned_m: np.ndarray         # (2,) planned horizontal position at this time
+    tracking_error_m: float
+    rates: np.ndarray             # (K,) bps/Hz
+    sum_rate: float               # sum_k alpha_k r_k
+    gains: np.ndarray             # (J,) linear
+    thresholds: np.ndarray        # (J,) linear Gamma d^2
+
+
+def attitude_quaternion_xyzw(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Quaternion (x, y, z, w) rotating the body FLU frame into the world ENU frame.
+
+    ``roll``, ``pitch``, ``yaw`` [rad] are the aerospace (MAVLink ATTITUDE) angles: body FRD
+    relative to NED, yaw from north clockwise.
+    """
+    from scipy.spatial.transform import Rotation
+
+    r_ned_frd = Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+    enu_ned = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    frd_flu = np.diag([1.0, -1.0, -1.0])
+    return Rotation.from_matrix(enu_ned @ r_ned_frd @ frd_flu).as_quat()
+
+
+class FlightRecorder:
+    """Record a flight of ``solution`` from telemetry samples to ``path`` (e.g. ``flight.rrd``).
+
+    Use as a context manager, or call :meth:`close`. Thread-safe (one lock around each call).
+    See the module docstring for the entities, the plan clock and the slot choice.
+    """
+
+    def __init__(self, path: str | Path, solution: Solution, *,
+                 mission_start_s: float | None = None, start_item_seq: int | None = None,
+                 start_radius_m: float = 5.0,
+                 use_flown_altitude: bool = True, trail_min_step_m: float = 0.5,
+                 heatmap_extent_m: Any = None, heatmap_step_m: float | None = None,
+                 blueprint: bool = True) -> None:
+        self.path = Path(path)
+        self.solution = solution
+        self.start_radius_m = float(start_radius_m)
+        self.use_flown_altitude = bool(use_flown_altitude)
+        self.trail_min_step_m = float(trail_min_step_m)
+        self._t0 = None if mission_start_s is None else float(mission_start_s)
+        self.start_item_seq = None if start_item_seq is None else int(start_item_seq)
+        self._lock = threading.Lock()
+        self._trail: list[list[float]] = []
+        self._last_heat_slot: int | None = None
+        self._closed = False
+        self.samples = 0
+        self._origin = tuple(float(v) for v in np.asarray(solution.origin, dtype=float)[:3])
+        self._rec = _new_stream(self.path, _blueprint("flight") if blueprint else None)
+        try:
+            self._log_static(heatmap_extent_m, heatmap_step_m)
+        except BaseException:
+            _close_stream(self._rec)
+            raise
+
+    # -------------------------------------------------------------- setup
+    def _log_static(self, extent: Any, step: float | None) -> None:
+        sol, rec = self.solution, self._rec
+        _log_scene(rec, sol)
+        rec.log("summary", rr.TextDocument(_summary_doc(sol, "flight", origin=list(self._origin)),
+                                           media_type=rr.MediaType.TEXT), static=True)
+        rec.log("scenario", rr.TextDocument(json.dumps(sol.scenario.to_dict(), indent=2, sort_keys=True,
+                                                       default=str),
+                                            media_type=rr.MediaType.TEXT), static=True)
+        L = BODY_AXES_M
+        rec.log("world/uav/vehicle/body",
+                rr.Arrows3D(vectors=[[L, 0, 0], [0, L, 0], [0, 0, L]],
+                            colors=[(255, 0, 0), (0, 200, 0), (0, 0, 255)],
+                            labels=["forward", "left", "up"]), static=True)
+        for k in range(sol.K):
+            rec.log(f"rates/user_{k}", rr.SeriesLines(names=f"user {k}"), static=True)
+        rec.log("rates/sum", rr.SeriesLines(names="weighted sum", widths=2.5), static=True)
+        self._heat = _Heatmap(sol, extent, step)
+        self._heat.log_static(rec)
+
+    # -------------------------------------------------------------- plan clock
+    @property
+    def mission_start_s(self) -> float | None:
+        """Telemetry time of the mission start (None until detected or set)."""
+        return self._t0
+
+    def mark_mission_start(self, time_s: float) -> None:
+        """Start the plan clock at ``time_s`` (overrides the automatic detection)."""
+        with self._lock:
+            self._t0 = float(time_s)
+
+    def _slot_and_planned(self, plan_t: float | None) -> tuple[int, np.ndarray]:
+        sol = self.solution
+        if plan_t is None:
+            return 0, sol.q[0].copy()
+        n = int(np.clip(math.floor(plan_t / sol.slot_s + 0.5), 0, sol.N - 1))
+        if sol.N == 1:
+            return 0, sol.q[0].copy()
+        tn = np.arange(sol.N) * sol.slot_s
+        planned = np.array([np.interp(plan_t, tn, sol.q[:, 0]), np.interp(plan_t, tn, sol.q[:, 1])])
+        return n, planned
+
+    def to_local(self, lat_deg: float, lon_deg: float, rel_alt_m: float) -> np.ndarray:
+        """Geodetic -> (east, north, rel_alt) [m]: pymap3d ``geodetic2enu`` around the origin."""
+        import pymap3d
+
+        lat0, lon0, h0 = self._origin
+        e, n, _ = pymap3d.geodetic2enu(float(lat_deg), float(lon_deg), h0 + float(rel_alt_m),
+                                       lat0, lon0, h0)
+        # z is the altitude relative to home, as in the mission (no earth-curvature drop)
+        return np.array([float(e), float(n), float(rel_alt_m)])
+
+    # -------------------------------------------------------------- logging
+    def log_sample(self, sample: TelemetryLike) -> FlightPoint:
+        """Log one telemetry sample; returns what was logged."""
+        sol = self.solution
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("FlightRecorder is closed")
+            rec = self._rec
+            t = float(sample.time_s)
+            pos = self.to_local(sample.lat_deg, sample.lon_deg, sample.rel_alt_m)
+            H = sol.altitude_m
+            if self._t0 is None and self.start_item_seq is None:
+                near = math.hypot(pos[0] - sol.q[0, 0], pos[1] - sol.q[0, 1]) <= self.start_radius_m
+                level = abs(float(sample.rel_alt_m) - H) <= max(2.0, 0.05 * H)
+                if near and level:
+                    self._t0 = t
+            plan_t = None if self._t0 is None else t - self._t0
+            n, planned = self._slot_and_planned(plan_t)
+            alt = max(float(sample.rel_alt_m), 1.0) if self.use_flown_altitude else H
+            rates, gains, thr = evaluate_at(sol, n, pos[:2], alt)
+            err = float(math.hypot(pos[0] - planned[0], pos[1] - planned[1]))
+            sum_rate = float(rates @ sol.alpha)
+
+            rec.set_time(FLIGHT_TIMELINE, duration=t)
+            rec.log("world/uav/flown", rr.Points3D([pos], colors=_FLOWN_RGB, radii=4.0))
+            if not self._trail or np.hypot(*(pos[:2] - np.asarray(self._trail[-1][:2]))) \
+                    >= self.trail_min_step_m or abs(pos[2] - self._trail[-1][2]) >= self.trail_min_step_m:
+                self._trail.append([float(v) for v in pos])
+            if len(self._trail) >= 2:
+                rec.log("world/uav/trail", rr.LineStrips3D([self._trail], colors=_FLOWN_RGB,
+                                                           radii=0.8))
+            quat = attitude_quaternion_xyzw(float(sample.roll_rad), float(sample.pitch_rad),
+                                            float(sample.yaw_rad))
+            rec.log("world/uav/vehicle", rr.Transform3D(translation=pos,
+                                                        quaternion=rr.Quaternion(xyzw=quat)))
+            rec.log("world/uav/planned", rr.Points3D([[planned[0], planned[1], H]],
+                                                     labels=[f"slot {n}"], colors=_UAV_RGB,
+                                                     radii=5.0))
+            rec.log("mission/current_item", rr.Scalars(float(sample.current_seq)))
+            rec.log("mission/slot", rr.Scalars(float(n)))
+            if plan_t is not None:
+                rec.log("mission/plan_time_s", rr.Scalars(float(plan_t)))
+            rec.log("tracking/error_m", rr.Scalars(err))
+            rec.log("telemetry/ground_speed_mps",
+                    rr.Scalars(float(math.hypot(sample.vx_mps, sample.vy_mps))))
+            for k in range(sol.K):
+                rec.log(f"rates/user_{k}", rr.Scalars(float(rates[k])))
+            rec.log("rates/sum", rr.Scalars(sum_rate))
+            gdb, tdb = _db(gains), _db(thr)
+            for j in range(sol.J):
+                if np.isfinite(gdb[j]):
+                    rec.log(f"beampattern/point_{j}/gain_db", rr.Scalars(float(gdb[j])))
+                if np.isfinite(tdb[j]):
+                    rec.log(f"beampattern/point_{j}/threshold_db", rr.Scalars(float(tdb[j])))
+            if n != self._last_heat_slot:
+                self._heat.log_frame(rec, n, pos[:2], alt)
+                self._last_heat_slot = n
+            self.samples += 1
+            return FlightPoint(time_s=t, position_m=pos, slot=n, plan_time_s=plan_t,
+                               planned_m=planned, tracking_error_m=err, rates=rates,
+                               sum_rate=sum_rate, gains=gains, thresholds=thr)
+
+    def log_item_reached(self, seq: int, time_s: float) -> None:
+        """Log MISSION_ITEM_REACHED ``seq`` at telemetry time ``time_s``.
+
+        If ``start_item_seq`` was given and the plan clock has not started, reaching that item
+        (the waypoint at q[0]) starts it at ``time_s``.
+        """
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("FlightRecorder is closed")
+            if self._t0 is None and self.start_item_seq is not None and int(seq) == self.start_item_seq:
+                self._t0 = float(time_s)
+            self._rec.set_time(FLIGHT_TIMELINE, duration=float(time_s))
+            self._rec.log("mission/item_reached", rr.Scalars(float(seq)))
+            self._rec.log("mission/events", rr.TextLog(f"mission item {int(seq)} reached"))
+
+    def close(self) -> None:
+        """Flush and finalize the file (idempotent)."""
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                _close_stream(self._rec)
+
+    def __enter__(self) -> "FlightRecorder":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
