@@ -264,8 +264,8 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
         extra["gamma_map_points"] = int(np.count_nonzero(gm.gamma_max)) if pruned else \
             int(gm.gamma_max.size)
         ts = time.perf_counter()
-        pts, route = fp2_route(sc, gm, method, full_map=(
-            (lambda: gamma_max_map(sc, method=method, workers=workers)) if pruned else None))
+        full_map = functools.partial(gamma_max_map, sc, method=method, workers=workers)
+        pts, route = fp2_route(sc, gm, method, full_map=full_map if pruned else None)
         timing["fp2_s"] = time.perf_counter() - ts
         extra["fp2_hops_needed"] = len(route) - 1
     else:
