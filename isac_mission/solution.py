@@ -151,13 +151,8 @@ class Solution:
     def N(self) -> int:  # noqa: N802
         return int(self.q.shape[0])
 
-    @property
-    def K(self) -> int:  # noqa: N802
-        return int(self.users.shape[0])
-
-    @property
-    def J(self) -> int:  # noqa: N802
-        return int(self.targets.shape[0])
+    K = _delegate("K", "number of users")
+    J = _delegate("J", "number of sensing points")
 
     @property
     def weighted_sum_rates(self) -> np.ndarray:
