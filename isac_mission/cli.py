@@ -1,4 +1,4 @@
-"""Command line ``isac-mission`` (DESIGN.md "Command line").
+"""Command line ``isac-mission`` (docs/design.md "Command line").
 
 Exit codes: 0 ok; 2 bad input (invalid file, infeasible problem); 3 link failure (no
 heartbeat, timeout, NACK, verification mismatch); 130 interrupted. User errors print one line,
@@ -35,7 +35,7 @@ class Mode(str, enum.Enum):
     hover = "hover"
 
 
-class Design(str, enum.Enum):
+class DesignChoice(str, enum.Enum):
     isac = "isac"
     comm_only = "comm-only"
     sensing_only = "sensing-only"
@@ -43,7 +43,7 @@ class Design(str, enum.Enum):
     fly_hover_fly = "fly-hover-fly"
 
 
-class Method(str, enum.Enum):
+class MethodChoice(str, enum.Enum):
     fast = "fast"
     sdr = "sdr"
 
@@ -58,8 +58,6 @@ class SweepKind(str, enum.Enum):
     antennas = "antennas"
 
 
-HOVER_DESIGNS = ("isac", "comm-only", "sensing-only")
-
 
 def _fail(code: int, message: str) -> None:
     err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
@@ -71,7 +69,7 @@ def user_errors(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        from .mission import MissionFileError
+        from .flight.mission import MissionFileError
         try:
             return fn(*args, **kwargs)
         except (ScenarioError, InfeasibleProblem, MissionFileError) as exc:
@@ -87,7 +85,7 @@ def user_errors(fn):
 
 
 def _load(path: Path):
-    from .scenario import load_scenario
+    from .model.scenario import load_scenario
     return load_scenario(path)
 
 
@@ -98,8 +96,9 @@ def _mid_slots(n: int) -> list[int]:
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
                        gamma_map=None) -> list[Path]:
     """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution."""
-    from . import plots, recording
-    from .mission import write_mission_files
+    from .analysis import plots
+    from .flight import recording
+    from .flight.mission import write_mission_files
 
     out_dir.mkdir(parents=True, exist_ok=True)
     sol.save(out_dir)
@@ -112,7 +111,7 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
             kw = dict(grid_x_m=gamma_map.xs, grid_y_m=gamma_map.ys,
                       gamma_max_map=gamma_map.gamma_max, scenario_gamma=sc.gamma)
         written.append(plots.plot_hover_map(sol, out_dir / "hover_map.png",
-                                            optima_m=sol.extra.get("optima_m", ()), **kw))
+                                            optima_m=[p.tolist() for p in sol.hover_points_m], **kw))
     else:
         written.append(plots.plot_trajectory({sol.design: sol}, out_dir / "trajectory.png"))
         written.append(plots.plot_convergence(sol, out_dir / "convergence.png"))
@@ -126,8 +125,8 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
 def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder (default out/<name>)"),
          mode: Mode = typer.Option(Mode.mobile, help="mobile (P2) or hover (P1)"),
-         design: Design = typer.Option(Design.isac, help="proposed design or a benchmark"),
-         method: Method = typer.Option(Method.fast, help="beamforming method (sdr = the paper's reference)"),
+         design: DesignChoice = typer.Option(DesignChoice.isac, help="proposed design or a benchmark"),
+         method: MethodChoice = typer.Option(MethodChoice.fast, help="beamforming method (sdr = the paper's reference)"),
          workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
          exhaustive: bool = typer.Option(False, help="hover: evaluate every search.step_m grid point"),
          acceptance: Acceptance = typer.Option(
@@ -140,16 +139,17 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     t0 = time.perf_counter()
     gamma_map = None
     if mode is Mode.hover:
+        from .planning.placement import HOVER_DESIGNS
         if design.value not in HOVER_DESIGNS:
             _fail(2, f"--design {design.value} is a mobile benchmark; hover designs are "
                      f"{', '.join(HOVER_DESIGNS)}")
-        from .feasibility import gamma_max_map
-        from .placement import plan_hover
+        from .planning.feasibility import gamma_max_map
+        from .planning.placement import plan_hover
         sol = plan_hover(sc, design.value, method=method.value, exhaustive=exhaustive,
                          workers=workers)
         gamma_map = gamma_max_map(sc, method=method.value, workers=workers)
     else:
-        from .trajectory import plan_mobile
+        from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
                           acceptance=acceptance.value)
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
@@ -157,7 +157,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
               f"{sol.iterations} iterations, {time.perf_counter() - t0:.1f} s", highlight=False)
     if sol.mode == "hover":
-        opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.extra.get("optima_m", [sol.q[0]]))
+        opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.hover_points_m)
         err.print(f"hover location(s): {opt} m", highlight=False)
     err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False)
 
@@ -165,10 +165,10 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 @app.command()
 @user_errors
 def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
-          method: Method = typer.Option(Method.fast),
+          method: MethodChoice = typer.Option(MethodChoice.fast),
           workers: Optional[int] = typer.Option(None, help="processes (default: all cores)")) -> None:
     """Feasibility report: Gamma_max over the search area, start and end, reachability (FP2)."""
-    from .feasibility import check_scenario
+    from .planning.feasibility import check_scenario
     sc = _load(scenario)
     report, _ = check_scenario(sc, method=method.value, workers=workers)
     for line in report.lines():
@@ -180,7 +180,7 @@ def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 def _first_waypoint_seq(plan_path: Path) -> int | None:
     from pymavlink import mavutil
 
-    from .mission import read_mission
+    from .flight.mission import read_mission
     for it in read_mission(plan_path).items:
         if it.command == mavutil.mavlink.MAV_CMD_NAV_WAYPOINT:
             return it.seq
@@ -191,10 +191,10 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
                 timeout_s: float | None = None, retries: int = 5, item_timeout_s: float = 1.5,
                 heartbeat_timeout_s: float = 10.0):
     """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd."""
-    from .link import upload_and_fly
+    from .flight.link import upload_and_fly
     recorder = None
     if record is not None:
-        from .recording import FlightRecorder
+        from .flight.recording import FlightRecorder
         from .solution import Solution
         sol_dir = plan_path.parent
         if not (sol_dir / "solution.npz").exists():
@@ -239,7 +239,7 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
 def review(rrd: Path = typer.Argument(..., help="plan.rrd or flight.rrd"),
            text: bool = typer.Option(False, "--text", help="print the summary, never open a viewer")) -> None:
     """Open a recording in the rerun viewer where a display exists, else print a text summary."""
-    from . import recording
+    from .flight import recording
     if not rrd.exists():
         raise ScenarioError(f"{rrd}: no such recording")
     if not text and recording.open_viewer(rrd):
@@ -255,11 +255,11 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
           values: Optional[str] = typer.Option(None, help="comma-separated values (gamma in dB)"),
           mode: Mode = typer.Option(Mode.mobile),
           out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder"),
-          method: Method = typer.Option(Method.fast),
+          method: MethodChoice = typer.Option(MethodChoice.fast),
           workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
           dask: Optional[str] = typer.Option(None, help="run on this Dask scheduler (tcp://HOST:PORT)")) -> None:
     """Parameter sweeps of the paper's section VI (Figs 2, 3, 10, 11)."""
-    from . import sweep as sw
+    from .analysis import sweep as sw
     sc = _load(scenario)
     vals = sw.parse_values(kind.value, values)
     out_dir = out_dir or Path("out") / f"{sc.name}-sweep-{kind.value}-{mode.value}"
@@ -292,12 +292,12 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
     err.print(f"[1/4] planning {scenario} ({mode.value}, isac)", highlight=False)
     gamma_map = None
     if mode is Mode.hover:
-        from .feasibility import gamma_max_map
-        from .placement import plan_hover
+        from .planning.feasibility import gamma_max_map
+        from .planning.placement import plan_hover
         sol = plan_hover(sc, "isac", workers=workers)
         gamma_map = gamma_max_map(sc, workers=workers)
     else:
-        from .trajectory import plan_mobile
+        from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, "isac", workers=workers)
     write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
     err.print(f"      average weighted sum rate {sol.avg_weighted_sum_rate:.3f} bps/Hz "
@@ -329,7 +329,7 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
                 mock.kill()
     err.print(f"[4/4] flight completed={res.flight_completed} in {res.flight_time_s or 0:.1f} s "
               f"simulated ({res.samples} samples); sitl-mock stopped", highlight=False)
-    from .recording import review_text
+    from .flight.recording import review_text
     out.print(review_text(out_dir / "flight.rrd"), highlight=False, soft_wrap=True)
     out.print(f"\nEverything is in {out_dir}/:\n"
               f"  solution.npz, summary.json      the plan (numbers)\n"

@@ -11,9 +11,10 @@ import pytest
 import rerun as rr
 from numpy.testing import assert_allclose
 
-from isac_mission import channel, recording
-from isac_mission.link import TelemetrySample
-from isac_mission.scenario import load_scenario
+from isac_mission.model import channel
+from isac_mission.flight import recording
+from isac_mission.flight.link import TelemetrySample
+from isac_mission.model.scenario import load_scenario
 from isac_mission.solution import Solution
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -280,7 +281,7 @@ def test_open_viewer_without_display(monkeypatch, tmp_path):
     assert recording.open_viewer(tmp_path / "x.rrd") is False
     started = []
     monkeypatch.setenv("DISPLAY", ":0")
-    monkeypatch.setattr(recording.subprocess, "Popen", lambda *a, **k: started.append(a[0]))
+    monkeypatch.setattr(recording.read.subprocess, "Popen", lambda *a, **k: started.append(a[0]))
     assert recording.open_viewer(tmp_path / "x.rrd") is True
     assert started and started[0][-1] == str(tmp_path / "x.rrd")
 

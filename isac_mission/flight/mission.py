@@ -1,6 +1,6 @@
 """Solution -> MAVLink mission items; QGroundControl ``.plan`` and ``.waypoints`` read and write.
 
-Mapping (DESIGN.md "Mission mapping")
+Mapping (docs/design.md "Mission mapping")
 -------------------------------------
 A mobile solution (N > 1 slots, slot length ``slot_s``) becomes::
 
@@ -50,7 +50,7 @@ import numpy as np  # noqa: E402
 import pymap3d  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from .errors import IsacError  # noqa: E402
+from ..errors import IsacError  # noqa: E402
 
 MAV = mavutil.mavlink
 

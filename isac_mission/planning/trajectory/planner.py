@@ -1,0 +1,423 @@
+"""Mobile UAV (P2): trajectory and beams over N slots (paper section V, Algorithm 1).
+
+Designs (all return the same :class:`Solution` schema, ``mode="mobile"``, N = ``sc.slots``)
+-----------------------------------------------------------------------------------------
+``isac``           Algorithm 1: alternate (a) the beams of every slot (P6 = N independent P3
+                   problems, solved across processes, each warm-started from the previous
+                   round's beams of the same slot) and (b) the trust-region SCA on the
+                   trajectory (P7 -> P8.l), until the average weighted sum rate stops rising.
+``comm-only``      Algorithm 1 with Gamma = 0 (no sensing constraint).
+``straight``       SF benchmark: constant speed from start to end, beams by P6.
+``fly-hover-fly``  FHF benchmark: at V_max to the P1 hover point (``plan_hover(sc, "isac")``),
+                   hover, at V_max to the end; beams by P6. When the hover point cannot be
+                   reached and left in time, the UAV hovers at the furthest point of the
+                   segment start -> hover point from which the end is still reachable.
+``sensing-only``   P10: maximise the average over slots of min_j a^H R_s a / d^2 with R_s only:
+                   alternate per-slot P9 (:class:`slots.FullPowerSensing`) and a
+                   trust-region step on the linearised per-slot minimum (epigraph variables);
+                   trials are judged with P9 re-solved at them (or, ``acceptance=
+                   "fixed-beams"``, with the current R_s).
+                   ``Solution.gamma`` is the achieved min over slots and points of gain / d^2,
+                   so the stored thresholds gamma d^2 hold.
+
+Feasibility (FP2, section III-B)
+--------------------------------
+Before Algorithm 1 (Gamma > 0): both endpoints are checked (:func:`require_feasible_endpoints`),
+the Gamma_max map is built once per plan call (``gamma_map=`` reuses one) on the search-grid
+points some trajectory can visit (|p - start| + |p - end| <= (N - 1) V_max dt; the others cannot
+matter), and a shortest-hop path from start to end through Q^h with steps <= V_max dt is
+searched. Unreachable within N - 1 steps ->
+:class:`InfeasibleProblem` with the hop count needed vs available and the shortest feasible
+duration. When V_max dt is shorter than the grid step the grid cannot express a step, so the path
+is searched with edges of k V_max dt (k the smallest integer reaching one grid step) and each
+edge is split into k steps whose points are checked one by one (conservative hop count).
+
+Initial trajectory (Algorithm 1, line 1)
+----------------------------------------
+As in the paper, fly-hover-fly toward the P1 hover point of the design. When a slot of it is
+outside the feasible set (Gamma_max(q[n]) < Gamma, checked at every slot), the shortest feasible
+grid path is used instead: start -> hover point -> end if that fits into N - 1 steps (hovering
+there), else the shortest-hop path start -> end hovering at its node nearest the hover point.
+Every slot position is then a grid point of Q^h (or start/end), steps are <= V_max dt, the
+endpoints exact; the extra slots are spent hovering. ``init=`` overrides this (see
+:func:`plan_mobile`).
+
+Trajectory step (P8.l)
+----------------------
+The rates are linearised in the "A" form of eq. 23, r_k = log2 e_k - log2 f_k with
+e_k = sum_i |a^H w_i|^2 + a^H R_s a + (sigma^2 / beta) d^2(q, u_k) and f_k = e_k - |a^H w_k|^2;
+their gradients use :func:`channel.rank_one_form_and_grad` / :func:`channel.quadratic_form_and_grad`
+(eqs 28, 29, 36; the gradient of d^2 is 2 (q - u_k), eq. 27 drops the 2). The sensing constraints
+are linearised as in eq. 34 with the exact convex right side Gamma (H^2 + ||q - m_j||^2). The
+convex problem (built once per shape with cvxpy Parameters, DPP) is written in the displacement
+delta = q - q^l, with speed (13), endpoints (11, 12) and one trust-region radius per slot (37);
+solved with Clarabel, status checked. The objective and the sensing constraints are separable
+over slots, only the speed constraints couple them, so a rejected trial halves the radius of the
+slots that lost (below the length of their last move) rather than all radii; a radius below
+``TR_MIN_FRAC * V_max dt`` freezes its slot. Radii start at ``TR_INIT_FRAC * V_max dt``.
+
+Acceptance (``acceptance=``)
+----------------------------
+``"fixed-beams"`` -- the paper's Algorithm 1 literally. The inner loop accepts a trial when the
+true P7 objective with the *current* beams increases and their true sensing constraints hold at
+every slot (recomputed with :mod:`channel`: the linearisation of a non-concave gain is not a lower
+bound, so this check keeps the iterates feasible); it ends when every radius is frozen; then the
+beams are re-optimised warm-started from the current ones. An accepted trajectory keeps the
+previous beams feasible, so the outer objective cannot decrease (checked; a round that would
+lower it is discarded).
+
+``"reoptimised"`` (default) -- the same model, with the trial judged on the objective with the
+beams *re-optimised* at it (P3 per moved slot, warm-started from that slot's beams). Why: with
+fixed beams, P7 is sharply peaked at q^l because the optimised beams null the inter-user
+interference, and moving the UAV by a centimetre shifts the steering phases off the nulls. On
+paper.toml (M = 12) a 0.1 m move along the P7 gradient *loses* 0.07 bps/Hz at a slot where the
+linear model predicts +0.04, and 1 m loses 5 bps/Hz; the fixed-beam inner loop then shrinks its
+radius to ~1 cm and Algorithm 1 stops at the initial trajectory. The value with re-optimised
+beams, V_n(q) = max_w P3(q), is smooth, and by the envelope theorem its gradient is the same
+fixed-beam gradient of eqs 26-29 (measured: +0.190 vs +0.199 predicted over 10 m). Since
+per-slot optima make the objective separable, every slot that improved keeps its move (a
+speed-feasible subset of them, dropped greedily by smallest gain) unless the whole trial gains
+more. Radii follow the usual trust-region ratio test per slot (rho = true / predicted gain): a
+slot that lost, or gained less than ``TR_SHRINK_RATIO`` of the prediction, halves its radius; one
+that gained more than ``TR_GROW_RATIO`` of it with the move on the boundary doubles it, at most
+back to the initial radius (the paper only halves). The sensing rows linearise the full-power
+sensing-only beampattern (P9 at q^l), a first-order model of staying inside Q^h (Gamma_max(q) >= min_j zeta_full,j / d_j^2); a slot whose
+trial position has Gamma_max < Gamma counts as lost. The objective only increases (checked).
+Stops when every radius is frozen, when an iteration without a losing slot gains less than
+``outer_rtol``, or when ``STALL_WINDOW`` iterations together gain less than that.
+
+Constants: TR_INIT_FRAC = 0.5 (psi^(0) = V_max dt / 2, 15 m on paper.toml), TR_MIN_FRAC = 1e-3
+(varsigma-hat = 3 cm there), OUTER_RTOL = 1e-4 (varsigma-bar, relative), MAX_OUTER = 30,
+STALL_WINDOW = 3, TR_SHRINK_RATIO = 0.25, TR_GROW_RATIO = 0.75, MAX_INNER = 60 (fixed-beam inner
+loop). On paper.toml Algorithm 1 stops after 9 outer iterations (cf. ~12 in the paper's Fig. 5).
+
+Beams per slot are solved across processes (:func:`beam_round`); identical problems (hovering
+slots with identical warm starts) are solved once. Results do not depend on the worker count.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from typing import Any
+
+import numpy as np
+
+from ...beams import METHODS, Method
+from ...model import vehicle
+from ...model.scenario import Scenario
+from ...solution import Solution
+from ..feasibility import (GammaMap, db, fp2_route, gamma_max_map, plan_gamma_map,
+                           reachable_mask, require_feasible_endpoints, require_feasible_slots,
+                           require_reachable)
+from ..placement import plan_hover
+from .gradients import (normalised_gains_and_grad, slot_min_normalised_gain,
+                        slot_objective_and_grad, slot_objectives, slot_sensing_ok)
+from .initial import (choose_hover_point, fly_hover_fly_trajectory, initial_trajectory,
+                      straight_trajectory)
+from .slots import FullPowerSensing, beam_round
+from .subproblems import p8_trial, p10_trial
+from .trust_region import (MAX_OUTER, OUTER_RTOL, TR_INIT_FRAC, TR_MIN_FRAC, fixed_beam_loop,
+                           reoptimising_loop, sensing_trajectory_step, trajectory_step)
+
+#: The designs of :func:`plan_mobile` (``--design`` in mobile mode).
+MOBILE_DESIGNS = ("isac", "comm-only", "sensing-only", "straight", "fly-hover-fly")
+#: How a trajectory step is accepted (``--acceptance``).
+ACCEPTANCE = ("reoptimised", "fixed-beams")
+
+
+def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tuple[np.ndarray, dict]:
+    """The P1 hover point for the initial / FHF trajectory (from ``init`` when it gives one)."""
+    if isinstance(init, Solution) and init.mode == "hover":
+        return choose_hover_point(sc, init), {"hover_from": "init"}
+    if init is not None and not isinstance(init, (str, Solution)):
+        arr = np.asarray(init, dtype=float)
+        if arr.shape == (2,):
+            return arr, {"hover_from": "init"}
+    t0 = time.perf_counter()
+    # Only the region a trajectory can reach matters (and costs ~40 % of the area on paper.toml).
+    hov = plan_hover(sc, design, method=method, workers=workers,
+                     within=functools.partial(reachable_mask, sc))
+    return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
+                                         "hover_s": time.perf_counter() - t0,
+                                         "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
+                                         if hov.hover_optima is not None else None}
+
+
+def _explicit_init(sc: Scenario, init) -> tuple[np.ndarray, tuple | None] | None:
+    """A full initial trajectory from ``init`` (mobile Solution or (N, 2) array), validated."""
+    if isinstance(init, Solution) and init.mode == "mobile":
+        q, warm = init.q.astype(float), (init.w, init.Rs)
+    elif init is not None and not isinstance(init, (str, Solution)):
+        q = np.asarray(init, dtype=float)
+        if q.shape == (2,):
+            return None
+        warm = None
+    else:
+        return None
+    if q.shape != (sc.slots, 2):
+        raise ValueError(f"init trajectory has shape {q.shape}, expected ({sc.slots}, 2)")
+    if not (np.allclose(q[0], sc.start_m, atol=1e-6) and np.allclose(q[-1], sc.end_m, atol=1e-6)):
+        raise ValueError("init trajectory must start at uav.start_m and end at uav.end_m")
+    for lim in sc.vehicle_limits:
+        bad = lim.violations(q, vehicle.CHECK_RTOL)
+        if bad:
+            raise ValueError(f"init trajectory breaks a vehicle limit: {bad[0]}")
+    q = q.copy()
+    q[0], q[-1] = sc.start_m, sc.end_m
+    return q, warm
+
+
+def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
+                workers: int | None = None, max_outer: int = MAX_OUTER,
+                outer_rtol: float = OUTER_RTOL, init: Any = None,
+                gamma_map: GammaMap | None = None,
+                acceptance: str = "reoptimised") -> Solution:
+    """Plan a mobile UAV's trajectory and beams (P2 and its benchmarks), ``mode="mobile"``.
+
+    Parameters
+    ----------
+    design : "isac" | "comm-only" | "sensing-only" | "straight" | "fly-hover-fly"
+    method : beamforming method, "fast" (default) or "sdr" (same iterates, slower)
+    workers : processes for the per-slot beams, the Gamma_max map and P1 (None: all cores)
+    max_outer, outer_rtol : outer loop of Algorithm 1 (and of P10)
+    init : None (the paper's start, see the module docstring); a hover Solution or a point
+        (2,) to use as the hover point; a mobile Solution (its trajectory and beams) or an
+        (N, 2) trajectory to start from (must meet the endpoints and the speed limit).
+    gamma_map : a precomputed :func:`gamma_max_map` of this scenario (else computed once here)
+    acceptance : how a trajectory step is accepted (isac, comm-only, sensing-only):
+        ``"fixed-beams"`` is the paper's Algorithm 1 literally: the inner trust-region loop
+        accepts a step when P7 with the *current* beams increases and their sensing constraints
+        hold, then the beams are re-optimised. ``"reoptimised"`` (default) accepts a trial
+        trajectory on the objective with the beams re-optimised at it (warm-started from the
+        current ones); see the module docstring for why.
+
+    Raises
+    ------
+    InfeasibleProblem
+        start or end violates Gamma (the message names the point and its Gamma_max), end not
+        reachable inside the feasible set in N - 1 steps (the message gives the steps needed
+        and the shortest feasible duration), or a benchmark trajectory crosses an infeasible
+        slot.
+    """
+    if design not in MOBILE_DESIGNS:
+        raise ValueError(f"design must be one of {MOBILE_DESIGNS}, not {design!r}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, not {method!r}")
+    if acceptance not in ACCEPTANCE:
+        raise ValueError(f"acceptance must be one of {ACCEPTANCE}, not {acceptance!r}")
+    if design == "sensing-only":
+        return _plan_sensing_only(sc, method=method, workers=workers, max_outer=max_outer,
+                                  outer_rtol=outer_rtol, init=init, acceptance=acceptance)
+    if design in ("straight", "fly-hover-fly"):
+        return _plan_benchmark(sc, design, method=method, workers=workers, init=init)
+    return _algorithm1(sc, design, method=method, workers=workers, max_outer=max_outer,
+                       outer_rtol=outer_rtol, init=init, gamma_map=gamma_map,
+                       acceptance=acceptance)
+
+
+def _plan_benchmark(sc: Scenario, design: str, *, method: Method, workers, init) -> Solution:
+    t0 = time.perf_counter()
+    timing: dict[str, float] = {}
+    require_feasible_endpoints(sc, method)
+    extra: dict[str, Any] = {"method": method}
+    if design == "straight":
+        q = straight_trajectory(sc)
+    else:
+        p, hinfo = _hover_point(sc, "isac", method, workers, init)
+        timing["hover_s"] = hinfo.pop("hover_s", 0.0)
+        q, info = fly_hover_fly_trajectory(sc, p)
+        extra.update(hinfo, **info)
+    require_feasible_slots(sc, q, method, design)
+    b = beam_round(sc, q, "isac", method=method, workers=workers, description=f"{design} beams")
+    timing["beams_s"] = b.seconds
+    obj = float(slot_objectives(sc, q, b.w, b.R).mean())
+    extra.update(timing=timing, beam_iterations=b.iterations.tolist(), beam_status=b.statuses)
+    return Solution.build(sc, q, b.w, b.R, design=design, mode="mobile", gamma=sc.gamma,
+                          iterations=1, history=[obj], solve_s=time.perf_counter() - t0,
+                          feasible=True, diagnostics=extra)
+
+
+def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer: int,
+                outer_rtol: float, init, gamma_map: GammaMap | None,
+                acceptance: str) -> Solution:
+    t0 = time.perf_counter()
+    gamma = sc.gamma if design == "isac" else 0.0
+    scd = sc if design == "isac" else sc.replace(gamma=0.0)
+    timing: dict[str, Any] = {"gamma_map_s": 0.0, "hover_s": 0.0, "fp2_s": 0.0}
+    extra: dict[str, Any] = {"method": method, "acceptance": acceptance,
+                             "outer_rtol": outer_rtol, "max_outer": max_outer,
+                             "tr_init_m": TR_INIT_FRAC * sc.max_step_m,
+                             "tr_min_m": TR_MIN_FRAC * sc.max_step_m}
+
+    # -- feasibility (FP2)
+    pts = route = None
+    if gamma > 0:
+        require_feasible_endpoints(sc, method)
+        ts = time.perf_counter()
+        pruned = False
+        if gamma_map is not None:
+            gm = gamma_map
+        else:
+            gm, pruned = plan_gamma_map(sc, method=method, workers=workers)
+        timing["gamma_map_s"] = time.perf_counter() - ts
+        extra["gamma_map_points"] = int(np.count_nonzero(gm.gamma_max)) if pruned else \
+            int(gm.gamma_max.size)
+        ts = time.perf_counter()
+        full_map = functools.partial(gamma_max_map, sc, method=method, workers=workers)
+        pts, route = fp2_route(sc, gm, method, full_map=full_map if pruned else None)
+        timing["fp2_s"] = time.perf_counter() - ts
+        extra["fp2_hops_needed"] = len(route) - 1
+    else:
+        require_reachable(sc)
+    extra["fp2_hops_available"] = sc.slots - 1
+
+    # -- initial trajectory
+    ts = time.perf_counter()
+    explicit = _explicit_init(sc, init)
+    warm = None
+    if explicit is not None:
+        q, warm = explicit
+        require_feasible_slots(scd, q, method, "init trajectory")
+        extra["init"] = {"method": "given"}
+    else:
+        p, hinfo = _hover_point(scd, design, method, workers, init)
+        timing["hover_s"] = hinfo.pop("hover_s", 0.0)
+        q, info = initial_trajectory(scd, p, gamma, method=method, feasible_points=pts,
+                                     route=route)
+        extra["init"] = {**hinfo, **info}
+    timing["init_s"] = time.perf_counter() - ts - timing["hover_s"]
+
+    # -- round 0: beams at the initial trajectory
+    if warm is not None and not np.all(slot_sensing_ok(sc, q, warm[0], warm[1], gamma)):
+        warm = None
+    b = beam_round(scd, q, design, method=method, workers=workers, warm=warm,
+                   description="P6 beams, round 0")
+    w, R = b.w, b.R
+    timing["beams_s"] = [b.seconds]
+    timing["trajectory_s"] = []
+    values = slot_objectives(sc, q, w, R)
+    history = [float(values.mean())]
+
+    if acceptance == "fixed-beams":
+        beam_its = [b.iterations.tolist()]
+
+        def step(ql, state):
+            st = trajectory_step(scd, ql, *state, gamma)
+            timing["trajectory_s"].append(st.seconds)
+            return st
+
+        def reoptimise_all(qn, state):
+            # Slots where Gamma_max(q) evaluates a hair below Gamma keep their warm beams,
+            # which the accepted step verified feasible there.
+            br = beam_round(scd, qn, design, method=method, workers=workers, warm=state,
+                            description=f"P6 beams, round {len(beam_its)}")
+            timing["beams_s"].append(br.seconds)
+            beam_its.append(br.iterations.tolist())
+            return (br.w, br.R), float(slot_objectives(sc, qn, br.w, br.R).mean())
+
+        res = fixed_beam_loop(q, (w, R), history[0], step, reoptimise_all, max_outer=max_outer,
+                              outer_rtol=outer_rtol, label="p7", log_radius=True)
+        q, (w, R), history, stopped = res.q, res.state, res.history, res.stopped
+        extra.update(trajectory_steps=res.log, beam_iterations=beam_its,
+                     steps_accepted=sum(s["accepted"] for s in res.log),
+                     steps_rejected=sum(s["rejected"] for s in res.log))
+    else:
+        full = FullPowerSensing(sc, method) if gamma > 0 else None
+        its_total = [int(b.iterations.sum())]
+        solved = [b.solved]
+
+        def solve_trial(ql, state, psi):
+            ts_ = time.perf_counter()
+            _, g = slot_objective_and_grad(sc, ql, *state)
+            sb = None
+            if full is not None:
+                sb = (np.zeros((len(ql), sc.K, sc.M), complex), full(ql))
+            qt = p8_trial(scd, ql, g, psi, gamma, sb)
+            timing["trajectory_s"].append(time.perf_counter() - ts_)
+            return qt, np.einsum("nx,nx->n", g, qt - ql)
+
+        def reoptimise(qt, moved, state):
+            br = beam_round(scd, qt, design, method=method, workers=workers, warm=state,
+                            only=moved, description="P6 beams at the trial trajectory")
+            timing["beams_s"].append(br.seconds)
+            its_total.append(int(br.iterations.sum()))
+            solved.append(br.solved)
+            return (br.w, br.R), slot_objectives(sc, qt, br.w, br.R), br.feasible
+
+        res = reoptimising_loop(sc, q, (w, R), values, solve_trial, reoptimise,
+                                 max_outer=max_outer, outer_rtol=outer_rtol, what="Algorithm 1")
+        q, (w, R) = res.q, res.state
+        history, stopped = res.history, res.stopped
+        extra.update(outer_log=res.log, beam_iterations_per_round=its_total,
+                     beam_problems_per_round=solved)
+    extra.update(timing=timing, outer_history=history, stopped=stopped)
+    return Solution.build(sc, q, w, R, design=design, mode="mobile", gamma=gamma,
+                          iterations=len(history) - 1, history=history,
+                          solve_s=time.perf_counter() - t0, feasible=True, diagnostics=extra)
+
+
+def _plan_sensing_only(sc: Scenario, *, method: Method, workers, max_outer: int,
+                       outer_rtol: float, init, acceptance: str) -> Solution:
+    t0 = time.perf_counter()
+    timing: dict[str, Any] = {"hover_s": 0.0, "p9_s": [], "trajectory_s": []}
+    require_reachable(sc)
+    explicit = _explicit_init(sc, init)
+    if explicit is not None:
+        q = explicit[0]
+        init_info = {"method": "given"}
+    else:
+        p, hinfo = _hover_point(sc, "sensing-only", method, workers, init)
+        timing["hover_s"] = hinfo.pop("hover_s", 0.0)
+        q, info = fly_hover_fly_trajectory(sc, p)
+        init_info = {**hinfo, **info, "method": "fly-hover-fly"}
+    full = FullPowerSensing(sc, method)
+    ts = time.perf_counter()
+    R = full(q)
+    timing["p9_s"].append(time.perf_counter() - ts)
+    values = slot_min_normalised_gain(sc, q, R)
+    history = [float(values.mean())]
+    extra: dict[str, Any] = {"method": method, "acceptance": acceptance}
+    if acceptance == "fixed-beams":
+        def step(ql, state):
+            st = sensing_trajectory_step(sc, ql, state[0])
+            timing["trajectory_s"].append(st.seconds)
+            return st
+
+        def reoptimise_all(qn, state):
+            ts_ = time.perf_counter()
+            R_new = full(qn)
+            timing["p9_s"].append(time.perf_counter() - ts_)
+            return (R_new,), float(slot_min_normalised_gain(sc, qn, R_new).mean())
+
+        res = fixed_beam_loop(q, (R,), history[0], step, reoptimise_all, max_outer=max_outer,
+                              outer_rtol=outer_rtol, label="p10", log_radius=False)
+        q, (R,), history, stopped = res.q, res.state, res.history, res.stopped
+        extra["trajectory_steps"] = res.log
+    else:
+        def solve_trial(ql, state, psi):
+            ts_ = time.perf_counter()
+            qt = p10_trial(sc, ql, state[0], psi)
+            timing["trajectory_s"].append(time.perf_counter() - ts_)
+            f, gf = normalised_gains_and_grad(sc, ql, state[0])
+            model = (f + np.einsum("njx,nx->nj", gf, qt - ql)).min(axis=1)
+            return qt, model - f.min(axis=1)
+
+        def reoptimise(qt, moved, state):
+            ts_ = time.perf_counter()
+            Rt = full(qt, only=moved, R_old=state[0])
+            timing["p9_s"].append(time.perf_counter() - ts_)
+            return (Rt,), slot_min_normalised_gain(sc, qt, Rt), np.ones(len(qt), bool)
+
+        res = reoptimising_loop(sc, q, (R,), values, solve_trial, reoptimise,
+                                 max_outer=max_outer, outer_rtol=outer_rtol, what="P10")
+        q, (R,), history, stopped = res.q, res.state, res.history, res.stopped
+        extra["outer_log"] = res.log
+    w = np.zeros((sc.slots, sc.K, sc.M), complex)
+    achieved = float(slot_min_normalised_gain(sc, q, R).min())
+    extra.update(init=init_info, timing=timing, outer_history=history, stopped=stopped,
+                 objective="mean over slots of min_j a^H R_s a / d^2 (P10)",
+                 achieved_gamma_db=db(achieved))
+    return Solution.build(sc, q, w, R, design="sensing-only", mode="mobile", gamma=achieved,
+                          iterations=len(history) - 1, history=history,
+                          solve_s=time.perf_counter() - t0, feasible=True, diagnostics=extra)
