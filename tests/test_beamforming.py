@@ -65,7 +65,8 @@ def test_rank_one_reconstruction_guards_unserved_users(quick):
     Ws[1] = np.outer(ld.g[1], ld.g[1].conj()) / np.linalg.norm(ld.g[1]) ** 2
     w, R_bar = bf.rank_one_reconstruction(ld.g, Ws, np.zeros((M, M)))
     assert np.all(np.isfinite(w))
-    assert_allclose(w[0], 0.0) and assert_allclose(w[2], 0.0)
+    assert_allclose(w[0], 0.0)
+    assert_allclose(w[2], 0.0)
     assert_allclose(R_bar, 0.0, atol=1e-12)
 
 

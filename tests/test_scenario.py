@@ -26,7 +26,8 @@ def test_paper_scenario_has_the_reference_values(paper):
     assert_allclose(paper.end_m, [550, 525])
     assert paper.slot_s == 1.0 and paper.max_step_m == 30.0
     # 6 x 3 grid over the strip, corners included
-    assert_allclose(paper.targets_m[:, 0].min(), 450) and assert_allclose(paper.targets_m[:, 0].max(), 550)
+    assert_allclose(paper.targets_m[:, 0].min(), 450)
+    assert_allclose(paper.targets_m[:, 0].max(), 550)
     assert sorted(set(paper.targets_m[:, 1])) == [590.0, 600.0, 610.0]
     assert len(set(paper.targets_m[:, 0])) == 6
     assert paper.search_grid().shape == (51 * 51, 2)
