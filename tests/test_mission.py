@@ -16,6 +16,7 @@ import pymap3d
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from numpy.testing import assert_allclose
 from pymavlink import mavutil
 
 from isac_mission import mission as M
@@ -217,6 +218,41 @@ def test_acceptance_radius_below_half_shortest_leg(quick):
     # long legs: the default radius
     q = np.linspace(quick.start_m, quick.end_m, quick.slots)
     assert {it.param2 for it in M.mission_items(make_solution(quick, q)) if it.command == NAV_WP} == {M.ACCEPT_MAX_M}
+
+
+def test_acceptance_radius_is_four_tenths_of_a_short_leg(quick):
+    """min(2 m, 0.4 x shortest leg) below the cap: legs of 20 m, 3 m and 20 m give 1.2 m."""
+    s = quick.start_m
+    x = s[0] + np.array([0.0, 20.0, 23.0, 43.0])
+    q = np.column_stack([x, np.full_like(x, s[1])])
+    items = M.mission_items(make_solution(quick, q))
+    radii = {it.param2 for it in items if it.command == NAV_WP}
+    assert len(radii) == 1
+    r = radii.pop()
+    # the rule on the legs as sent (degE7 positions read back), to float32 (MAVLink params)
+    assert r == np.float32(0.4 * min(wire_legs(items, quick.origin)))
+    # and the hand value: 0.4 x 3 m, up to the degE7 quantum (1.1 cm) on each end of the leg
+    assert_allclose(r, 1.2, atol=0.4 * 2 * 0.012)
+
+
+def test_merge_tolerance_is_half_a_metre_from_the_first_position_of_a_run(quick):
+    """Positions closer than 0.5 m to the first position of a run join it (hold slot_s each);
+    0.51 m starts a new waypoint; drift is measured from the run's first position, so two
+    0.3 m steps (0.6 m in all) split the run."""
+    assert M.MERGE_TOL_M == 0.5
+    s = quick.start_m
+    east = [0.0, 0.49, 20.0, 20.51, 40.0, 40.3, 40.6, 60.0]
+    q = np.column_stack([s[0] + np.array(east), np.full(len(east), s[1])])
+    items = M.mission_items(make_solution(quick, q))
+    wps = [it for it in items if it.command == NAV_WP]
+    xs = [local(quick.origin, it)[0] - s[0] for it in wps]
+    assert_allclose(xs, [0.0, 20.0, 20.51, 40.0, 40.6, 60.0], atol=0.02)
+    assert [it.param1 for it in wps] == [quick.slot_s, 0.0, 0.0, quick.slot_s, 0.0, 0.0]
+    # leg speeds from each run's first position, over the one slot the leg takes: the
+    # 0.51 m and 0.6 m legs are real, slow legs
+    speeds = [it.param2 for it in items if it.command == DCS]
+    legs_m = [20.0, 0.51, 19.49, 0.6, 19.4]
+    assert speeds == pytest.approx([d / quick.slot_s for d in legs_m], rel=1e-9)
 
 
 def test_arrival_at_slot_times(quick):
