@@ -81,15 +81,41 @@ def _check_constraints(sc, r):
     assert_allclose(sc.alpha @ ch.rates(h, r.w, r.R, sc.noise_w), r.objective, rtol=1e-9)
 
 
+#: |fast - sdr| / sdr allowed on the objective. README and benchmarks/RESULTS.md claim 0.001 %
+#: (max 1.0e-5 over 50 cold paper.toml locations); on QUICK_POINTS fast ends 5.3e-6 .. 6.5e-6
+#: below sdr (both Clarabel, relative gap 1e-8; the SCA stops at a relative gain of 1e-5).
+FAST_SDR_RTOL = 1e-5
+#: The iterates of the two methods, step by step: they solve the same surrogate to solver
+#: accuracy, so the paths drift apart by at most 2.7e-4 (measured on QUICK_POINTS).
+HISTORY_RTOL = 1e-3
+
+
+@pytest.fixture(scope="module")
+def fast_and_sdr(quick):
+    """Both methods, cold, at every QUICK_POINTS location (0.5 s in all)."""
+    return {q: (bf.optimize_beams(quick, q, method="fast"), bf.optimize_beams(quick, q, method="sdr"))
+            for q in QUICK_POINTS}
+
+
 @pytest.mark.parametrize("q", QUICK_POINTS)
-def test_fast_matches_sdr_and_every_constraint_holds(quick, q):
-    sdr = bf.optimize_beams(quick, q, method="sdr")
-    fast = bf.optimize_beams(quick, q, method="fast")
-    assert fast.objective >= sdr.objective * (1 - 5e-3)
+def test_fast_matches_sdr_and_every_constraint_holds(quick, fast_and_sdr, q):
+    fast, sdr = fast_and_sdr[q]
+    assert (fast.method, sdr.method) == ("fast", "sdr")
+    assert_allclose(fast.objective, sdr.objective, rtol=FAST_SDR_RTOL)      # both sides
     for r in (sdr, fast):
         _check_constraints(quick, r)
         assert np.all(np.diff(r.history) >= 0), r.history
         assert r.converged, r.status
+
+
+@pytest.mark.parametrize("q", QUICK_POINTS)
+def test_fast_follows_the_same_sca_iterates_as_sdr(fast_and_sdr, q):
+    """Same surrogate, exactly equivalent cone: as many SCA steps, and the histories agree step
+    by step over their whole length."""
+    fast, sdr = fast_and_sdr[q]
+    assert len(fast.history) == len(sdr.history) >= 4
+    assert fast.iterations == sdr.iterations
+    assert_allclose(fast.history, sdr.history, rtol=HISTORY_RTOL)
 
 
 @pytest.mark.slow
@@ -97,19 +123,50 @@ def test_fast_matches_sdr_and_every_constraint_holds(quick, q):
 def test_fast_matches_sdr_on_paper_locations(paper, q):
     sdr = bf.optimize_beams(paper, q, method="sdr")
     fast = bf.optimize_beams(paper, q, method="fast")
-    assert fast.objective >= sdr.objective * (1 - 5e-3)
+    assert_allclose(fast.objective, sdr.objective, rtol=FAST_SDR_RTOL)
     _check_constraints(paper, fast)
     _check_constraints(paper, sdr)
 
 
-def test_fast_follows_the_same_sca_iterates_as_sdr(quick):
-    """Same surrogate, exactly equivalent cone: the histories agree step by step."""
-    q = (480.0, 520.0)
-    sdr = bf.optimize_beams(quick, q, method="sdr")
-    fast = bf.optimize_beams(quick, q, method="fast")
-    n = min(len(sdr.history), len(fast.history))
-    assert n >= 4
-    assert_allclose(fast.history[:n], sdr.history[:n], rtol=1e-3)
+def _fail_fast_at(monkeypatch, where, name="step"):
+    """Make the fast method's ``GramProgram.<name>`` raise SolverFailed at location ``where``
+    only (as a solver failure or a bad factorisation would), and count the failures."""
+    failures = []
+    original = getattr(bf.GramProgram, name)
+
+    def failing(self, *args, **kwargs):
+        if np.allclose(self.ld.q, where):
+            failures.append(tuple(self.ld.q))
+            raise bf.SolverFailed(f"injected failure of GramProgram.{name} at {tuple(self.ld.q)}")
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(bf.GramProgram, name, failing)
+    return failures
+
+
+@pytest.mark.parametrize("name", ["step", "beams"])
+def test_fast_failure_at_a_location_falls_back_to_sdr(quick, fast_and_sdr, monkeypatch, caplog,
+                                                       name):
+    """A fast-method failure at a location (its first SCA step, or the final spectral factors)
+    returns that location's sdr result, recorded as method "sdr"; other locations stay fast."""
+    q, other = QUICK_POINTS[1], QUICK_POINTS[0]
+    failures = _fail_fast_at(monkeypatch, q, name)
+    with caplog.at_level("INFO", logger=bf.log.name):
+        r = bf.optimize_beams(quick, q, method="fast")
+    assert failures                                          # the injected failure happened
+    assert "falling back to sdr" in caplog.text
+    assert r.method == "sdr"
+    # exactly what sdr returns there, given the FP4 solution the fast method had computed (the
+    # fallback reuses it) ...
+    sdr = bf.optimize_beams(quick, q, method="sdr", sensing=bf.min_sensing_power(quick, q, "fast"))
+    assert r.objective == sdr.objective and r.history == sdr.history
+    assert np.array_equal(r.w, sdr.w) and np.array_equal(r.R, sdr.R)
+    # ... which is sdr's own cold result up to the FP4 solve's accuracy
+    assert_allclose(r.objective, fast_and_sdr[q][1].objective, rtol=1e-8)
+    _check_constraints(quick, r)
+    untouched = bf.optimize_beams(quick, other, method="fast")
+    assert untouched.method == "fast"
+    assert_allclose(untouched.objective, fast_and_sdr[other][0].objective, rtol=1e-12)
 
 
 def test_polynomial_iterate_evaluates_like_the_beams(quick):
