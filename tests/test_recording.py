@@ -212,6 +212,7 @@ def test_flight_recording(sol, tmp_path):
     rsum = at("rates/sum")
     rates_k = [at(f"rates/user_{k}") for k in range(sol.K)]
     gain1 = at("beampattern/point_1/gain_db")
+    window_sums = []                  # weighted sum rates of the samples in the plan window
     for p in points + [mid, off]:
         n = p.slot
         h = channel.channels(p.position_m[:2], sol.users, sol.antennas, sol.spacing_wavelengths,
@@ -219,6 +220,7 @@ def test_flight_recording(sol, tmp_path):
         r = channel.rates(h, sol.w[n], sol.Rs[n], sol.noise_w)
         assert_allclose([rk[round(p.time_s, 6)] for rk in rates_k], r, rtol=1e-12)
         assert rsum[round(p.time_s, 6)] == pytest.approx(r @ sol.alpha, rel=1e-12)
+        window_sums.append(float(r @ sol.alpha))
     for n, p in enumerate(points):   # on the plan at the planned instants -> the plan's values
         assert_allclose([rk[round(p.time_s, 6)] for rk in rates_k], sol.rates[n], rtol=1e-5)
         assert gain1[round(p.time_s, 6)] == pytest.approx(10 * np.log10(sol.gains[n, 1]), abs=1e-4)
@@ -239,8 +241,12 @@ def test_flight_recording(sol, tmp_path):
     assert summ["max_tracking_error_m"] == pytest.approx(20.0, abs=1e-3)
     text = recording.review_text(path)
     assert summ["planned_avg_sum_rate"] == pytest.approx(sol.avg_weighted_sum_rate)
-    # the plan window holds the on-track samples at the slot instants (and the offset one)
-    assert summ["mission_avg_sum_rate"] is not None
+    # the plan window (plan clock in [0, N slot_s]) holds the on-track samples at the slot
+    # instants, the mid-leg one and the offset one at t = N slot_s; not the three climb samples
+    assert off.plan_time_s == pytest.approx(sol.N * dt)
+    assert_allclose(summ["mission_avg_sum_rate"], np.mean(window_sums), rtol=1e-6)
+    assert abs(summ["mission_avg_sum_rate"] - summ["avg_sum_rate"]) > 1e-3 * summ["avg_sum_rate"]
+    assert f"{np.mean(window_sums):.3f} bps/Hz flown" in text
     for word in ("flight time", "slots", "sum rate, plan window", "planned", "worst sensing margin",
                  "largest tracking error", "20.00 m"):
         assert word in text, word
