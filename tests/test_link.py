@@ -42,6 +42,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_until(cond, timeout_s: float, what: str, period_s: float = 0.02) -> None:
+    """Poll ``cond()`` until it holds; fail naming ``what`` after ``timeout_s`` (a deadline,
+    not a sleep: the test goes on as soon as the condition holds)."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(period_s)
+
+
 def golden_items() -> list[MissionItem]:
     return list(M.read_mission(GOLDEN_PLAN).items)
 
@@ -255,9 +265,9 @@ def test_connect_and_gcs_heartbeat(fake):
     with L.connect(conn, **FAST) as client:
         assert (client.target_system, client.target_component) == (1, 1)
         assert client.autopilot == MAV.MAV_AUTOPILOT_PX4
-        time.sleep(1.3)
         assert client.conn.mav.srcSystem == 255 and client.conn.mav.srcComponent == 190
-    assert ap.gcs_heartbeats >= 2     # the immediate one + at least one from the 1 Hz thread
+        # the immediate heartbeat + at least one from the 1 Hz thread
+        wait_until(lambda: ap.gcs_heartbeats >= 2, 10.0, "two GCS heartbeats")
 
 
 def test_no_heartbeat_bounded():
@@ -366,8 +376,8 @@ def test_ctrl_c_during_upload_cancels(fake):
     with L.connect(conn, **FAST) as client:
         with pytest.raises(L.FlightInterrupted, match="upload cancelled"):
             client.upload(golden_items(), progress=progress)
-        time.sleep(0.2)
-    assert MAV.MAV_MISSION_OPERATION_CANCELLED in ap.acks_seen
+        wait_until(lambda: MAV.MAV_MISSION_OPERATION_CANCELLED in ap.acks_seen, 5.0,
+                   "the MISSION_ACK OPERATION_CANCELLED at the autopilot")
     assert ap.mission == []                                  # nothing replaced
 
 

@@ -61,9 +61,11 @@ def test_identity_streams_and_requests(sitl):
         # stop a stream, then bring it back
         ack = gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_VFR_HUD, -1)
         assert ack.result == mavlink.MAV_RESULT_ACCEPTED
-        time.sleep(0.3)
-        gcs.drain()
-        assert gcs.recv("VFR_HUD", timeout=1.0) is None
+        # the stream stops: a whole second without VFR_HUD comes within 5 s (packets already
+        # in flight when the command was acknowledged may still arrive first)
+        deadline = time.monotonic() + 5.0
+        while gcs.recv("VFR_HUD", timeout=1.0) is not None:
+            assert time.monotonic() < deadline, "VFR_HUD still streams after interval -1"
         assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_VFR_HUD, 50000).result == 0
         wait_for(gcs, "VFR_HUD", None, 1, "VFR_HUD again")
         assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000).result == mavlink.MAV_RESULT_DENIED
