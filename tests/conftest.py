@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -29,3 +31,24 @@ def paper():
 def quick_toml() -> dict:
     import tomllib
     return tomllib.loads((MISSIONS / "quick.toml").read_text())
+
+
+#: The installed console script (the one users run), next to this interpreter.
+ISAC_MISSION = Path(sys.executable).with_name("isac-mission")
+
+
+def run_isac_mission(*args, timeout: float = 600, cwd: Path = ROOT, **kw) -> subprocess.CompletedProcess:
+    """``isac-mission ARGS`` in a subprocess (progress bars off), output captured as text."""
+    env = dict(os.environ, ISAC_NO_PROGRESS="1")
+    return subprocess.run([str(ISAC_MISSION), *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, cwd=cwd, env=env, **kw)
+
+
+@pytest.fixture(scope="session")
+def quick_plan_dir(tmp_path_factory) -> Path:
+    """``isac-mission plan missions/quick.toml`` (mobile ISAC, the defaults) run once per session:
+    the ``mission.plan`` / ``mission.waypoints`` / ``solution.npz`` a user gets."""
+    out = tmp_path_factory.mktemp("quick-plan")
+    r = run_isac_mission("plan", MISSIONS / "quick.toml", "--out", out, "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    return out

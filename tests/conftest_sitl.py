@@ -6,7 +6,9 @@
   returns a :class:`MockProc`;
 * :class:`Gcs` – a small pymavlink ground station with bounded waits and a retrying uploader;
 * :func:`sample_mission` / :func:`write_plan` / :func:`write_waypoints` – a ~6-item mission
-  around the reference home written as QGroundControl ``.plan`` and ``QGC WPL 110`` files.
+  around the reference home written as QGroundControl ``.plan`` and ``QGC WPL 110`` files;
+* :func:`read_plan_items` / :func:`read_waypoints_rows` – the items of such files (e.g. the ones
+  ``isac-mission plan`` writes), parsed with json / str.split, not with isac_mission.
 """
 
 from __future__ import annotations
@@ -335,6 +337,34 @@ def write_waypoints(path: Path, items: list[Item], home=HOME) -> Path:
         rows.append(f"{i}\t0\t{it.frame}\t{it.command}\t{ps}\t{it.lat:.8f}\t{it.lon:.8f}\t{it.alt:.6f}\t{it.autocontinue}")
     path.write_text("\n".join(rows) + "\n")
     return path
+
+
+def read_plan_items(path: Path) -> tuple[list[Item], tuple[float, float, float]]:
+    """The items and planned home of a QGroundControl ``.plan`` file, parsed here with ``json``
+    (independently of isac_mission's reader), as the peers under test must see them."""
+    doc = json.loads(Path(path).read_text())
+    nan = float("nan")
+    items = []
+    for it in doc["mission"]["items"]:
+        p = [nan if v is None else float(v) for v in it["params"]]
+        items.append(Item(int(it["command"]), int(it["frame"]), tuple(p[:4]), p[4], p[5], p[6],
+                          int(bool(it["autoContinue"]))))
+    home = tuple(float(v) for v in doc["mission"]["plannedHomePosition"])
+    return items, home
+
+
+def read_waypoints_rows(path: Path) -> list[Item]:
+    """Every row of a ``QGC WPL 110`` file (row 0 = home), parsed here from the tab-separated
+    text (independently of isac_mission's reader)."""
+    lines = Path(path).read_text().splitlines()
+    assert lines[0] == "QGC WPL 110"
+    rows = []
+    for line in lines[1:]:
+        f = line.split("\t")
+        assert len(f) == 12, line
+        p = [float(v) for v in f[4:11]]
+        rows.append(Item(int(f[3]), int(f[2]), tuple(p[:4]), p[4], p[5], p[6], int(f[11])))
+    return rows
 
 
 def same_item(a, b, xy_tol: int = 0) -> bool:

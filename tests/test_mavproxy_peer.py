@@ -1,5 +1,6 @@
-"""MAVProxy (headless, non-interactive) loads a QGC WPL 110 file into sitl-mock with
-``wp load``; a pymavlink download then returns the same items, row for row (MAVProxy uploads
+"""MAVProxy (headless, non-interactive) loads the QGC WPL 110 ``mission.waypoints`` that
+``isac-mission plan missions/quick.toml`` wrote (session fixture ``quick_plan_dir``) into
+sitl-mock with ``wp load``; a pymavlink download then returns the same items, row for row (MAVProxy uploads
 the home row 0 as item 0, ArduPilot style, and truncates lat/lon to degE7)."""
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest_sitl import HOME, Gcs, Item, sample_mission, same_item, sitl, write_waypoints  # noqa: F401
+from conftest_sitl import Gcs, read_waypoints_rows, same_item, sitl  # noqa: F401
 
 MAVPROXY = shutil.which("mavproxy.py") or str(Path(sys.executable).with_name("mavproxy.py"))
 
@@ -49,15 +50,16 @@ def _run_mavproxy(port: int, cmd: str, done, cwd: Path, timeout: float = 30.0) -
 
 
 @pytest.mark.skipif(not Path(MAVPROXY).exists(), reason="MAVProxy not installed")
-def test_mavproxy_wp_load_then_pymavlink_download(sitl, tmp_path):
+def test_mavproxy_wp_load_of_the_planned_mission_then_pymavlink_download(sitl, tmp_path,
+                                                                          quick_plan_dir):
     # MAVProxy sends MISSION_COUNT once, before its main loop runs: on a loaded machine its
     # first answer can come late, so the mock waits longer than its 5 s default for it.
     mock = sitl("--mission-timeout-s", "20")
-    items = sample_mission()
-    wp_file = write_waypoints(tmp_path / "mission.waypoints", items)
+    wp_file = quick_plan_dir / "mission.waypoints"
+    rows = read_waypoints_rows(wp_file)               # row 0 = home, then the mission items
+    assert rows[0].command == 16 and rows[0].frame == 0 and len(rows) >= 8
     out = _run_mavproxy(mock.port, f"wp load {wp_file}", lambda o: "Got MISSION_ACK: TYPE_MISSION" in o, tmp_path)
     assert "Got MISSION_ACK: TYPE_MISSION: ACCEPTED" in out, out[-3000:]
-    rows = [Item(16, 0, (0.0, 0.0, 0.0, 0.0), HOME[0], HOME[1], HOME[2])] + items  # row 0 = home
     with Gcs(mock.port) as gcs:
         gcs.connect()
         got = gcs.download()

@@ -1,7 +1,8 @@
 """MAVSDK (the native C++ library, ``mavsdk`` 4.x asyncio binding) against sitl-mock.
 
 MAVSDK listens (``udpin://127.0.0.1:PORT``) and the mock sends to it (``udpout:127.0.0.1:PORT``).
-MAVSDK imports a QGroundControl .plan, uploads it, downloads the same items, sees a healthy
+MAVSDK imports the QGroundControl ``mission.plan`` that ``isac-mission plan missions/quick.toml``
+wrote (session fixture ``quick_plan_dir``), uploads it, downloads the same items, sees a healthy
 vehicle, arms, starts the mission (DO_SET_MODE AUTO.MISSION) and sees it finish at the landing
 point with the vehicle on the ground and disarmed.
 """
@@ -16,7 +17,7 @@ import pytest
 
 mavsdk_asyncio = pytest.importorskip("mavsdk.asyncio")
 
-from conftest_sitl import HOME, free_udp_port, same_item, sample_mission, sitl, write_plan  # noqa: E402,F401
+from conftest_sitl import free_udp_port, read_plan_items, same_item, sitl  # noqa: E402,F401
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
@@ -87,18 +88,21 @@ async def _fly(port: int, plan_path: str, items) -> dict:
         return {"health": vars(health), "progress": (progress.current, progress.total), "position": pos}
 
 
-def test_mavsdk_plan_upload_download_and_flight(sitl, tmp_path):
+def test_mavsdk_flies_the_plan_isac_mission_wrote(sitl, quick_plan_dir):
     port = free_udp_port()
-    items = sample_mission()
-    plan = write_plan(tmp_path / "mission.plan", items)
-    sitl("--speedup", "20", connect=f"udpout:127.0.0.1:{port}")
+    plan = quick_plan_dir / "mission.plan"
+    items, home = read_plan_items(plan)
+    assert [it.command for it in items].count(16) >= 4          # a real trajectory, not a stub
+    sitl("--speedup", "20", f"--home={home[0]:.7f},{home[1]:.7f},{home[2]:.2f}",
+         "--max-speed-mps", "30", connect=f"udpout:127.0.0.1:{port}")
     out = asyncio.run(asyncio.wait_for(_fly(port, str(plan), items), timeout=90.0))
     assert all(out["health"].values()), out["health"]
     assert out["progress"] == (len(items), len(items))
     land = items[-1]
+    assert land.command == 21                                   # MAV_CMD_NAV_LAND
     pos = out["position"]
-    # finished near the last waypoint (the landing point), on the ground
+    # finished near the landing point (the plan's end), on the ground
     north = (pos.latitude_deg - land.lat) * 111_000.0
-    east = (pos.longitude_deg - land.lon) * 111_000.0 * math.cos(math.radians(HOME[0]))
+    east = (pos.longitude_deg - land.lon) * 111_000.0 * math.cos(math.radians(home[0]))
     assert math.hypot(north, east) < 5.0
     assert abs(pos.relative_altitude_m) < 0.5
