@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -15,6 +14,8 @@ from numpy.testing import assert_allclose
 
 from isac_mission.solution import Solution
 
+from conftest import run_isac_mission
+
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "missions" / "quick.toml"
 SUMMARY_KEYS = {"design", "mode", "avg_weighted_sum_rate", "iterations", "history", "solve_s",
@@ -25,9 +26,16 @@ NPZ_KEYS = {"q", "w", "Rs", "rates", "gains", "thresholds", "users", "targets", 
 
 
 def run_cli(*args, timeout=600, cwd=ROOT):
-    env = dict(os.environ, ISAC_NO_PROGRESS="1")
-    return subprocess.run([sys.executable, "-m", "isac_mission.cli", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, cwd=cwd, env=env)
+    """The installed ``isac-mission`` console script, as a user runs it."""
+    return run_isac_mission(*args, timeout=timeout, cwd=cwd)
+
+
+def one_error_line(r) -> str:
+    """A user error is one line on stderr, ``error: ...``, and never a traceback."""
+    assert "Traceback" not in r.stderr + r.stdout, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
+    return lines[0]
 
 
 def _edited_quick(tmp_path, old, new):
@@ -84,8 +92,7 @@ def test_invalid_scenario_exits_2_naming_the_field(tmp_path):
     bad = _edited_quick(tmp_path, "antennas = 6", "antennas = 0")
     r = run_cli("plan", bad, "--mode", "hover", "--out", tmp_path / "o")
     assert r.returncode == 2
-    assert "radio.antennas: must be >= 1" in r.stderr
-    assert "Traceback" not in r.stderr + r.stdout
+    assert "radio.antennas: must be >= 1" in one_error_line(r)
     assert not (tmp_path / "o").exists()
 
 
@@ -93,19 +100,18 @@ def test_infeasible_gamma_exits_2_with_the_largest_feasible_gamma(tmp_path):
     bad = _edited_quick(tmp_path, "gamma_db = -43.0", "gamma_db = -30.0")
     r = run_cli("plan", bad, "--mode", "hover", "--out", tmp_path / "o", "--workers", "2")
     assert r.returncode == 2
-    assert "largest feasible Gamma is -35.91 dB" in r.stderr, r.stderr
-    assert "(500.0, 600.0)" in r.stderr
-    assert "Traceback" not in r.stderr
+    line = one_error_line(r)
+    assert "largest feasible Gamma is -35.91 dB" in line and "(500.0, 600.0)" in line, line
 
 
 def test_missing_file_exits_2(tmp_path):
     r = run_cli("check", tmp_path / "nope.toml")
-    assert r.returncode == 2 and "cannot read" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "cannot read" in one_error_line(r)
 
 
 def test_hover_only_designs_are_enforced(tmp_path):
     r = run_cli("plan", QUICK, "--mode", "hover", "--design", "straight", "--out", tmp_path)
-    assert r.returncode == 2 and "mobile benchmark" in r.stderr
+    assert r.returncode == 2 and "mobile benchmark" in one_error_line(r)
 
 
 def _free_udp_port():
@@ -119,15 +125,14 @@ def test_upload_to_nobody_exits_3_in_bounded_time(hover_dir):
     r = run_cli("upload", hover_dir / "mission.plan", "--connect", f"udpout:127.0.0.1:{port}",
                 "--heartbeat-timeout", "2", timeout=60)
     assert r.returncode == 3, r.stderr
-    assert "no heartbeat" in r.stderr
-    assert "Traceback" not in r.stderr
+    assert one_error_line(r) == f"error: link: no heartbeat from udpout:127.0.0.1:{port} after 2 s"
 
 
 def test_upload_record_needs_the_solution(tmp_path, hover_dir):
     plan = tmp_path / "mission.plan"
     plan.write_text((hover_dir / "mission.plan").read_text())
     r = run_cli("upload", plan, "--record", tmp_path / "f.rrd", "--heartbeat-timeout", "1")
-    assert r.returncode == 2 and "solution.npz" in r.stderr
+    assert r.returncode == 2 and "solution.npz" in one_error_line(r)
 
 
 def test_upload_and_fly_hover_plan_on_sitl_mock(hover_dir, tmp_path):
