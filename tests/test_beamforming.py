@@ -128,6 +128,21 @@ def test_fast_matches_sdr_on_paper_locations(paper, q):
     _check_constraints(paper, sdr)
 
 
+def test_fast_matches_sdr_on_a_paper_variant_with_six_antennas(paper):
+    """Default-set representative of the slow paper.toml check: the paper's 8 users and 18
+    sensing points with 6 antennas instead of 12 (sdr ~3 s instead of ~13 s per location).
+    The stopping rule (relative gain < 1e-5) fires 2 steps apart here (19 vs 17 iterations),
+    so only the end points are compared."""
+    sc = paper.replace(antennas=6)
+    q = (500.0, 450.0)
+    sdr = bf.optimize_beams(sc, q, method="sdr")
+    fast = bf.optimize_beams(sc, q, method="fast")
+    assert_allclose(fast.objective, sdr.objective, rtol=FAST_SDR_RTOL)
+    for r in (sdr, fast):
+        _check_constraints(sc, r)
+        assert r.converged, r.status
+
+
 def _fail_fast_at(monkeypatch, where, name="step"):
     """Make the fast method's ``GramProgram.<name>`` raise SolverFailed at location ``where``
     only (as a solver failure or a bad factorisation would), and count the failures."""

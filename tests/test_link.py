@@ -623,6 +623,25 @@ def test_sitl_lossy_fly_to_landing(sitl):
 
 
 @needs_sitl
+def test_sitl_lossy_short_flight_to_landing(sitl):
+    """Default-set representative of the slow lossy flight: the same plan and link faults, with a
+    20 m/s climb and descent so the whole flight is about 1.5 s of wall time at 20x."""
+    s = sitl("--speedup", "20", "--loss", "0.1", "--duplicate", "0.05", "--seed", "5",
+             "--climb-rate-mps", "20", "--descent-rate-mps", "20")
+    samples = []
+    res = L.upload_and_fly(GOLDEN_PLAN, s.conn, start=True, on_sample=samples.append,
+                           heartbeat_timeout_s=15, item_timeout_s=0.5, retries=10, timeout_s=180)
+    assert res.verified and res.flight_completed
+    times = [x.time_s for x in samples]
+    assert len(samples) > 10 and all(b > a for a, b in zip(times, times[1:]))
+    last_wp = [it for it in golden_items() if it.command == MAV.MAV_CMD_NAV_WAYPOINT][-1]
+    end = samples[-1]
+    d_lat = (end.lat_deg - last_wp.lat_deg) * 111_000
+    d_lon = (end.lon_deg - last_wp.lon_deg) * 111_000 * math.cos(math.radians(end.lat_deg))
+    assert math.hypot(d_lat, d_lon) < 5.0 and end.rel_alt_m < 1.0
+
+
+@needs_sitl
 def test_sitl_nobody_answers_bounded():
     # a port where nobody listens: LinkError with the reason, in bounded time
     port = free_port()

@@ -302,6 +302,24 @@ def test_mobile_sweep_matches_plan_mobile(quick, tmp_path):
     # optimum at -40 dB than at -45 dB, which a global optimum could not; reported upstream)
 
 
+def test_small_mobile_sweep_matches_plan_mobile(quick, tmp_path):
+    """Default-set representative of the slow mobile sweep: the same path (mobile rows planned in
+    a local pool, CSV, figure), on quick.toml with 4 slots and the straight-flight design only."""
+    traj = pytest.importorskip("isac_mission.trajectory")
+    sc = quick.replace(slots=4)                                   # 4 s slots, 120 m steps
+    values = [-45.0, -40.0]
+    res = sw.run_sweep(sc, "gamma", values, mode="mobile", out_dir=tmp_path, workers=2,
+                       designs=("straight",))
+    assert [p.name for p in res.figure_paths] == ["sweep_gamma.png"]
+    rows = sw.read_csv(res.csv_path)
+    assert [(r["value"], r["design"], r["feasible"]) for r in rows] == \
+        [(g, "straight", True) for g in values]
+    for g, r in zip(values, rows):
+        sol = traj.plan_mobile(sc.replace(gamma_db=g), "straight", workers=1)
+        assert sol.N == 4
+        assert_allclose(r["avg_weighted_sum_rate"], sol.avg_weighted_sum_rate, rtol=1e-12)
+
+
 def test_planner_workers_not_nested(quick, tmp_path, monkeypatch):
     """Parallel sweep: the planner inside a point gets workers=1; a lone point gets them all."""
     import isac_mission.placement as placement

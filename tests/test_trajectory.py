@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import copy
 import math
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +23,7 @@ from isac_mission.errors import InfeasibleProblem
 from isac_mission.scenario import parse_scenario
 from isac_mission.solution import Solution
 
+ROOT = Path(__file__).resolve().parents[1]
 DESIGNS = ("isac", "comm-only", "sensing-only", "straight", "fly-hover-fly")
 
 
@@ -371,6 +374,40 @@ def test_bad_arguments(quick):
 def test_public_api_plan_mobile(quick, plans):
     s = im.plan_mobile(quick, design="straight", workers=1)
     assert_allclose(s.q, plans["straight"].q)
+
+
+# ------------------------------------------------------------------------------------ paper
+
+def _small_paper(paper_toml: dict):
+    """paper.toml's 8-user arc and sensing strip, cut down to plan in seconds: 6 antennas, a
+    3 x 2 sensing grid, 5 slots of 2 s (T = 10 s), a 25 m search step."""
+    d = copy.deepcopy(paper_toml)
+    d["radio"]["antennas"] = 6
+    d["sensing"]["grid"] = [3, 2]
+    d["uav"].update(slots=5, duration_s=10.0)
+    d["search"]["step_m"] = 25.0
+    return parse_scenario(d)
+
+
+def test_small_paper_variant_isac_beats_benchmarks_and_comm_only_beats_isac(tmp_path):
+    """Default-set representative of the slow paper.toml design ordering. comm-only starts from
+    the ISAC plan here: planned from its own hover point it ends at a local optimum 4 % below
+    ISAC on this variant (21.22 vs 22.10 bps/Hz), although ISAC's plan is feasible for it."""
+    sc = _small_paper(tomllib.loads((ROOT / "missions" / "paper.toml").read_text()))
+    assert (sc.K, sc.M, sc.J, sc.slots) == (8, 6, 6, 5)
+    hov = im.plan_hover(sc, "isac", workers=1)
+    isac = tj.plan_mobile(sc, "isac", workers=1, init=hov)
+    fhf = tj.plan_mobile(sc, "fly-hover-fly", workers=1, init=hov)
+    sf = tj.plan_mobile(sc, "straight", workers=1)
+    comm = tj.plan_mobile(sc, "comm-only", workers=1, init=isac)
+    for s in (isac, fhf, sf, comm):
+        s.save(tmp_path / s.design)
+        assert Solution.load(tmp_path / s.design).violations() == []
+    assert np.all(np.diff(isac.history) >= 0)
+    assert isac.history[0] == pytest.approx(fhf.avg_weighted_sum_rate, rel=1e-12)
+    assert isac.avg_weighted_sum_rate > fhf.avg_weighted_sum_rate * (1 + 1e-3)   # it moved
+    assert isac.avg_weighted_sum_rate > sf.avg_weighted_sum_rate
+    assert comm.avg_weighted_sum_rate >= isac.avg_weighted_sum_rate * (1 - 1e-9)
 
 
 # ------------------------------------------------------------------------------------ paper (slow)
