@@ -12,12 +12,15 @@ import threading
 import time
 from pathlib import Path
 
-import psutil
-import pytest
-from pymavlink import mavutil
+# MAVLink 2 before pymavlink is first imported (in this pytest process, for every test module)
+os.environ.setdefault("MAVLINK20", "1")
 
-from conftest import ISAC_MISSION, MISSIONS, run_isac_mission
-from conftest_sitl import free_udp_port, sitl  # noqa: F401
+import psutil  # noqa: E402
+import pytest  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+from conftest import ISAC_MISSION, MISSIONS, run_isac_mission  # noqa: E402
+from conftest_sitl import free_udp_port, sitl  # noqa: E402,F401
 
 MAV = mavutil.mavlink
 QUICK = MISSIONS / "quick.toml"
