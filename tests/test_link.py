@@ -42,6 +42,16 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_until(cond, timeout_s: float, what: str, period_s: float = 0.02) -> None:
+    """Poll ``cond()`` until it holds; fail naming ``what`` after ``timeout_s`` (a deadline,
+    not a sleep: the test goes on as soon as the condition holds)."""
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(period_s)
+
+
 def golden_items() -> list[MissionItem]:
     return list(M.read_mission(GOLDEN_PLAN).items)
 
@@ -255,9 +265,9 @@ def test_connect_and_gcs_heartbeat(fake):
     with L.connect(conn, **FAST) as client:
         assert (client.target_system, client.target_component) == (1, 1)
         assert client.autopilot == MAV.MAV_AUTOPILOT_PX4
-        time.sleep(1.3)
         assert client.conn.mav.srcSystem == 255 and client.conn.mav.srcComponent == 190
-    assert ap.gcs_heartbeats >= 2     # the immediate one + at least one from the 1 Hz thread
+        # the immediate heartbeat + at least one from the 1 Hz thread
+        wait_until(lambda: ap.gcs_heartbeats >= 2, 10.0, "two GCS heartbeats")
 
 
 def test_no_heartbeat_bounded():
@@ -366,8 +376,8 @@ def test_ctrl_c_during_upload_cancels(fake):
     with L.connect(conn, **FAST) as client:
         with pytest.raises(L.FlightInterrupted, match="upload cancelled"):
             client.upload(golden_items(), progress=progress)
-        time.sleep(0.2)
-    assert MAV.MAV_MISSION_OPERATION_CANCELLED in ap.acks_seen
+        wait_until(lambda: MAV.MAV_MISSION_OPERATION_CANCELLED in ap.acks_seen, 5.0,
+                   "the MISSION_ACK OPERATION_CANCELLED at the autopilot")
     assert ap.mission == []                                  # nothing replaced
 
 
@@ -610,6 +620,25 @@ def test_sitl_lossy_fly_to_landing(sitl):
     assert res.flight_completed
     times = [x.time_s for x in samples]
     assert all(b > a for a, b in zip(times, times[1:]))
+
+
+@needs_sitl
+def test_sitl_lossy_short_flight_to_landing(sitl):
+    """Default-set representative of the slow lossy flight: the same plan and link faults, with a
+    20 m/s climb and descent so the whole flight is about 1.5 s of wall time at 20x."""
+    s = sitl("--speedup", "20", "--loss", "0.1", "--duplicate", "0.05", "--seed", "5",
+             "--climb-rate-mps", "20", "--descent-rate-mps", "20")
+    samples = []
+    res = L.upload_and_fly(GOLDEN_PLAN, s.conn, start=True, on_sample=samples.append,
+                           heartbeat_timeout_s=15, item_timeout_s=0.5, retries=10, timeout_s=180)
+    assert res.verified and res.flight_completed
+    times = [x.time_s for x in samples]
+    assert len(samples) > 10 and all(b > a for a, b in zip(times, times[1:]))
+    last_wp = [it for it in golden_items() if it.command == MAV.MAV_CMD_NAV_WAYPOINT][-1]
+    end = samples[-1]
+    d_lat = (end.lat_deg - last_wp.lat_deg) * 111_000
+    d_lon = (end.lon_deg - last_wp.lon_deg) * 111_000 * math.cos(math.radians(end.lat_deg))
+    assert math.hypot(d_lat, d_lon) < 5.0 and end.rel_alt_m < 1.0
 
 
 @needs_sitl
