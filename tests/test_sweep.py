@@ -305,7 +305,7 @@ def test_mobile_sweep_matches_plan_mobile(quick, tmp_path):
 def test_small_mobile_sweep_matches_plan_mobile(quick, tmp_path):
     """Default-set representative of the slow mobile sweep: the same path (mobile rows planned in
     a local pool, CSV, figure), on quick.toml with 4 slots and the straight-flight design only."""
-    traj = pytest.importorskip("isac_mission.trajectory")
+    from isac_mission.planning import trajectory as traj
     sc = quick.replace(slots=4)                                   # 4 s slots, 120 m steps
     values = [-45.0, -40.0]
     res = sw.run_sweep(sc, "gamma", values, mode="mobile", out_dir=tmp_path, workers=2,
