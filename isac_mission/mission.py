@@ -573,11 +573,93 @@ def write_mission_files(solution: Any, directory: str | Path, *, end: str = "lan
     return write_plan(m, d / "mission.plan"), write_waypoints(m, d / "mission.waypoints")
 
 
-def _item_from_file(where: str, seq: int, frame: int, command: int, current: int, autocontinue: int,
+# --------------------------------------------------------------------------- reading (validated)
+#: Most items a mission file may hold: PX4's own limit on SITL (NUM_MISSIONS_SUPPORTED =
+#: UINT16_MAX - 1 in navigation.h; flight controllers store 2000). MISSION_COUNT is a uint16.
+MAX_MISSION_ITEMS = 65534
+#: Largest mission file read [bytes] (a 65534-item .plan with QGC's indentation is ~ 30 MB).
+MAX_FILE_BYTES = 64 * 1024 * 1024
+#: Deepest JSON nesting accepted in a .plan (QGroundControl writes 5 levels).
+MAX_JSON_DEPTH = 32
+#: Largest finite float32: mission parameters travel as float32 (MISSION_ITEM_INT).
+F32_MAX = float(np.finfo(np.float32).max)
+UINT16_MAX = 65535
+
+#: MAV_CMD values pymavlink knows (all dialects), without the ``*_ENUM_END`` sentinel.
+KNOWN_COMMANDS = frozenset(k for k, e in MAV.enums["MAV_CMD"].items() if not e.name.endswith("_ENUM_END"))
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
+
+
+def _read_bytes(p: Path) -> bytes:
+    try:
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise MissionFileError(f"{p}: {size} bytes, more than the {MAX_FILE_BYTES} a mission file "
+                                   f"may have (MAX_FILE_BYTES)")
+        with open(p, "rb") as fh:
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise MissionFileError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise MissionFileError(f"{p}: more than the {MAX_FILE_BYTES} bytes a mission file may have")
+    return data
+
+
+def _decode(p: Path, data: bytes) -> str:
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise MissionFileError(f"{p}: not UTF-8 text (invalid byte at offset {exc.start})") from None
+
+
+def _json_depth(data: bytes) -> int:
+    """Deepest [ / { nesting outside strings (vectorised: fast for any size)."""
+    stripped = _JSON_STRING.sub(b'""', data)
+    b = np.frombuffer(stripped, dtype=np.uint8)
+    step = (np.isin(b, (ord("["), ord("{"))).astype(np.int64)
+            - np.isin(b, (ord("]"), ord("}"))).astype(np.int64))
+    return int(np.cumsum(step).max()) if step.size else 0
+
+
+def _int_field(v: Any, where: str, name: str, lo: int, hi: int) -> int:
+    """An integer field: an int (or an integral finite float) within [lo, hi]; bools refused."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise MissionFileError(f"{where}: {name} must be an integer, got {v!r}")
+    if isinstance(v, float):
+        if not (math.isfinite(v) and v.is_integer()):
+            raise MissionFileError(f"{where}: {name} must be an integer, got {v!r}")
+        v = int(v)
+    if not lo <= v <= hi:
+        raise MissionFileError(f"{where}: {name} {v} outside {lo}..{hi}")
+    return int(v)
+
+
+def _param(v: float, where: str, name: str, *, nan_ok: bool) -> float:
+    """A float32 mission parameter: finite within float32 range (NaN only where allowed)."""
+    v = float(v)
+    if math.isnan(v):
+        if nan_ok:
+            return v
+        raise MissionFileError(f"{where}: {name} is NaN (a .plan writes an unset value as null)")
+    if not abs(v) <= F32_MAX:
+        raise MissionFileError(f"{where}: {name} {v!r} is not a finite float32 (|x| <= {F32_MAX:.7g})")
+    return v
+
+
+def _item_from_file(where: str, seq: int, frame: Any, command: Any, current: Any, autocontinue: Any,
                     params: Sequence[float], x: float, y: float, z: float) -> MissionItem:
+    """One validated item. ``params``/``z`` may be NaN (unset, QGC's null); x/y must be finite."""
+    frame = _int_field(frame, where, "frame", 0, 255)
+    if frame not in MAV.enums["MAV_FRAME"] or frame == MAV.MAV_FRAME_ENUM_END:
+        raise MissionFileError(f"{where}: frame {frame} is not a MAV_FRAME value")
     if frame not in _FILE_FRAMES_OK:
         raise MissionFileError(f"{where}: unsupported frame {frame} (use 3 = GLOBAL_RELATIVE_ALT, "
                                f"0 = GLOBAL, 10 = GLOBAL_TERRAIN_ALT or 2 = MISSION)")
+    command = _int_field(command, where, "command", 0, UINT16_MAX)
+    if command not in KNOWN_COMMANDS:
+        raise MissionFileError(f"{where}: command {command} is not a known MAV_CMD")
+    current = _int_field(current, where, "current", 0, 1)
+    autocontinue = _int_field(autocontinue, where, "autocontinue", 0, 1)
     wire = WIRE_FRAME.get(frame, frame)
     if not (math.isfinite(x) and math.isfinite(y)):
         raise MissionFileError(f"{where}: coordinates ({x}, {y}) are not finite numbers")
@@ -589,29 +671,65 @@ def _item_from_file(where: str, seq: int, frame: int, command: int, current: int
         if max(abs(x), abs(y)) >= 2**31:
             raise MissionFileError(f"{where}: x/y ({x}, {y}) do not fit int32")
         xi, yi = int(round(x)), int(round(y))
-    p = [float(v) for v in params]
-    return MissionItem(seq=seq, frame=wire, command=int(command), current=int(current),
-                       autocontinue=int(autocontinue), param1=p[0], param2=p[1], param3=p[2],
-                       param4=p[3], x=xi, y=yi, z=float(z))
+    p = [_param(v, where, f"param{i + 1}", nan_ok=True) for i, v in enumerate(params)]
+    z = _param(z, where, "param7 (altitude)", nan_ok=True)
+    return MissionItem(seq=seq, frame=wire, command=command, current=current,
+                       autocontinue=autocontinue, param1=p[0], param2=p[1], param3=p[2],
+                       param4=p[3], x=xi, y=yi, z=z)
 
 
 def _pnum(v: Any, where: str) -> float:
+    """A JSON parameter: a number or null (= NaN, as QGroundControl writes it)."""
     if v is None:
         return math.nan
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise MissionFileError(f"{where}: expected a number or null, got {v!r}")
-    return float(v)
+    if isinstance(v, int) and abs(v) > 2**63:
+        raise MissionFileError(f"{where}: {v} is not a finite float32")
+    v = float(v)
+    if not math.isfinite(v):
+        # json.loads reads NaN / Infinity literals; QGroundControl writes neither (NaN is null)
+        raise MissionFileError(f"{where}: {v!r} is not allowed (write an unset value as null)")
+    return v
+
+
+def _check_count(p: Path, n: int) -> None:
+    if n == 0:
+        raise MissionFileError(f"{p}: the mission has no items (uploading it would clear the "
+                               f"vehicle's mission; use `isac-mission clear` for that)")
+    if n > MAX_MISSION_ITEMS:
+        raise MissionFileError(f"{p}: {n} items, more than the {MAX_MISSION_ITEMS} a mission may have "
+                               f"(MAX_MISSION_ITEMS)")
+
+
+def _home(p: Path, lat: float, lon: float, alt: float) -> Home:
+    if not (math.isfinite(lat) and math.isfinite(lon) and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise MissionFileError(f"{p}: home latitude/longitude ({lat}, {lon}) out of range")
+    if not (math.isfinite(alt) and abs(alt) <= F32_MAX):
+        raise MissionFileError(f"{p}: home altitude {alt} is not a finite number")
+    return Home(lat, lon, alt)
 
 
 def read_plan(path: str | Path) -> Mission:
-    """Read a QGroundControl ``.plan`` (SimpleItems only) -> :class:`Mission`."""
+    """Read a QGroundControl ``.plan`` (SimpleItems only) -> :class:`Mission`.
+
+    Every field is validated (MissionFileError naming the item and field): frame a supported
+    MAV_FRAME, command a known MAV_CMD, ``autoContinue`` a JSON boolean, parameters float32
+    (unset = null = NaN), 1 .. :data:`MAX_MISSION_ITEMS` items, nesting at most
+    :data:`MAX_JSON_DEPTH`, at most :data:`MAX_FILE_BYTES`, UTF-8.
+    """
     p = Path(path)
+    data = _read_bytes(p)
+    text = _decode(p, data)
+    depth = _json_depth(data)
+    if depth > MAX_JSON_DEPTH:
+        raise MissionFileError(f"{p}: JSON nested {depth} deep, more than {MAX_JSON_DEPTH} (MAX_JSON_DEPTH)")
     try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise MissionFileError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
         raise MissionFileError(f"{p}: not a JSON plan file ({exc})") from None
+    except (RecursionError, ValueError) as exc:  # ValueError: e.g. an integer of 10^5 digits
+        raise MissionFileError(f"{p}: not a JSON plan file ({type(exc).__name__})") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise MissionFileError(f'{p}: fileType must be "Plan"')
     mission = doc.get("mission")
@@ -620,59 +738,87 @@ def read_plan(path: str | Path) -> Mission:
     home_raw = mission.get("plannedHomePosition")
     if not (isinstance(home_raw, list) and len(home_raw) == 3):
         raise MissionFileError(f"{p}: mission.plannedHomePosition must be [lat, lon, alt]")
-    home = Home(*(_pnum(v, f"{p}: plannedHomePosition") for v in home_raw))
+    home = _home(p, *(_pnum(v, f"{p}: mission.plannedHomePosition") for v in home_raw))
+    _check_count(p, len(mission["items"]))
     items = []
     for i, raw in enumerate(mission["items"]):
         where = f"{p}: mission.items[{i}]"
         if not isinstance(raw, dict):
             raise MissionFileError(f"{where}: must be an object")
         if raw.get("type") != "SimpleItem":
-            raise MissionFileError(f"{where}: only SimpleItem is supported, got {raw.get('type')!r}")
+            raise MissionFileError(f"{where}: only SimpleItem is supported, got {str(raw.get('type'))[:40]!r}")
         params = raw.get("params")
         if not (isinstance(params, list) and len(params) == 7):
             raise MissionFileError(f"{where}: params must list 7 values")
-        try:
-            frame, command = int(raw["frame"]), int(raw["command"])
-        except (KeyError, TypeError, ValueError):
-            raise MissionFileError(f"{where}: frame and command must be integers") from None
-        vals = [_pnum(v, f"{where}.params") for v in params]
-        items.append(_item_from_file(where, i, frame, command, 0, int(bool(raw.get("autoContinue", True))),
+        if "frame" not in raw or "command" not in raw:
+            raise MissionFileError(f"{where}: frame and command are required")
+        auto = raw.get("autoContinue", True)
+        if not isinstance(auto, bool):
+            raise MissionFileError(f"{where}: autoContinue must be true or false, got {str(auto)[:40]!r}")
+        vals = [_pnum(v, f"{where}.params[{k}]") for k, v in enumerate(params)]
+        items.append(_item_from_file(where, i, raw["frame"], raw["command"], 0, int(auto),
                                      vals[:4], vals[4], vals[5], vals[6]))
     speeds = []
     for key in ("cruiseSpeed", "hoverSpeed"):
         v = mission.get(key)
-        speeds.append(float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None)
+        if v is None:
+            speeds.append(None)
+            continue
+        s = _pnum(v, f"{p}: mission.{key}")
+        if not 0.0 < s <= F32_MAX:
+            raise MissionFileError(f"{p}: mission.{key} must be a speed > 0 m/s, got {v!r}")
+        speeds.append(s)
     return Mission(items=tuple(items), home=home, cruise_speed_mps=speeds[0], hover_speed_mps=speeds[1])
 
 
-def read_waypoints(path: str | Path) -> Mission:
-    """Read a ``QGC WPL 110`` file -> :class:`Mission` (line 0 is the home position)."""
-    p = Path(path)
+def _wpl_int(v: str, where: str, name: str) -> int:
     try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise MissionFileError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise MissionFileError(f"{p}: not a text file") from None
+        return int(v)
+    except ValueError:
+        raise MissionFileError(f"{where}: {name} must be an integer, got {v[:40]!r}") from None
+
+
+def _wpl_float(v: str, where: str, name: str) -> float:
+    try:
+        x = float(v)
+    except ValueError:
+        raise MissionFileError(f"{where}: {name} is not a number: {v[:40]!r}") from None
+    if math.isinf(x):
+        raise MissionFileError(f"{where}: {name} {v[:40]!r} is not finite")
+    return x
+
+
+_WPL_PARAMS = ("param1", "param2", "param3", "param4", "latitude/x", "longitude/y", "altitude/z")
+
+
+def read_waypoints(path: str | Path) -> Mission:
+    """Read a ``QGC WPL 110`` file -> :class:`Mission` (line 0 is the home position).
+
+    Validated as :func:`read_plan` (``nan`` is allowed for params 1-4 and the altitude, as
+    QGroundControl writes an unset value; current and autocontinue must be 0 or 1).
+    """
+    p = Path(path)
+    text = _decode(p, _read_bytes(p))
     lines = [(i, ln) for i, ln in enumerate(text.splitlines(), start=1) if ln.strip()]
     if not lines or lines[0][1].strip() != QGC_WPL_HEADER:
         raise MissionFileError(f'{p}: first line must be "{QGC_WPL_HEADER}"')
+    if len(lines) < 2:
+        raise MissionFileError(f"{p}: no home line")
+    _check_count(p, len(lines) - 2)
     rows = []
     for lineno, ln in lines[1:]:
+        where = f"{p}: line {lineno}"
         f = ln.strip().split("\t") if "\t" in ln else ln.split()
         if len(f) != 12:
-            raise MissionFileError(f"{p}: line {lineno}: expected 12 tab-separated fields, got {len(f)}")
-        try:
-            rows.append((lineno, int(f[0]), int(f[1]), int(f[2]), int(f[3]),
-                         [float(v) for v in f[4:11]], int(f[11])))
-        except ValueError:
-            raise MissionFileError(f"{p}: line {lineno}: not a number in {ln.strip()!r}") from None
-    if not rows:
-        raise MissionFileError(f"{p}: no home line")
-    _, _, _, _, _, hv, _ = rows[0]
-    home = Home(hv[4], hv[5], hv[6])
+            raise MissionFileError(f"{where}: expected 12 tab-separated fields, got {len(f)}")
+        ints = [_wpl_int(f[k], where, name) for k, name in
+                ((0, "index"), (1, "current"), (2, "frame"), (3, "command"), (11, "autocontinue"))]
+        vals = [_wpl_float(v, where, name) for v, name in zip(f[4:11], _WPL_PARAMS)]
+        rows.append((lineno, ints, vals))
+    _, _, hv = rows[0]
+    home = _home(p, hv[4], hv[5], hv[6])
     items = []
-    for k, (lineno, index, current, frame, command, v, auto) in enumerate(rows[1:], start=1):
+    for k, (lineno, (index, current, frame, command, auto), v) in enumerate(rows[1:], start=1):
         where = f"{p}: line {lineno}"
         if index != k:
             raise MissionFileError(f"{where}: index {index}, expected {k}")
@@ -681,7 +827,11 @@ def read_waypoints(path: str | Path) -> Mission:
 
 
 def read_mission(path: str | Path) -> Mission:
-    """Read a ``.plan`` or ``.waypoints`` file (by suffix; other suffixes by content)."""
+    """Read a ``.plan`` or ``.waypoints`` file (by suffix; other suffixes by content).
+
+    Raises :class:`MissionFileError` (one line naming the file, item and field) for anything a
+    vehicle should not be sent, including an empty mission.
+    """
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix == ".plan":
@@ -689,7 +839,8 @@ def read_mission(path: str | Path) -> Mission:
     if suffix in (".waypoints", ".txt", ".mission"):
         return read_waypoints(p)
     try:
-        head = p.read_text(encoding="utf-8", errors="replace").lstrip()[:16]
+        with open(p, "rb") as fh:
+            head = fh.read(64).decode("utf-8", errors="replace").lstrip()[:16]
     except OSError as exc:
         raise MissionFileError(f"{p}: cannot read ({exc.strerror or exc})") from None
     if head.startswith("QGC WPL"):
