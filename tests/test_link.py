@@ -77,6 +77,7 @@ class FakeAutopilot(threading.Thread):
         self.acks_seen: list[int] = []
         self.gcs_heartbeats = 0
         self.armed = False
+        self.custom_mode = 0       # PX4 main << 16 | sub << 24, as DO_SET_MODE / RTL leave it
         self.flying = False
         self._upload = None
         self._t_ms = 1000
@@ -103,7 +104,7 @@ class FakeAutopilot(threading.Thread):
                 else:
                     base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
                     self.send(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4,
-                                                            base, 0, MAV.MAV_STATE_STANDBY, 3))
+                                                            base, self.custom_mode, MAV.MAV_STATE_STANDBY, 3))
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.01)
             except OSError:
@@ -172,10 +173,16 @@ class FakeAutopilot(threading.Thread):
                 self.send(it.to_message(255, 190))
         elif kind == "MISSION_ACK":
             self.acks_seen.append(msg.type)
+        elif kind == "MISSION_CLEAR_ALL":
+            self.mission = []
+            self.send(MAV.MAVLink_mission_ack_message(255, 190, MAV.MAV_MISSION_ACCEPTED, 0))
         elif kind == "COMMAND_LONG":
             self.commands.append((msg.command, msg.confirmation, (msg.param1, msg.param2, msg.param3)))
             results = self.opts.get("command_results", {})
             res = results.get(msg.command, MAV.MAV_RESULT_ACCEPTED)
+            in_air = self._flight is not None and self._flight["alt"] > 0
+            if msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0 and in_air:
+                res = MAV.MAV_RESULT_DENIED           # as PX4: no disarm in the air
             if res is None:
                 return
             if res == MAV.MAV_RESULT_ACCEPTED:
@@ -183,6 +190,10 @@ class FakeAutopilot(threading.Thread):
             self.send(MAV.MAVLink_command_ack_message(msg.command, res))
 
     def command_accepted(self, msg) -> None:
+        if msg.command == MAV.MAV_CMD_DO_SET_MODE:
+            self.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
+        elif msg.command == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self.custom_mode = (4 << 16) | (5 << 24)
         if msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = msg.param1 == 1
         elif (msg.command == MAV.MAV_CMD_DO_SET_MODE and int(msg.param3) == 4) or msg.command == MAV.MAV_CMD_MISSION_START:
@@ -371,10 +382,14 @@ def test_ctrl_c_during_upload_cancels(fake):
     assert ap.mission == []                                  # nothing replaced
 
 
-def test_upload_empty_mission(fake):
+def test_empty_upload_refused_and_clear_is_explicit(fake):
     ap, conn = fake()
     with L.connect(conn, **FAST) as client:
-        assert client.upload([]) == 0
+        client.upload_verified(golden_items())
+        with pytest.raises(ValueError, match="clear_mission"):
+            client.upload([])
+        assert len(client.download()) == len(golden_items())      # untouched
+        client.clear_mission()
         assert client.download() == []
 
 
@@ -388,7 +403,7 @@ def test_upload_rejects_bad_numbering(fake):
 def test_verification_mismatch(fake):
     _, conn = fake(corrupt={3: {"z": 90.0}})
     with L.connect(conn, **FAST) as client:
-        with pytest.raises(LinkError, match=r"^verification mismatch at item 3: z sent 100.0, read back 90.0$"):
+        with pytest.raises(LinkError, match=r"^verification mismatch at item 3: z sent 100.0, read back 90.0 \(another ground station may have written the vehicle.s mission\)$"):
             client.upload_verified(golden_items())
 
 
@@ -501,10 +516,11 @@ def test_ctrl_c_makes_vehicle_safe(fake, action, command, capsys):
     assert cmd == command
     if action == "loiter":
         assert params == (MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3)
-        assert "AUTO.LOITER" in info.value.action
+        assert info.value.action == "vehicle in AUTO.LOITER (confirmed by COMMAND_ACK and HEARTBEAT)"
     else:
-        assert "RETURN_TO_LAUNCH (accepted)" in info.value.action
-    assert "Interrupted: sent" in capsys.readouterr().err
+        assert info.value.action == "vehicle in AUTO.RTL (confirmed by COMMAND_ACK and HEARTBEAT)"
+    # judged airborne from the vehicle's own state: no disarm was even tried
+    assert (MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) not in [(c, p[0]) for c, _, p in ap.commands]
 
 
 def test_flight_timeout_bounded(fake):
