@@ -1,8 +1,8 @@
 """Command line ``isac-mission`` (DESIGN.md "Command line").
 
-Exit codes: 0 ok; 2 bad input (invalid file, infeasible problem); 3 link failure (no
-heartbeat, timeout, NACK, verification mismatch); 130 interrupted. User errors print one line,
-never a traceback.
+Exit codes: 0 ok; 2 bad input (invalid file or option, infeasible problem); 3 link failure (no
+heartbeat, timeout, NACK, verification mismatch, a competing writer); 130 interrupted; 1 a bug
+(a plain traceback and where to report it). User errors print one line, never a traceback.
 """
 
 from __future__ import annotations
@@ -10,20 +10,26 @@ from __future__ import annotations
 import contextlib
 import enum
 import functools
+import math
 import os
 import socket
 import subprocess
 import sys
 import time
+import traceback
 from pathlib import Path
 from typing import Optional
 
+import click
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from .errors import InfeasibleProblem, LinkError, ScenarioError, SolverFailed
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+# pretty_exceptions_enable=False: rich's traceback highlights pymavlink's generated source (~25 s
+# of CPU per traceback); a bug prints Python's plain traceback instead (see main()).
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Plan UAV trajectories and ISAC beams (Lyu, Zhu, Xu), emit MAVLink missions, "
                        "fly them on an autopilot and record everything in rerun.")
 err = Console(stderr=True)
@@ -62,8 +68,33 @@ HOVER_DESIGNS = ("isac", "comm-only", "sensing-only")
 
 
 def _fail(code: int, message: str) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    # escape: messages quote user input (file names, values), which must never be read as markup
+    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
+
+
+#: Link timeouts above this [s] are refused (a day: anything longer is a typo).
+MAX_TIMEOUT_S = 86400.0
+
+
+def _check_seconds(flag: str, value: float | None) -> None:
+    """A link timeout option: a finite number of seconds in (0, MAX_TIMEOUT_S]; exit 2 otherwise."""
+    if value is None:
+        return
+    if not (math.isfinite(value) and 0.0 < value <= MAX_TIMEOUT_S):
+        _fail(2, f"{flag}: must be a number of seconds > 0 and <= {MAX_TIMEOUT_S:g}, got {value:g}")
+
+
+def _check_link_options(*, retries: int, source_system: int, source_component: int,
+                        **seconds: float | None) -> None:
+    for name, value in seconds.items():
+        _check_seconds("--" + name.replace("_", "-"), value)
+    if not 0 <= retries <= 1000:
+        _fail(2, f"--retries: must be 0..1000, got {retries}")
+    if not 1 <= source_system <= 255:
+        _fail(2, f"--source-system: a MAVLink system id is 1..255, got {source_system}")
+    if not 1 <= source_component <= 255:
+        _fail(2, f"--source-component: a MAVLink component id is 1..255, got {source_component}")
 
 
 def user_errors(fn):
@@ -82,7 +113,9 @@ def user_errors(fn):
             _fail(1, f"solver: {exc}")
         except KeyboardInterrupt as exc:
             action = getattr(exc, "action", None)
-            _fail(130, f"interrupted{': ' + str(action) if action else ''}")
+            err.print(f"interrupted{': ' + str(action) if action else ''}", markup=False,
+                      highlight=False, soft_wrap=True)
+            raise typer.Exit(130)
     return wrapper
 
 
@@ -187,11 +220,21 @@ def _first_waypoint_seq(plan_path: Path) -> int | None:
     return None
 
 
+class OnInterrupt(str, enum.Enum):
+    rtl = "rtl"
+    loiter = "loiter"
+
+
 def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | None,
                 timeout_s: float | None = None, retries: int = 5, item_timeout_s: float = 1.5,
-                heartbeat_timeout_s: float = 10.0):
-    """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd."""
-    from .link import upload_and_fly
+                heartbeat_timeout_s: float = 10.0, on_interrupt: str = "rtl",
+                source_system: int = 255, source_component: int = 190, verbose: bool = False):
+    """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd.
+
+    SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
+    from .link import sigterm_as_interrupt, upload_and_fly
+    from .mission import read_mission
+    read_mission(plan_path)  # bad files fail here, before anything else (exit 2)
     recorder = None
     if record is not None:
         from .recording import FlightRecorder
@@ -202,13 +245,24 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
                                 f"is missing (run `isac-mission plan` into {sol_dir})")
         recorder = FlightRecorder(record, Solution.load(sol_dir),
                                   start_item_seq=_first_waypoint_seq(plan_path))
-    with recorder if recorder is not None else contextlib.nullcontext():
+
+    def phase(text: str) -> None:
+        if verbose:
+            err.print(text, markup=False, highlight=False, soft_wrap=True)
+
+    with sigterm_as_interrupt(), recorder if recorder is not None else contextlib.nullcontext():
         return upload_and_fly(
             plan_path, connect, start=start,
             on_sample=recorder.log_sample if recorder else None,
             on_item_reached=recorder.log_item_reached if recorder else None,
             timeout_s=timeout_s, retries=retries, item_timeout_s=item_timeout_s,
-            heartbeat_timeout_s=heartbeat_timeout_s, console=err)
+            heartbeat_timeout_s=heartbeat_timeout_s, console=err, on_interrupt=on_interrupt,
+            source_system=source_system, source_component=source_component, on_phase=phase)
+
+
+_SOURCE_SYSTEM = typer.Option(255, help="our MAVLink system id (255 as QGroundControl; give a second "
+                                         "ground station its own)")
+_SOURCE_COMPONENT = typer.Option(190, help="our MAVLink component id (190 = MAV_COMP_ID_MISSIONPLANNER)")
 
 
 @app.command()
@@ -220,18 +274,46 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
            timeout: Optional[float] = typer.Option(None, help="flight timeout [s] (default 3x planned + 120)"),
            retries: int = typer.Option(5, help="retries per mission message"),
            item_timeout: float = typer.Option(1.5, help="timeout per mission message [s]"),
-           heartbeat_timeout: float = typer.Option(10.0, help="wait this long for a heartbeat [s]")) -> None:
+           heartbeat_timeout: float = typer.Option(10.0, help="wait this long for a heartbeat [s]"),
+           on_interrupt: OnInterrupt = typer.Option(
+               OnInterrupt.rtl, help="Ctrl-C in the air: rtl (return and land) or loiter (hold "
+                                     "position); on the ground the vehicle is disarmed"),
+           source_system: int = _SOURCE_SYSTEM,
+           source_component: int = _SOURCE_COMPONENT,
+           verbose: bool = typer.Option(False, "--verbose", "-v", help="print each step (connect, "
+                                                                        "upload, verify, arm, start)")) -> None:
     """Upload a mission, read it back and verify it item by item; optionally fly and record it."""
+    _check_link_options(retries=retries, source_system=source_system, source_component=source_component,
+                        timeout=timeout, item_timeout=item_timeout, heartbeat_timeout=heartbeat_timeout)
     res = fly_mission(plan_file, connect, start=start, record=record, timeout_s=timeout,
                       retries=retries, item_timeout_s=item_timeout,
-                      heartbeat_timeout_s=heartbeat_timeout)
-    err.print(f"uploaded and verified {res.items_uploaded} items on {connect}", highlight=False)
+                      heartbeat_timeout_s=heartbeat_timeout, on_interrupt=on_interrupt.value,
+                      source_system=source_system, source_component=source_component, verbose=verbose)
+    err.print(f"uploaded and verified {res.items_uploaded} items on {connect}", markup=False, highlight=False)
     if start:
         err.print(f"flight {'completed' if res.flight_completed else 'ended'} in "
                   f"{res.flight_time_s or 0:.1f} s (autopilot time), {res.samples} telemetry samples",
                   highlight=False)
     if record is not None:
-        err.print(f"flight recorded to {record}", highlight=False)
+        err.print(f"flight recorded to {record}", markup=False, highlight=False)
+
+
+@app.command()
+@user_errors
+def clear(connect: str = typer.Option("udpout:127.0.0.1:14550", help="pymavlink connection string"),
+          retries: int = typer.Option(5, help="retries per mission message"),
+          item_timeout: float = typer.Option(1.5, help="timeout per mission message [s]"),
+          heartbeat_timeout: float = typer.Option(10.0, help="wait this long for a heartbeat [s]"),
+          source_system: int = _SOURCE_SYSTEM,
+          source_component: int = _SOURCE_COMPONENT) -> None:
+    """Clear the vehicle's mission (MISSION_CLEAR_ALL) and check that it holds no items."""
+    from .link import clear_mission
+    _check_link_options(retries=retries, source_system=source_system, source_component=source_component,
+                        item_timeout=item_timeout, heartbeat_timeout=heartbeat_timeout)
+    clear_mission(connect, retries=retries, item_timeout_s=item_timeout,
+                  heartbeat_timeout_s=heartbeat_timeout, source_system=source_system,
+                  source_component=source_component)
+    err.print(f"cleared the mission on {connect} (the vehicle reports 0 items)", markup=False, highlight=False)
 
 
 @app.command()
@@ -341,10 +423,46 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
         raise typer.Exit(3)
 
 
-def main() -> None:
-    """Console-script entry point."""
+def _click_errors(name: str) -> tuple[type, ...]:
+    """``name`` from click and from the copy of click that typer >= 0.2x vendors."""
+    mods = [click.exceptions]
+    try:
+        from typer._click import exceptions as vendored
+        mods.append(vendored)
+    except ImportError:
+        pass
+    return tuple({getattr(m, name) for m in mods if hasattr(m, name)})
+
+
+REPORT = ("this is a bug in isac-mission: please report it, with the command line and the "
+          "traceback above, to the isac-mission maintainers")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point.
+
+    Usage errors (a bad option value) print one line and exit 2; a bug prints Python's plain
+    traceback (fast: no source highlighting) and where to report it, and exits 1.
+    """
     os.environ.setdefault("MAVLINK20", "1")
-    app()
+    try:
+        code = app(args=argv, standalone_mode=False)
+    except _click_errors("NoArgsIsHelpError") as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except _click_errors("ClickException") as exc:
+        where = exc.ctx.command_path if getattr(exc, "ctx", None) is not None else "isac-mission"
+        err.print(f"[bold red]error:[/] {escape(exc.format_message())} (see: {escape(where)} --help)",
+                  highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except (*_click_errors("Abort"), KeyboardInterrupt):
+        err.print("interrupted", markup=False, highlight=False)
+        sys.exit(130)
+    except Exception:  # noqa: BLE001 - a bug: say so plainly, once
+        traceback.print_exc(file=sys.stderr)
+        print(f"isac-mission: {REPORT}", file=sys.stderr)
+        sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":  # pragma: no cover
