@@ -299,7 +299,7 @@ class MavlinkClient:
             return
         self._closed = True
         self._stop.set()
-        if self._hb_thread is not None:
+        if self._hb_thread is not None and self._hb_thread.ident is not None:  # started
             self._hb_thread.join(timeout=2.0)
         try:
             self.conn.close()
@@ -308,8 +308,9 @@ class MavlinkClient:
 
     def _start_heartbeat(self) -> None:
         self.send_heartbeat()
-        self._hb_thread = threading.Thread(target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True)
-        self._hb_thread.start()
+        thread = threading.Thread(target=self._heartbeat_loop, name="gcs-heartbeat", daemon=True)
+        thread.start()
+        self._hb_thread = thread  # only once started: an interrupt in between leaves None
 
     def _heartbeat_loop(self) -> None:
         while not self._stop.wait(1.0):
@@ -566,6 +567,10 @@ class MavlinkClient:
         A read-back that differs names the first difference and says that another ground
         station may have written the mission in between."""
         self.upload(items, progress=progress)
+        return self.verify_upload(items)
+
+    def verify_upload(self, items: Sequence[MissionItem]) -> list[MissionItem]:
+        """The read-back half of :meth:`upload_verified`."""
         back = self.download(expected=len(items))
         try:
             verify(list(items), back)
@@ -730,7 +735,8 @@ class MavlinkClient:
                 on_sample: Callable[[TelemetrySample], None] | None = None,
                 on_item_reached: Callable[[int, float], None] | None = None,
                 progress: Callable[[int, int], None] | None = None,
-                on_interrupt: str = "rtl") -> FlightResult:
+                on_interrupt: str = "rtl",
+                on_phase: Callable[[str], None] | None = None) -> FlightResult:
         """Follow the flight until the mission completes and the vehicle has landed.
 
         Ctrl-C: :meth:`make_safe` then :class:`FlightInterrupted`. A flight that times out is
@@ -764,6 +770,8 @@ class MavlinkClient:
                 if kind == "sample" and on_sample is not None:
                     on_sample(value)
                 elif kind == "reached":
+                    if on_phase is not None:
+                        on_phase(f"reached item {value}")
                     if on_item_reached is not None:
                         on_item_reached(value, st.time_s)
                     if progress is not None:
@@ -799,7 +807,8 @@ class MavlinkClient:
                 raise
             raise LinkError(f"{exc}; {self.make_safe(on_interrupt)}") from None
         return self.monitor(n_items, timeout_s=timeout_s, on_sample=on_sample,
-                            on_item_reached=on_item_reached, progress=progress, on_interrupt=on_interrupt)
+                            on_item_reached=on_item_reached, progress=progress, on_interrupt=on_interrupt,
+                            on_phase=on_phase)
 
 
 class _FlightState:
@@ -1005,13 +1014,18 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
     with client, _Bars(console) as bars:
         try:
             say(f"connected to system {client.target_system}; uploading {len(items)} items")
-            client.upload_verified(items, progress=bars.callback("upload", len(items)))
-            say(f"verified {len(items)} items")
+            client.upload(items, progress=bars.callback("upload", len(items)))
         except FlightInterrupted:
             raise
+        except KeyboardInterrupt:  # before the first MISSION_COUNT: nothing was sent
+            raise FlightInterrupted("upload cancelled (the autopilot keeps its previous mission)") from None
+        try:
+            say("uploaded; reading the mission back")
+            client.verify_upload(items)
+            say(f"verified {len(items)} items")
         except KeyboardInterrupt:
-            raise FlightInterrupted("interrupted during the mission read-back: the vehicle was "
-                                    "not started") from None
+            raise FlightInterrupted("interrupted during the mission read-back: the new mission is on "
+                                    "the vehicle, unverified; it was not started") from None
         if not start:
             return FlightResult(items_uploaded=len(items), verified=True)
         res = client.fly(len(items), timeout_s=timeout_s, on_sample=on_sample,
