@@ -200,7 +200,7 @@ def test_interrupt_in_flight_confirms_the_safe_mode(sitl, mission, sig, extra, m
 def test_second_writer_is_reported_and_the_mission_is_unchanged(sitl, mission, tmp_path):
     """Another ground station (250/190) has an upload open: our upload exits 3 naming it."""
     items, plan = mission
-    mock = sitl("--mission-timeout-s", "4")
+    mock = sitl("--mission-timeout-s", "60")                 # the stalled upload stays open
     with Gcs(mock.port, sysid=250) as other:
         other.connect()
         assert other.upload(items) == mavlink.MAV_MISSION_ACCEPTED
