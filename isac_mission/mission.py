@@ -587,6 +587,9 @@ UINT16_MAX = 65535
 
 #: MAV_CMD values pymavlink knows (all dialects), without the ``*_ENUM_END`` sentinel.
 KNOWN_COMMANDS = frozenset(k for k, e in MAV.enums["MAV_CMD"].items() if not e.name.endswith("_ENUM_END"))
+#: MAV_FRAME values (reserved numbers and the ``ENUM_END`` sentinel are not frames).
+MAV_FRAMES = frozenset(k for k, e in MAV.enums["MAV_FRAME"].items()
+                       if not (e.name.endswith("_ENUM_END") or "_RESERVED_" in e.name))
 _JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
 
 
@@ -650,7 +653,7 @@ def _item_from_file(where: str, seq: int, frame: Any, command: Any, current: Any
                     params: Sequence[float], x: float, y: float, z: float) -> MissionItem:
     """One validated item. ``params``/``z`` may be NaN (unset, QGC's null); x/y must be finite."""
     frame = _int_field(frame, where, "frame", 0, 255)
-    if frame not in MAV.enums["MAV_FRAME"] or frame == MAV.MAV_FRAME_ENUM_END:
+    if frame not in MAV_FRAMES:
         raise MissionFileError(f"{where}: frame {frame} is not a MAV_FRAME value")
     if frame not in _FILE_FRAMES_OK:
         raise MissionFileError(f"{where}: unsupported frame {frame} (use 3 = GLOBAL_RELATIVE_ALT, "
