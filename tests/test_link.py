@@ -62,6 +62,7 @@ class FakeAutopilot(threading.Thread):
     gcs_only        send only GCS heartbeats (so the client must not accept us)
     command_results {MAV_CMD: MAV_RESULT} (default ACCEPTED); None value = never acknowledge
     duplicate_telemetry   send every flight telemetry message twice
+    announce_count  MISSION_COUNT to send on download, whatever the mission holds
     """
 
     def __init__(self, port: int, **opts) -> None:
@@ -163,7 +164,8 @@ class FakeAutopilot(threading.Thread):
                 if not self.opts.get("no_final_ack"):
                     self.send(MAV.MAVLink_mission_ack_message(255, 190, MAV.MAV_MISSION_ACCEPTED, 0))
         elif kind == "MISSION_REQUEST_LIST":
-            self.send(MAV.MAVLink_mission_count_message(255, 190, len(self.mission), 0))
+            n = self.opts.get("announce_count", len(self.mission))
+            self.send(MAV.MAVLink_mission_count_message(255, 190, n, 0))
         elif kind == "MISSION_REQUEST_INT":
             if msg.seq < len(self.mission):
                 it = self.mission[msg.seq]
@@ -659,3 +661,64 @@ def test_sitl_fly_to_landing(sitl):
     wp_seqs = [it.seq for it in items if it.command == MAV.MAV_CMD_NAV_WAYPOINT]
     assert set(wp_seqs) <= {q for q, _ in reached}
     assert max(x.rel_alt_m for x in samples) == pytest.approx(100.0, abs=2.0)
+
+
+# --------------------------------------------------------------------------- issue 15 edge cases
+def test_download_count_beyond_the_mission_limit_is_a_clear_error(fake):
+    _, conn = fake(announce_count=65535)
+    with L.connect(conn, **FAST) as client:
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match=r"^the vehicle announced 65535 mission items, more than the 65534"):
+            client.download()
+        assert time.monotonic() - t0 < 10
+    _, conn = fake(announce_count=20)
+    with L.connect(conn, **FAST) as client:
+        # a read-back count that differs is a mismatch at once (no item is requested)
+        with pytest.raises(LinkError, match=r"^verification mismatch: sent 14 items, the vehicle holds 20 "
+                                            r"\(another ground station may have written"):
+            client.upload_verified(golden_items())
+
+
+def test_failed_start_disarms_and_confirms_before_the_error(fake):
+    ap, conn = fake(command_results={MAV.MAV_CMD_DO_SET_MODE: MAV.MAV_RESULT_DENIED,
+                                     MAV.MAV_CMD_MISSION_START: MAV.MAV_RESULT_DENIED})
+    with pytest.raises(LinkError) as info:
+        L.upload_and_fly(GOLDEN_PLAN, conn, start=True, timeout_s=30, **FAST)
+    assert str(info.value) == ("mission start refused: DO_SET_MODE MAV_RESULT_DENIED, MISSION_START "
+                               "MAV_RESULT_DENIED; vehicle disarmed (confirmed by COMMAND_ACK and HEARTBEAT)")
+    assert not ap.armed
+    arm_cmds = [p[0] for c, _, p in ap.commands if c == MAV.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert arm_cmds == [1.0, 0.0]
+
+
+def test_unanswered_arm_is_made_safe_too(fake):
+    # the arm may have reached the vehicle although its ACK did not: it is disarmed again
+    ap, conn = fake()
+    orig = ap.handle
+
+    def arm_without_ack(msg):
+        if msg.get_type() == "COMMAND_LONG" and msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 1:
+            ap.armed = True
+            return
+        orig(msg)
+    ap.handle = arm_without_ack
+    with pytest.raises(LinkError, match=r"no COMMAND_ACK for COMPONENT_ARM_DISARM .*; vehicle disarmed \(confirmed"):
+        L.upload_and_fly(GOLDEN_PLAN, conn, start=True, timeout_s=30, **FAST)
+    assert not ap.armed
+
+
+def test_mission_denied_names_the_competing_writer(fake):
+    _, conn = fake(nack=MAV.MAV_MISSION_DENIED)
+    with L.connect(conn, **FAST) as client:
+        with pytest.raises(LinkError, match=r"^another ground station is writing the vehicle's mission: "
+                                            r"MISSION_ACK MAV_MISSION_DENIED"):
+            client.upload(golden_items())
+
+
+def test_source_id_is_configurable(fake):
+    ap, conn = fake()
+    with L.connect(conn, source_system=42, source_component=191, **FAST) as client:
+        assert client.source == (42, 191)
+        assert client.conn.mav.srcSystem == 42
+    with pytest.raises(ValueError, match="1..255"):
+        L.connect(conn, source_system=0, **FAST)

@@ -270,8 +270,9 @@ def loads_and_round_trips(path: Path) -> str:
         again.write_text(writer(m), encoding="utf-8")
         back = M.read_mission(again)
         assert len(back.items) == len(m.items)
+        # exact, field by field; a .plan has no `current` field (QGroundControl's format)
         for a, b in zip(m.items, back.items):
-            assert not a.differences(b, compare_current=True), (a, b)
+            assert not a.differences(b, compare_current=suffix == ".waypoints"), (a, b)
     return "loaded"
 
 
