@@ -233,3 +233,37 @@ def test_clear_is_explicit_and_an_empty_file_is_refused(sitl, mission, tmp_path)
                        capture_output=True, text=True, timeout=CLIENT_TIMEOUT_S)
     assert r.returncode == 0, r.stderr
     assert vehicle_state(mock.port)["mission"] == []
+
+
+# ----------------------------------------------------------------------------- options and bugs
+@pytest.mark.parametrize("flag, value", [("--item-timeout", "inf"), ("--item-timeout", "nan"),
+                                         ("--heartbeat-timeout", "-1"), ("--heartbeat-timeout", "0"),
+                                         ("--timeout", "inf"), ("--timeout", "1e300"), ("--retries", "-1"),
+                                         ("--source-system", "0"), ("--source-component", "256")])
+def test_bad_link_options_exit_2_naming_the_flag(capsys, flag, value):
+    from isac_mission import cli
+    plan = Path(__file__).resolve().parent / "data" / "golden_quick.plan"
+    with pytest.raises(SystemExit) as info:
+        cli.main(["upload", str(plan), "--connect", "udpout:127.0.0.1:9", flag, value])
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert info.value.code == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"error: {flag}: "), lines
+
+
+def test_a_bug_prints_a_plain_traceback_and_where_to_report_it(capsys, monkeypatch):
+    from isac_mission import cli
+    from isac_mission import mission as M
+
+    def broken(path):
+        raise RuntimeError("simulated bug")
+    monkeypatch.setattr(M, "read_mission", broken)
+    t0 = time.process_time()
+    with pytest.raises(SystemExit) as info:
+        cli.main(["upload", "x.plan"])
+    cpu_s = time.process_time() - t0
+    err = capsys.readouterr().err
+    assert info.value.code == 1
+    assert err.startswith("Traceback (most recent call last):") and "RuntimeError: simulated bug" in err
+    assert err.strip().splitlines()[-1] == f"isac-mission: {cli.REPORT}"
+    assert "isac-mission maintainers" in cli.REPORT
+    assert cpu_s < 5.0  # a plain traceback (the rich one took ~25 s of CPU); a bound, not a benchmark
