@@ -466,6 +466,11 @@ class MavlinkClient:
                     if msg.type == MAV.MAV_MISSION_DENIED:
                         raise self._competitor("MISSION_ACK MAV_MISSION_DENIED to our MISSION_COUNT (the "
                                                "vehicle serves one writer at a time; it keeps its mission)")
+                    if msg.type == MAV.MAV_MISSION_ERROR and highest >= 0:
+                        me = "{}/{}".format(*self.source)
+                        raise LinkError(f"mission rejected: MAV_MISSION_ERROR after {highest + 1} of our "
+                                        f"{count} items (a vehicle ends a transfer this way when a second "
+                                        f"ground station with our id {me} writes at the same time)")
                     if msg.type != MAV.MAV_MISSION_ACCEPTED:
                         raise LinkError(f"mission rejected: {mission_result_name(msg.type)}")
                     if highest == count - 1:

@@ -210,6 +210,8 @@ def test_second_writer_is_reported_and_the_mission_is_unchanged(sitl, mission, t
         r = subprocess.run([*_cli(), "upload", str(write_plan(tmp_path / "new.plan", new)), "--connect",
                             f"udpout:127.0.0.1:{mock.port}", "--item-timeout", "0.5"],
                            capture_output=True, text=True, timeout=CLIENT_TIMEOUT_S)
+        # the other station gives up its transfer (a vehicle may refuse downloads meanwhile)
+        other.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 3 and len(lines) == 1, r.stderr
     assert lines[0].startswith("error: link: another ground station is writing the vehicle's mission: ")

@@ -256,8 +256,9 @@ def wpl_texts(draw):
     return lines + "".join("\t".join(r) + "\n" for r in rows)
 
 
-def loads_and_round_trips(path: Path) -> str:
-    """'loaded' or 'refused'; a loaded mission written and read again is identical."""
+def loads_and_round_trips(path: Path, out_dir: Path | None = None) -> str:
+    """'loaded' or 'refused'; a loaded mission written (into ``out_dir``, default beside
+    ``path``) and read again is identical."""
     try:
         m = M.read_mission(path)
     except MissionFileError as exc:
@@ -266,7 +267,7 @@ def loads_and_round_trips(path: Path) -> str:
         return "refused"
     assert 1 <= len(m.items) <= M.MAX_MISSION_ITEMS
     for writer, suffix in ((M.plan_text, ".plan"), (M.waypoints_text, ".waypoints")):
-        again = path.with_name("again" + suffix)
+        again = (out_dir or path.parent) / ("again" + suffix)
         again.write_text(writer(m), encoding="utf-8")
         back = M.read_mission(again)
         assert len(back.items) == len(m.items)
@@ -308,7 +309,7 @@ def test_valid_generated_plans_do_load(tmp_path):
     doc = golden_doc()
     p = write(tmp_path, "m.plan", json.dumps(doc))
     assert loads_and_round_trips(p) == "loaded"
-    assert loads_and_round_trips(GOLDEN_WPL) == "loaded"
+    assert loads_and_round_trips(GOLDEN_WPL, tmp_path) == "loaded"
 
 
 # --------------------------------------------------------------------------- through the CLI
