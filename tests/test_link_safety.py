@@ -269,3 +269,32 @@ def test_a_bug_prints_a_plain_traceback_and_where_to_report_it(capsys, monkeypat
     assert err.strip().splitlines()[-1] == f"isac-mission: {cli.REPORT}"
     assert "isac-mission maintainers" in cli.REPORT
     assert cpu_s < 5.0  # a plain traceback (the rich one took ~25 s of CPU); a bound, not a benchmark
+
+
+def test_two_uploads_with_the_same_id_never_both_claim_success(sitl, tmp_path):
+    """Two `isac-mission upload` processes at once, both 255/190 (QGroundControl's id too): the
+    vehicle cannot tell them apart, so each ends with exit 0 and a verified mission only if it
+    did not overlap the other; otherwise exit 3 naming a competing writer (or a mismatch). The
+    vehicle ends with one of the two missions or its previous one: never a mix."""
+    mock = sitl()
+    prev = sample_mission(alt=ALT_M)
+    with Gcs(mock.port) as gcs:
+        gcs.connect()
+        assert gcs.upload(prev) == mavlink.MAV_MISSION_ACCEPTED
+    missions = [sample_mission(alt=ALT_M + 10 * (k + 1), legs=[(float(j), float(k), 5.0, 0.0) for j in range(1, 900)])
+                for k in range(2)]
+    procs = [subprocess.Popen([*_cli(), "upload", str(write_plan(tmp_path / f"m{k}.plan", m)), "--connect",
+                               f"udpout:127.0.0.1:{mock.port}", "--item-timeout", "0.5"],
+                              stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True)
+             for k, m in enumerate(missions)]
+    results = [(p.wait(timeout=CLIENT_TIMEOUT_S), p.stderr.read().strip()) for p in procs]
+    for code, err in results:
+        assert "Traceback" not in err and len(err.splitlines()) == 1, err
+        assert code in (0, 3), err
+        if code == 3:
+            assert ("another ground station" in err or "second ground station" in err
+                    or "verification mismatch" in err), err
+    held = vehicle_state(mock.port)["mission"]
+    assert any(mission_is(held, m) for m in missions + [prev])          # never a mix of the two
+    if [code for code, _ in results] == [0, 0]:                         # they did not overlap
+        assert any(mission_is(held, m) for m in missions)
