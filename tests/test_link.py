@@ -72,6 +72,7 @@ class FakeAutopilot(threading.Thread):
     gcs_only        send only GCS heartbeats (so the client must not accept us)
     command_results {MAV_CMD: MAV_RESULT} (default ACCEPTED); None value = never acknowledge
     duplicate_telemetry   send every flight telemetry message twice
+    announce_count  MISSION_COUNT to send on download, whatever the mission holds
     """
 
     def __init__(self, port: int, **opts) -> None:
@@ -87,6 +88,7 @@ class FakeAutopilot(threading.Thread):
         self.acks_seen: list[int] = []
         self.gcs_heartbeats = 0
         self.armed = False
+        self.custom_mode = 0       # PX4 main << 16 | sub << 24, as DO_SET_MODE / RTL leave it
         self.flying = False
         self._upload = None
         self._t_ms = 1000
@@ -113,7 +115,7 @@ class FakeAutopilot(threading.Thread):
                 else:
                     base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
                     self.send(MAV.MAVLink_heartbeat_message(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4,
-                                                            base, 0, MAV.MAV_STATE_STANDBY, 3))
+                                                            base, self.custom_mode, MAV.MAV_STATE_STANDBY, 3))
             try:
                 msg = self.conn.recv_match(blocking=True, timeout=0.01)
             except OSError:
@@ -172,7 +174,8 @@ class FakeAutopilot(threading.Thread):
                 if not self.opts.get("no_final_ack"):
                     self.send(MAV.MAVLink_mission_ack_message(255, 190, MAV.MAV_MISSION_ACCEPTED, 0))
         elif kind == "MISSION_REQUEST_LIST":
-            self.send(MAV.MAVLink_mission_count_message(255, 190, len(self.mission), 0))
+            n = self.opts.get("announce_count", len(self.mission))
+            self.send(MAV.MAVLink_mission_count_message(255, 190, n, 0))
         elif kind == "MISSION_REQUEST_INT":
             if msg.seq < len(self.mission):
                 it = self.mission[msg.seq]
@@ -182,10 +185,16 @@ class FakeAutopilot(threading.Thread):
                 self.send(it.to_message(255, 190))
         elif kind == "MISSION_ACK":
             self.acks_seen.append(msg.type)
+        elif kind == "MISSION_CLEAR_ALL":
+            self.mission = []
+            self.send(MAV.MAVLink_mission_ack_message(255, 190, MAV.MAV_MISSION_ACCEPTED, 0))
         elif kind == "COMMAND_LONG":
             self.commands.append((msg.command, msg.confirmation, (msg.param1, msg.param2, msg.param3)))
             results = self.opts.get("command_results", {})
             res = results.get(msg.command, MAV.MAV_RESULT_ACCEPTED)
+            in_air = self._flight is not None and self._flight["alt"] > 0
+            if msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 0 and in_air:
+                res = MAV.MAV_RESULT_DENIED           # as PX4: no disarm in the air
             if res is None:
                 return
             if res == MAV.MAV_RESULT_ACCEPTED:
@@ -193,6 +202,10 @@ class FakeAutopilot(threading.Thread):
             self.send(MAV.MAVLink_command_ack_message(msg.command, res))
 
     def command_accepted(self, msg) -> None:
+        if msg.command == MAV.MAV_CMD_DO_SET_MODE:
+            self.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
+        elif msg.command == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self.custom_mode = (4 << 16) | (5 << 24)
         if msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
             self.armed = msg.param1 == 1
         elif (msg.command == MAV.MAV_CMD_DO_SET_MODE and int(msg.param3) == 4) or msg.command == MAV.MAV_CMD_MISSION_START:
@@ -381,10 +394,14 @@ def test_ctrl_c_during_upload_cancels(fake):
     assert ap.mission == []                                  # nothing replaced
 
 
-def test_upload_empty_mission(fake):
+def test_empty_upload_refused_and_clear_is_explicit(fake):
     ap, conn = fake()
     with L.connect(conn, **FAST) as client:
-        assert client.upload([]) == 0
+        client.upload_verified(golden_items())
+        with pytest.raises(ValueError, match="clear_mission"):
+            client.upload([])
+        assert len(client.download()) == len(golden_items())      # untouched
+        client.clear_mission()
         assert client.download() == []
 
 
@@ -398,7 +415,7 @@ def test_upload_rejects_bad_numbering(fake):
 def test_verification_mismatch(fake):
     _, conn = fake(corrupt={3: {"z": 90.0}})
     with L.connect(conn, **FAST) as client:
-        with pytest.raises(LinkError, match=r"^verification mismatch at item 3: z sent 100.0, read back 90.0$"):
+        with pytest.raises(LinkError, match=r"^verification mismatch at item 3: z sent 100.0, read back 90.0 \(another ground station may have written the vehicle.s mission\)$"):
             client.upload_verified(golden_items())
 
 
@@ -511,10 +528,11 @@ def test_ctrl_c_makes_vehicle_safe(fake, action, command, capsys):
     assert cmd == command
     if action == "loiter":
         assert params == (MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3)
-        assert "AUTO.LOITER" in info.value.action
+        assert info.value.action == "vehicle in AUTO.LOITER (confirmed by COMMAND_ACK and HEARTBEAT)"
     else:
-        assert "RETURN_TO_LAUNCH (accepted)" in info.value.action
-    assert "Interrupted: sent" in capsys.readouterr().err
+        assert info.value.action == "vehicle in AUTO.RTL (confirmed by COMMAND_ACK and HEARTBEAT)"
+    # judged airborne from the vehicle's own state: no disarm was even tried
+    assert (MAV.MAV_CMD_COMPONENT_ARM_DISARM, 0.0) not in [(c, p[0]) for c, _, p in ap.commands]
 
 
 def test_flight_timeout_bounded(fake):
@@ -672,3 +690,64 @@ def test_sitl_fly_to_landing(sitl):
     wp_seqs = [it.seq for it in items if it.command == MAV.MAV_CMD_NAV_WAYPOINT]
     assert set(wp_seqs) <= {q for q, _ in reached}
     assert max(x.rel_alt_m for x in samples) == pytest.approx(100.0, abs=2.0)
+
+
+# --------------------------------------------------------------------------- issue 15 edge cases
+def test_download_count_beyond_the_mission_limit_is_a_clear_error(fake):
+    _, conn = fake(announce_count=65535)
+    with L.connect(conn, **FAST) as client:
+        t0 = time.monotonic()
+        with pytest.raises(LinkError, match=r"^the vehicle announced 65535 mission items, more than the 65534"):
+            client.download()
+        assert time.monotonic() - t0 < 10
+    _, conn = fake(announce_count=20)
+    with L.connect(conn, **FAST) as client:
+        # a read-back count that differs is a mismatch at once (no item is requested)
+        with pytest.raises(LinkError, match=r"^verification mismatch: sent 14 items, the vehicle holds 20 "
+                                            r"\(another ground station may have written"):
+            client.upload_verified(golden_items())
+
+
+def test_failed_start_disarms_and_confirms_before_the_error(fake):
+    ap, conn = fake(command_results={MAV.MAV_CMD_DO_SET_MODE: MAV.MAV_RESULT_DENIED,
+                                     MAV.MAV_CMD_MISSION_START: MAV.MAV_RESULT_DENIED})
+    with pytest.raises(LinkError) as info:
+        L.upload_and_fly(GOLDEN_PLAN, conn, start=True, timeout_s=30, **FAST)
+    assert str(info.value) == ("mission start refused: DO_SET_MODE MAV_RESULT_DENIED, MISSION_START "
+                               "MAV_RESULT_DENIED; vehicle disarmed (confirmed by COMMAND_ACK and HEARTBEAT)")
+    assert not ap.armed
+    arm_cmds = [p[0] for c, _, p in ap.commands if c == MAV.MAV_CMD_COMPONENT_ARM_DISARM]
+    assert arm_cmds == [1.0, 0.0]
+
+
+def test_unanswered_arm_is_made_safe_too(fake):
+    # the arm may have reached the vehicle although its ACK did not: it is disarmed again
+    ap, conn = fake()
+    orig = ap.handle
+
+    def arm_without_ack(msg):
+        if msg.get_type() == "COMMAND_LONG" and msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM and msg.param1 == 1:
+            ap.armed = True
+            return
+        orig(msg)
+    ap.handle = arm_without_ack
+    with pytest.raises(LinkError, match=r"no COMMAND_ACK for COMPONENT_ARM_DISARM .*; vehicle disarmed \(confirmed"):
+        L.upload_and_fly(GOLDEN_PLAN, conn, start=True, timeout_s=30, **FAST)
+    assert not ap.armed
+
+
+def test_mission_denied_names_the_competing_writer(fake):
+    _, conn = fake(nack=MAV.MAV_MISSION_DENIED)
+    with L.connect(conn, **FAST) as client:
+        with pytest.raises(LinkError, match=r"^another ground station is writing the vehicle's mission: "
+                                            r"MISSION_ACK MAV_MISSION_DENIED"):
+            client.upload(golden_items())
+
+
+def test_source_id_is_configurable(fake):
+    ap, conn = fake()
+    with L.connect(conn, source_system=42, source_component=191, **FAST) as client:
+        assert client.source == (42, 191)
+        assert client.conn.mav.srcSystem == 42
+    with pytest.raises(ValueError, match="1..255"):
+        L.connect(conn, source_system=0, **FAST)
