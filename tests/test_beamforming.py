@@ -10,6 +10,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from isac_mission import InfeasibleProblem, parse_scenario, solve_beams
+from isac_mission.errors import SolverFailed
 from isac_mission import beams as bf
 from isac_mission.model import channel as ch
 from isac_mission.solution import Solution
@@ -152,7 +153,7 @@ def _fail_fast_at(monkeypatch, where, name="step"):
     def failing(self, *args, **kwargs):
         if np.allclose(self.ld.q, where):
             failures.append(tuple(self.ld.q))
-            raise bf.SolverFailed(f"injected failure of GramProgram.{name} at {tuple(self.ld.q)}")
+            raise SolverFailed(f"injected failure of GramProgram.{name} at {tuple(self.ld.q)}")
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(bf.GramProgram, name, failing)
@@ -166,7 +167,7 @@ def test_fast_failure_at_a_location_falls_back_to_sdr(quick, fast_and_sdr, monke
     returns that location's sdr result, recorded as method "sdr"; other locations stay fast."""
     q, other = QUICK_POINTS[1], QUICK_POINTS[0]
     failures = _fail_fast_at(monkeypatch, q, name)
-    with caplog.at_level("INFO", logger=bf.log.name):
+    with caplog.at_level("INFO", logger=bf.sca.log.name):
         r = bf.optimize_beams(quick, q, method="fast")
     assert failures                                          # the injected failure happened
     assert "falling back to sdr" in caplog.text

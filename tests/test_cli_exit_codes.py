@@ -176,7 +176,8 @@ def test_ctrl_c_during_a_plan_exits_130(tmp_path):
     rc = _interrupt(proc)
     err = log.read_text()
     assert rc == 130, err
-    assert one_error_line(subprocess.CompletedProcess([], rc, "", err)) == "error: interrupted"
+    assert "Traceback" not in err
+    assert [ln for ln in err.splitlines() if ln.strip()] == ["interrupted"], err
     assert not (out / "mission.plan").exists()
 
 
@@ -197,8 +198,9 @@ def test_ctrl_c_during_a_flight_on_sitl_mock_exits_130_and_returns_home(sitl, qu
     err = log.read_text()
     assert rc == 130, err
     assert "Traceback" not in err
-    errors = [ln for ln in err.splitlines() if ln.startswith("error:")]
-    assert errors == [ln for ln in err.splitlines() if ln.strip()][-1:], err   # one, and last
-    assert "RETURN_TO_LAUNCH (accepted)" in errors[0], err
+    # one line saying which safe mode the vehicle confirmed, and it is the last line
+    said = [ln for ln in err.splitlines() if ln.startswith("interrupted")]
+    assert said == [ln for ln in err.splitlines() if ln.strip()][-1:], err
+    assert said[0] == "interrupted: vehicle in AUTO.RTL (confirmed by COMMAND_ACK and HEARTBEAT)", err
     wait_until(lambda: "RTL" in mock.log().split("item 0 reached", 1)[1], 10.0,
                "sitl-mock to switch to RTL")

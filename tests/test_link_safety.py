@@ -155,13 +155,17 @@ def test_sigint_during_upload_cancels_and_keeps_the_previous_mission(sitl, missi
     assert len(big) == 992                                   # under the mock's 1000-item store
     c = Client(str(write_plan(tmp_path / "big.plan", big)), "--connect", f"udpout:127.0.0.1:{mock.port}")
     c.wait_line("connected to system 1; uploading 992 items")
+    # interrupt only once the vehicle has seen MISSION_COUNT: the transfer is then really open
+    deadline = time.monotonic() + 20.0
+    while "upload of 992 items from (255, 190) started" not in mock.log():
+        assert time.monotonic() < deadline, mock.log()
+        time.sleep(0.005)
     c.proc.send_signal(signal.SIGINT)
     code, last = c.finish()
     assert code == 130
     assert last == "interrupted: upload cancelled (the autopilot keeps its previous mission)"
     st = vehicle_state(mock.port)
     assert not st["armed"] and mission_is(st["mission"], items)
-    assert "upload of 992 items from (255, 190) started" in mock.log()
 
 
 # ----------------------------------------------------------------------------- the vehicle may move
