@@ -62,7 +62,10 @@ HOVER_DESIGNS = ("isac", "comm-only", "sensing-only")
 
 
 def _fail(code: int, message: str) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    # The message is plain text (it quotes file content: "[min, max]", "[/x]", ":smile:"),
+    # never rich markup or emoji codes.
+    from rich.text import Text
+    err.print(Text.assemble(("error:", "bold red"), " ", message), highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 

@@ -71,7 +71,7 @@ def test_explicit_sensing_points(quick_toml):
     (lambda d: d["radio"].__setitem__("antennas", 0), "radio.antennas", "must be >= 1"),
     (lambda d: d["radio"].__setitem__("antenas", 3), "radio.antenas", "unknown key"),
     (lambda d: d["radio"].__setitem__("antennas", "six"), "radio.antennas", "integer"),
-    (lambda d: d["radio"].__setitem__("max_power_w", -1.0), "radio.max_power_w", "must be > 0"),
+    (lambda d: d["radio"].__setitem__("max_power_w", -1.0), "radio.max_power_w", "must be >= 1e-06"),
     (lambda d: d["uav"].__setitem__("slots", 0), "uav.slots", "must be >= 1"),
     (lambda d: d["uav"].__setitem__("start_m", [1.0]), "uav.start_m", "pair"),
     (lambda d: d["uav"].__setitem__("start_m", [5000.0, 0.0]), "uav.start_m", "outside search.area_m"),
