@@ -162,7 +162,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     if sol.mode == "hover":
         opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.extra.get("optima_m", [sol.q[0]]))
         err.print(f"hover location(s): {opt} m", highlight=False)
-    err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False)
+    err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False, markup=False, emoji=False)
 
 
 @app.command()

@@ -327,6 +327,9 @@ def _check_sizes(sc: Scenario, where: str) -> None:
         raise ScenarioError(f"{where}: radio.antennas: must be in [1, {MAX_ANTENNAS}] (MAX_ANTENNAS)")
     if not 1 <= sc.slots <= MAX_SLOTS:
         raise ScenarioError(f"{where}: uav.slots: must be in [1, {MAX_SLOTS}] (MAX_SLOTS)")
+    if not sc.slot_s >= MIN_SLOT_S:
+        raise ScenarioError(f"{where}: uav: duration_s / slots = {sc.slot_s:.3g} s is shorter than "
+                            f"MIN_SLOT_S = {MIN_SLOT_S:g} s; use fewer slots or a longer duration")
     entries = sc.slots * (sc.K + sc.J) * sc.antennas
     if entries > MAX_CHANNEL_ENTRIES:
         raise ScenarioError(
