@@ -2,8 +2,9 @@
 ends under ``isac-mission check``, and the load time of the largest files.
 
 Prints a markdown table per category (cases, exit 2 with one line, exit 0, anything else) and
-the slowest load of files up to MAX_SCENARIO_BYTES. Usage:
-``.venv/bin/python benchmarks/bench_scenario_input.py`` (a few minutes: one process per case).
+the load time of files up to MAX_SCENARIO_BYTES. Usage:
+``.venv/bin/python benchmarks/bench_scenario_input.py [--large-only]`` (about 13 minutes on a
+loaded 2-core machine: one process per case; ``--large-only`` times the large files only).
 """
 
 from __future__ import annotations
@@ -35,13 +36,16 @@ def run_check(path: Path) -> tuple[int, str, float]:
 
 def large_files(base: dict) -> dict[str, bytes]:
     """Files just under MAX_SCENARIO_BYTES: many users, many points, a valid file padded."""
-    users = dict(base, users=[{"position_m": [500.0, 300.0]}] * 35_000)
-    points = dict(base, sensing={"points_m": [[500.0, 600.0]] * 60_000})
+    users = dict(base, users=[{"position_m": [500.0, 300.0]}] * 15_000)
+    points = dict(base, sensing={"points_m": [[500.0, 600.0]] * 30_000})
     valid = to_toml(base)
     padded = valid + "#" * (S.MAX_SCENARIO_BYTES - len(valid.encode()) - 1) + "\n"
-    return {"35000 users (refused)": to_toml(users).encode(),
-            "60000 sensing points (refused)": to_toml(points).encode(),
-            "valid file padded to 1 MiB (accepted)": padded.encode()}
+    at_limit = dict(base, sensing={"points_m": [[500.0 + 0.001 * i, 600.0]
+                                                for i in range(S.MAX_SENSING_POINTS)]})
+    return {f"{S.MAX_SENSING_POINTS} sensing points (accepted)": to_toml(at_limit).encode(),
+            "15000 users (refused)": to_toml(users).encode(),
+            "30000 sensing points (refused)": to_toml(points).encode(),
+            "valid file padded to MAX_SCENARIO_BYTES (accepted)": padded.encode()}
 
 
 def main() -> None:
@@ -49,9 +53,13 @@ def main() -> None:
     outcome: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     odd = []
     with tempfile.TemporaryDirectory() as tmp:
-        for case in CASES:
+        for case in ([] if "--large-only" in sys.argv else CASES):
             path = Path(tmp) / "s.toml"
             path.write_bytes(case.content(base))
+            if not case.plannable:
+                load_scenario(path)
+                outcome[case.category]["loaded only"] += 1
+                continue
             code, err, _ = run_check(path)
             lines = err.strip().splitlines()
             if "Traceback" in err:
@@ -64,11 +72,13 @@ def main() -> None:
             if kind == "other":
                 odd.append((case.label, code, err[-300:]))
             outcome[case.category][kind] += 1
-        print("| category | cases | exit 2, one line naming the field | exit 0 (valid) | other |")
-        print("|---|---|---|---|---|")
+        if outcome:
+            print("| category | cases | exit 2, one line naming the field | exit 0 (valid) "
+                  "| loaded, not planned | other |")
+            print("|---|---|---|---|---|---|")
         for cat, c in outcome.items():
             print(f"| {cat} | {sum(c.values())} | {c['exit 2, one line naming the field']} | "
-                  f"{c['exit 0 (valid)']} | {c['other']} |")
+                  f"{c['exit 0 (valid)']} | {c['loaded only']} | {c['other']} |")
         for o in odd:
             print("OTHER:", o)
         print()

@@ -33,8 +33,9 @@ DEFAULT_SEARCH_STEP_M = 20.0
 
 # --- Limits. Generous for the paper's setting (M = 12, K = 8, J = 18, N = 25, a 1 km square at
 # 20 m = 2601 search points), small enough that no file can exhaust memory or run for hours.
-#: Scenario file size [bytes]; the paper's scenario is 2 kB, tomllib parses 1 MiB in < 1 s.
-MAX_SCENARIO_BYTES = 1 << 20
+#: Scenario file size [bytes]; the paper's scenario is 2 kB, 10^4 explicit sensing points about
+#: 300 kB; tomllib parses 512 KiB in about 0.5 s on a loaded core.
+MAX_SCENARIO_BYTES = 1 << 19
 #: Characters of ``name`` (it names the default output folder).
 MAX_NAME_CHARS = 100
 #: M. The per-location cone programs grow as M^2 per beam; a large-M beam method uses up to 256.

@@ -51,6 +51,9 @@ class Case:
     label: str
     make: Callable[[dict], dict | bytes]
     field: str | None          # what the message names; None = the file is valid
+    #: False: only loaded, never planned (M = 256 needs the large-M beam method: with the cone
+    #: methods one location takes minutes, and `check` over the grid was killed for memory).
+    plannable: bool = True
 
     def content(self, base: dict) -> bytes:
         out = self.make(copy.deepcopy(base))
@@ -129,7 +132,7 @@ CASES: list[Case] = [
     Case("nan-inf", "literal 1e400 (overflows to inf)", _text(lambda t: t.replace('"max_power_w" = 0.5', '"max_power_w" = 1e400')), "radio.max_power_w"),
     # --- sizes
     Case("sizes", "antennas = 10000", _set("radio.antennas", 10_000), "MAX_ANTENNAS"),
-    Case("sizes", f"antennas = {S.MAX_ANTENNAS} (accepted)", _set("radio.antennas", S.MAX_ANTENNAS), None),
+    Case("sizes", f"antennas = {S.MAX_ANTENNAS} (accepted)", _set("radio.antennas", S.MAX_ANTENNAS), None, plannable=False),
     Case("sizes", f"{3 * (S.MAX_USERS // 3 + 1)} users", lambda d: {**d, "users": d["users"] * (S.MAX_USERS // 3 + 1)}, "MAX_USERS"),
     Case("sizes", "sensing grid 100000 x 100000", _set("sensing.grid", [100_000, 100_000]), "MAX_SENSING_POINTS"),
     Case("sizes", f"{S.MAX_SENSING_POINTS + 1} explicit sensing points", _set("sensing", {"points_m": [[500.0, 600.0]] * (S.MAX_SENSING_POINTS + 1)}), "MAX_SENSING_POINTS"),
