@@ -50,6 +50,9 @@ MAX_SLOTS = 1000
 MAX_DURATION_S = 3600.0
 #: Shortest slot T / N [s]: a waypoint mission cannot follow faster set-points.
 MIN_SLOT_S = 0.1
+#: Smallest search.step_m [m]: a MAVLink position's resolution (1e-7 deg, about 1.1 cm); the P1
+#: compass search halves its spacing down to the step and keys points to 1e-6 m.
+MIN_SEARCH_STEP_M = 0.01
 #: Points of the search grid (``search.area_m`` / ``search.step_m``): one cone program each in
 #: ``check`` and the Gamma_max map, e.g. the paper's 1 km square at a 4.5 m step.
 MAX_SEARCH_POINTS = 50_000
@@ -79,7 +82,7 @@ _LIMIT_NAMES = {
     "uav.max_speed_mps": "SPEED_RANGE_MPS", "radio.max_power_w": "POWER_RANGE_W",
     "radio.spacing_wavelengths": "SPACING_RANGE_WAVELENGTHS",
     "radio.ref_gain_db": "REF_GAIN_RANGE_DB", "radio.noise_dbm": "NOISE_RANGE_DBM",
-    "origin.alt_amsl_m": "ALT_AMSL_RANGE_M",
+    "origin.alt_amsl_m": "ALT_AMSL_RANGE_M", "search.step_m": "MIN_SEARCH_STEP_M",
 }
 
 Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
@@ -178,7 +181,7 @@ class _Sensing(_Strict):
 
 class _Search(_Strict):
     area_m: _Range
-    step_m: float = Field(default=DEFAULT_SEARCH_STEP_M, gt=0.0)
+    step_m: float = Field(default=DEFAULT_SEARCH_STEP_M, ge=MIN_SEARCH_STEP_M)
 
 
 class _ScenarioFile(_Strict):
@@ -351,7 +354,7 @@ def _check_sizes(sc: Scenario, where: str) -> None:
             f"grid points, more than MAX_SEARCH_POINTS = {MAX_SEARCH_POINTS}; {fix}")
     # FP2 links grid points closer than one flight step (at least the grid diagonal).
     ratio = max(sc.max_step_m, sc.search_step_m * math.sqrt(2.0)) / sc.search_step_m
-    neighbours = min(points, math.pi * (ratio + 1.0) ** 2)
+    neighbours = min(points, math.pi * (min(ratio, 1e9) + 1.0) ** 2)   # no float overflow
     edges = points * neighbours / 2.0
     if edges > MAX_GRAPH_EDGES:
         raise ScenarioError(

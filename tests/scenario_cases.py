@@ -136,7 +136,12 @@ CASES: list[Case] = [
     Case("sizes", f"{3 * (S.MAX_USERS // 3 + 1)} users", lambda d: {**d, "users": d["users"] * (S.MAX_USERS // 3 + 1)}, "MAX_USERS"),
     Case("sizes", "sensing grid 100000 x 100000", _set("sensing.grid", [100_000, 100_000]), "MAX_SENSING_POINTS"),
     Case("sizes", f"{S.MAX_SENSING_POINTS + 1} explicit sensing points", _set("sensing", {"points_m": [[500.0, 600.0]] * (S.MAX_SENSING_POINTS + 1)}), "MAX_SENSING_POINTS"),
-    Case("sizes", "search step_m = 1e-6", _set("search.step_m", 1e-6), "MAX_SEARCH_POINTS"),
+    Case("sizes", "search step_m = 1e-6", _set("search.step_m", 1e-6), "MIN_SEARCH_STEP_M"),
+    Case("sizes", "search step_m = 0.05 over 400 x 500 m", _set("search.step_m", 0.05), "MAX_SEARCH_POINTS"),
+    Case("sizes", "one-point search area, step_m = 1e-300 (P1's compass search never ended)",
+         lambda d: _set("uav.end_m", [450.0, 525.0])(
+             _set("search", {"area_m": {"x": [450.0, 450.0], "y": [525.0, 525.0]}, "step_m": 1e-300})(d)),
+         "MIN_SEARCH_STEP_M"),
     Case("sizes", "search area 10^12 m", _set("search.area_m.x", [-1e12, 1e12]), "MAX_COORDINATE_M"),
     Case("sizes", "search area 200 km at 20 m", _set("search.area_m", {"x": [-1e5, 1e5], "y": [-1e5, 1e5]}), "MAX_SEARCH_POINTS"),
     Case("sizes", "no [search], a user 90 km away", _far_users, "MAX_SEARCH_POINTS"),

@@ -80,7 +80,7 @@ def test_explicit_sensing_points(quick_toml):
     (lambda d: d.__setitem__("users", []), "users", "at least 1"),
     (lambda d: d["sensing"].pop("grid"), "sensing", "area_m and grid"),
     (lambda d: d["sensing"].__setitem__("grid", [0, 2]), "sensing", "grid"),
-    (lambda d: d["search"].__setitem__("step_m", 0.0), "search.step_m", "must be > 0"),
+    (lambda d: d["search"].__setitem__("step_m", 0.0), "search.step_m", "must be >= 0.01 (MIN_SEARCH_STEP_M)"),
     (lambda d: d.pop("origin"), "origin", "missing"),
     (lambda d: d["origin"].__setitem__("lat_deg", 95.0), "origin.lat_deg", "<= 90"),
 ])
