@@ -66,8 +66,10 @@ class SweepKind(str, enum.Enum):
 
 
 def _fail(code: int, message: str) -> None:
-    # escape: messages quote user input (file names, values), which must never be read as markup
-    err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    # The message is plain text (it quotes file content: "[min, max]", "[/x]", ":smile:"),
+    # never rich markup or emoji codes.
+    from rich.text import Text
+    err.print(Text.assemble(("error:", "bold red"), " ", message), highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -192,7 +194,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     if sol.mode == "hover":
         opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.hover_points_m)
         err.print(f"hover location(s): {opt} m", highlight=False)
-    err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False)
+    err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False, markup=False, emoji=False)
 
 
 @app.command()
