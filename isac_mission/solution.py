@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .model import channel, vehicle
-from .model.scenario import Scenario, parse_scenario, to_jsonable
+from .model.scenario import Scenario, from_jsonable, parse_scenario, to_jsonable
 
 #: Relative tolerance of the constraint checks (power, beampattern gain) on stored solutions.
 CONSTRAINT_RTOL = 1e-6
@@ -246,7 +246,7 @@ class Solution:
             arr = {name: z[name] for name in _ARRAYS}
             sca = {name: z[name].item() for name in _SCALARS}
         sc = dataclasses.replace(
-            parse_scenario(summary["scenario"], where=f"{d / 'summary.json'}: scenario"),
+            parse_scenario(from_jsonable(summary["scenario"]), where=f"{d / 'summary.json'}: scenario"),
             users_m=arr["users"], targets_m=arr["targets"], alpha=arr["alpha"],
             origin=tuple(float(x) for x in arr["origin"]), start_m=arr["start_m"],
             end_m=arr["end_m"], altitude_m=sca["altitude_m"], antennas=int(sca["antennas"]),

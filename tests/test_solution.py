@@ -86,3 +86,15 @@ def test_endpoints_off_start_and_end_are_reported(quick):
     assert len(out) == 2
     assert out[0].startswith("q[1] = [451. 525.] is not the start"), out
     assert out[1].startswith("q[N] = [550. 524.] is not the end"), out
+
+
+def test_a_solution_without_sensing_constraint_reloads(quick, tmp_path):
+    """gamma_db = -inf (Gamma = 0) is written to summary.json as the string "-inf" (JSON has no
+    infinity); reloading must give back the same scenario, not a validation error."""
+    sc = quick.replace(gamma_db=-np.inf)
+    sol = solve_beams(sc, (500.0, 450.0), design="comm-only")
+    sol.save(tmp_path)
+    back = Solution.load(tmp_path)
+    assert back.scenario.gamma_db == -np.inf and back.gamma == 0.0
+    assert_allclose(back.rates, sol.rates, rtol=1e-12)
+    assert back.violations() == []

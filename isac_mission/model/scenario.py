@@ -400,6 +400,15 @@ def to_jsonable(obj: Any) -> Any:
     return obj
 
 
+def from_jsonable(tables: dict) -> dict:
+    """Inverse of :func:`to_jsonable` for scenario tables: ``radio.gamma_db = "-inf"`` (Gamma = 0,
+    the one non-finite value a valid scenario holds) back to the float ``-inf``."""
+    radio = tables.get("radio")
+    if isinstance(radio, dict) and radio.get("gamma_db") == "-inf":
+        return {**tables, "radio": {**radio, "gamma_db": -math.inf}}
+    return tables
+
+
 def db_to_linear(db: float) -> float:
     """10^(dB/10); ``-inf`` -> 0."""
     return 0.0 if db == -math.inf else 10.0 ** (db / 10.0)
