@@ -9,7 +9,7 @@ import sys
 
 from .link import LinkError, check_loopback
 from .server import Config, MockAutopilot
-from .vehicle import Limits
+from .params import DEFS, ParamError, Params
 
 
 def _home(text: str) -> tuple[float, float, float]:
@@ -38,12 +38,31 @@ def _positive(text: str) -> float:
     return v
 
 
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip(), Params().check(name.strip(), value)
+    except ParamError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+#: Legacy shortcuts and the PX4 parameter each one sets.
+SHORTCUTS = {
+    "max_speed_mps": "MPC_XY_VEL_MAX",
+    "max_accel_mps2": "MPC_ACC_HOR",
+    "cruise_speed_mps": "MPC_XY_CRUISE",
+    "climb_rate_mps": "MPC_Z_V_AUTO_UP",
+    "descent_rate_mps": "MPC_Z_V_AUTO_DN",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
-    d = Limits()
     p = argparse.ArgumentParser(
         prog="sitl-mock",
-        description="Mock PX4-like quadrotor autopilot speaking MAVLink 2 (mission protocol, commands, "
-        "telemetry, point-mass flight with optional time speed-up).",
+        description="Mock PX4-like quadrotor autopilot speaking MAVLink 2 (mission and parameter protocols, "
+        "commands, telemetry, PX4's jerk-limited auto-mode trajectory, optional time speed-up).",
     )
     p.add_argument("--connect", default="udpin:127.0.0.1:14550",
                    help="pymavlink connection string (default %(default)s; to reach a client listening "
@@ -54,12 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loss", type=_prob, default=0.0, help="drop each packet, both directions, with probability P")
     p.add_argument("--duplicate", type=_prob, default=0.0, help="deliver each packet twice with probability P")
     p.add_argument("--seed", type=int, default=None, help="seed for --loss/--duplicate")
-    p.add_argument("--max-speed-mps", type=_positive, default=d.max_speed_mps, help="horizontal speed limit (m/s)")
-    p.add_argument("--max-accel-mps2", type=_positive, default=d.max_accel_mps2, help="acceleration limit (m/s^2)")
-    p.add_argument("--cruise-speed-mps", type=_positive, default=d.cruise_speed_mps,
-                   help="ground speed until a DO_CHANGE_SPEED (m/s)")
-    p.add_argument("--climb-rate-mps", type=_positive, default=d.climb_rate_mps, help="climb rate (m/s)")
-    p.add_argument("--descent-rate-mps", type=_positive, default=d.descent_rate_mps, help="descent rate (m/s)")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="set a PX4 parameter at start (repeatable; PX4's ranges apply), e.g. MPC_XY_VEL_MAX=20")
+    for flag, name in SHORTCUTS.items():
+        d = DEFS[name]
+        p.add_argument("--" + flag.replace("_", "-"), type=_positive, default=None,
+                       help=f"sets {name} (PX4 default {d.default:g} {d.unit}; clamped to [{d.min:g}, {d.max:g}])")
     p.add_argument("--physics-step-s", type=_positive, default=0.02, help="simulated time step (s)")
     p.add_argument("--mission-timeout-s", type=_positive, default=5.0,
                    help="abandon an upload after this long (wall s) without progress")
@@ -82,18 +101,19 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             print(f"sitl-mock: {exc}", file=sys.stderr)
             return 2
-    if args.max_speed_mps < args.cruise_speed_mps:
-        args.cruise_speed_mps = args.max_speed_mps
-    limits = Limits(
-        max_speed_mps=args.max_speed_mps,
-        max_accel_mps2=args.max_accel_mps2,
-        cruise_speed_mps=args.cruise_speed_mps,
-        climb_rate_mps=args.climb_rate_mps,
-        descent_rate_mps=args.descent_rate_mps,
-    )
+    params = Params()
+    log = logging.getLogger("sitl_mock")
+    for flag, name in SHORTCUTS.items():
+        value = getattr(args, flag)
+        if value is not None:
+            stored = params.clamp(name, value)
+            if stored != value:
+                log.warning("--%s %g is outside PX4's range for %s: using %g", flag.replace("_", "-"), value, name, stored)
+    for name, value in args.param:
+        params.set(name, value)
     cfg = Config(
         connect=args.connect, home=args.home, speedup=args.speedup, loss=args.loss, duplicate=args.duplicate,
-        seed=args.seed, limits=limits, physics_step_s=args.physics_step_s, mission_timeout_s=args.mission_timeout_s,
+        seed=args.seed, params=params, physics_step_s=args.physics_step_s, mission_timeout_s=args.mission_timeout_s,
     )
     mock = MockAutopilot(cfg)
 

@@ -14,7 +14,9 @@ from ._mavlink import COMPID, SYSID, mavlink
 from .geo import LocalFrame
 from .link import Link
 from .mission_store import MISSION, MissionStore
-from .vehicle import ACCEPTED, DENIED, UNSUPPORTED, Limits, Vehicle, finite
+from . import params as px4params
+from .params import ParamError, Params
+from .vehicle import ACCEPTED, DENIED, UNSUPPORTED, Vehicle, finite
 
 log = logging.getLogger("sitl_mock")
 
@@ -31,7 +33,7 @@ class Config:
     loss: float = 0.0
     duplicate: float = 0.0
     seed: int | None = None
-    limits: Limits = field(default_factory=Limits)
+    params: Params = field(default_factory=Params)
     physics_step_s: float = 0.02
     mission_retry_s: float = 0.5
     mission_timeout_s: float = 5.0
@@ -74,7 +76,7 @@ class MockAutopilot:
         self.cfg = config
         lat, lon, alt = config.home
         self.frame = LocalFrame(float(lat), float(lon), float(alt))
-        self.vehicle = Vehicle(self.frame, config.limits)
+        self.vehicle = Vehicle(self.frame, config.params)
         self.store = MissionStore(
             on_change=self._on_mission_change,
             get_current=lambda: self.vehicle.current,
@@ -88,7 +90,7 @@ class MockAutopilot:
         self._due: dict[int, float] = {}
         self._peers: set = set()
         self._wall0 = 0.0
-        self.params = self._make_params()
+        self.params = config.params
         self._builders = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda: telemetry.heartbeat(self.vehicle),
             mavlink.MAVLINK_MSG_ID_SYS_STATUS: lambda: telemetry.sys_status(self.vehicle),
@@ -428,70 +430,51 @@ class MockAutopilot:
         return UNSUPPORTED, "not supported", []
 
     # ================================================================== parameters
-    def _make_params(self) -> dict[str, float]:
-        lim = self.cfg.limits
-        return {
-            "MIS_TAKEOFF_ALT": lim.takeoff_alt_m,
-            "MPC_XY_CRUISE": lim.cruise_speed_mps,
-            "MPC_XY_VEL_MAX": lim.max_speed_mps,
-            "MPC_ACC_HOR_MAX": lim.max_accel_mps2,
-            "MPC_Z_VEL_MAX_UP": lim.climb_rate_mps,
-            "MPC_Z_VEL_MAX_DN": lim.descent_rate_mps,
-            "NAV_ACC_RAD": lim.acceptance_radius_m,
-            "RTL_RETURN_ALT": lim.rtl_alt_m,
-            "COM_DISARM_LAND": lim.land_disarm_delay_s,
-        }
-
-    _PARAM_FIELDS = {
-        "MIS_TAKEOFF_ALT": "takeoff_alt_m",
-        "MPC_XY_CRUISE": "cruise_speed_mps",
-        "MPC_XY_VEL_MAX": "max_speed_mps",
-        "MPC_ACC_HOR_MAX": "max_accel_mps2",
-        "MPC_Z_VEL_MAX_UP": "climb_rate_mps",
-        "MPC_Z_VEL_MAX_DN": "descent_rate_mps",
-        "NAV_ACC_RAD": "acceptance_radius_m",
-        "RTL_RETURN_ALT": "rtl_alt_m",
-        "COM_DISARM_LAND": "land_disarm_delay_s",
-    }
-
     def _param_value(self, name: str):
-        names = list(self.params)
+        """PARAM_VALUE as PX4 sends it (INT32 bytewise in the float field)."""
+        d = px4params.DEFS[name]
         return mavlink.MAVLink_param_value_message(
-            name.encode("ascii"), float(self.params[name]), mavlink.MAV_PARAM_TYPE_REAL32, len(names), names.index(name)
-        )
+            name.encode("ascii"), px4params.encode(name, self.params[name]), d.type,
+            len(self.params), self.params.index(name))
 
     @staticmethod
     def _param_name(raw) -> str:
         if isinstance(raw, bytes):
             raw = raw.decode("ascii", "replace")
-        return str(raw).rstrip("\x00")
+        return str(raw).split("\x00", 1)[0]
 
     def _on_param_request_list(self, msg, now: float) -> None:
         for name in self.params:
             self.send(self._param_value(name))
 
     def _on_param_request_read(self, msg, now: float) -> None:
-        names = list(self.params)
+        names = px4params.NAMES
         if msg.param_index >= 0:
             if msg.param_index < len(names):
                 self.send(self._param_value(names[msg.param_index]))
+            else:
+                log.info("PARAM_REQUEST_READ: no parameter with index %d", msg.param_index)
             return
         name = self._param_name(msg.param_id)
         if name in self.params:
             self.send(self._param_value(name))
         else:
-            log.debug("unknown parameter %r requested", name)
+            log.info("PARAM_REQUEST_READ: unknown parameter %r", name)
 
     def _on_param_set(self, msg, now: float) -> None:
+        """Set a parameter if PX4 would accept the value; always answer a known name with its
+        (possibly unchanged) PARAM_VALUE, and say why a value was refused."""
         name = self._param_name(msg.param_id)
-        if name not in self.params or not finite(msg.param_value) or msg.param_value <= 0:
-            log.info("PARAM_SET %s=%s ignored", name, msg.param_value)
+        try:
+            if name not in self.params:
+                raise ParamError(f"{name}: unknown parameter")
+            value = self.params.set(name, px4params.decode(name, msg.param_value, msg.param_type))
+        except ParamError as exc:
+            log.warning("PARAM_SET refused: %s", exc)
+            self.send(telemetry.statustext(mavlink.MAV_SEVERITY_WARNING, str(exc)))
+            if name in self.params:
+                self.send(self._param_value(name))
             return
-        value = float(msg.param_value)
-        self.params[name] = value
-        setattr(self.vehicle.limits, self._PARAM_FIELDS[name], value)
-        if name == "MPC_XY_CRUISE":
-            self.vehicle.h_speed = min(value, self.vehicle.limits.max_speed_mps)
         log.info("parameter %s set to %g", name, value)
         self.send(self._param_value(name))
 

@@ -60,6 +60,8 @@ from . import px4
 from ._mavlink import mavlink
 from .geo import LocalFrame
 from .items import AMSL_FRAMES, MissionItem
+from .params import Params
+from .trajectory import EPS, Limits, PositionSmoothing
 
 G = 9.80665
 
@@ -76,6 +78,8 @@ DO_JUMP = mavlink.MAV_CMD_DO_JUMP
 NAV_COMMANDS = frozenset({NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TIME, NAV_RTL, NAV_LAND, NAV_TAKEOFF})
 #: Altitudes above home beyond this (m) are refused.
 MAX_ALT_M = 10_000.0
+#: Navigator period (s): PX4 limits its loop to 20 Hz.
+NAV_DT = 0.05
 #: Highest MAV_CMD id that is a navigation command (MAV_CMD_NAV_LAST).
 NAV_LAST = 95
 
@@ -96,22 +100,6 @@ def finite(v) -> bool:
         return math.isfinite(float(v))
     except (TypeError, ValueError):
         return False
-
-
-@dataclass
-class Limits:
-    """Vehicle limits and defaults (SI units)."""
-
-    max_speed_mps: float = 30.0
-    max_accel_mps2: float = 5.0
-    cruise_speed_mps: float = 10.0
-    climb_rate_mps: float = 5.0
-    descent_rate_mps: float = 3.0
-    takeoff_alt_m: float = 10.0
-    rtl_alt_m: float = 30.0
-    acceptance_radius_m: float = 1.0
-    alt_acceptance_m: float = 1.0
-    land_disarm_delay_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -146,39 +134,34 @@ class Event:
 
 
 @dataclass
-class _Prim:
-    """A guidance primitive: climb / goto / hold / descend."""
+class _Work:
+    """One navigator set-point (the 'current' of PX4's position set-point triplet).
+
+    kind: ``position`` (waypoint, hold), ``takeoff`` (climb here), ``land`` (descend at e/n),
+    ``loiter`` (hold until told otherwise).  ``target`` entries may be None (= the vehicle's
+    value when the set-point becomes active); ``next`` is the next position set-point, None
+    for a stop waypoint."""
 
     kind: str
-    target: tuple | None = None  # (e | None, n | None, u | None); None = value at start
-    stop: bool = True
-    radius: float = 1.0
-    duration: float = 0.0
-    reached: bool = False  # the item is reported reached when this primitive completes
+    target: tuple
+    radius: float
+    hold: float = 0.0
+    next: tuple | None = None
+    seq: int = -1  # mission item reported reached when this set-point completes
     on_done: Callable[[], None] | None = None
     started: bool = False
-    t_start: float = 0.0
-    line_start: tuple | None = None
-    resolved: tuple | None = None  # (e, n, u) target after resolving None at start
-
-
-@dataclass
-class _Setpoint:
-    e: float
-    n: float
-    u: float
-    speed: float
-    stop: bool
-    line_start: tuple | None = None
-    descend: bool = False
+    resolved: tuple | None = None
+    next_resolved: tuple | None = None
+    prev: tuple | None = None
+    t_in: float | None = None  # when the position condition first held (the hold counts from it)
 
 
 class Vehicle:
-    """Point-mass PX4-like multicopter with a mission executor."""
+    """PX4-like multicopter: navigator at 20 Hz, FlightTaskAuto trajectory at every step."""
 
-    def __init__(self, frame: LocalFrame, limits: Limits | None = None):
+    def __init__(self, frame: LocalFrame, params: Params | None = None):
         self.frame = frame
-        self.limits = limits or Limits()
+        self.params = params if params is not None else Params()
         self.t = 0.0
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
@@ -187,19 +170,24 @@ class Vehicle:
         self.armed = False
         self.on_ground = True
         self.mode = px4.LOITER
-        self.h_speed = self.limits.cruise_speed_mps
-        self.climb_rate = self.limits.climb_rate_mps
-        self.descent_rate = self.limits.descent_rate_mps
+        self.cruise_mps = -1.0  # navigator cruise speed; <= 0 means MPC_XY_CRUISE
+        self._pending_speed: float | None = None
         self.mission: list[MissionItem] = []
         self.current = 0
         self._state = NO_MISSION
         self.events: list[Event] = []
-        self._prims: list[_Prim] = []
-        self._prims_item: int | None = None
-        self._anchor: tuple | None = None
+        self._works: list[_Work] = []
+        self._works_item: int | None = None
+        self._sp: _Work | None = None  # the active set-point (kept while a DO item is handled)
+        self._prev_valid = False
         self._disarm_at: float | None = None
         self._jumps: dict[int, int] = {}
-        self._descending = False
+        self._nav_t = 0.0
+        self._do_cycle = False
+        self.traj = PositionSmoothing()
+        self._ft_key = None
+        self._ft_state = None
+        self._ft_wps = None
 
     # ------------------------------------------------------------------ state access
     @property
@@ -212,12 +200,19 @@ class Vehicle:
         """MAV_LANDED_STATE_* for EXTENDED_SYS_STATE."""
         if self.on_ground:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if self._descending:
+        sp = self._sp
+        if sp is not None and sp.kind == "land":
             return mavlink.MAV_LANDED_STATE_LANDING
-        p = self._prims[0] if self._prims else None
-        if p is not None and p.kind == "climb" and self.pos[2] < 2.0 and self.vel[2] > 0.1:
+        if sp is not None and sp.kind == "takeoff" and self.pos[2] < 2.0 and self.vel[2] > 0.1:
             return mavlink.MAV_LANDED_STATE_TAKEOFF
         return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    @property
+    def cruise_speed(self) -> float:
+        """Horizontal cruise the trajectory uses: DO_CHANGE_SPEED or MPC_XY_CRUISE, <= MPC_XY_VEL_MAX."""
+        p = self.params
+        c = self.cruise_mps if finite(self.cruise_mps) and self.cruise_mps > EPS else p["MPC_XY_CRUISE"]
+        return min(c, p["MPC_XY_VEL_MAX"])
 
     def snapshot(self) -> Snapshot:
         e, n, u = self.pos
@@ -284,11 +279,12 @@ class Vehicle:
             self._jumps = {}
             self._set_current(0)
         self._state = ACTIVE
+        self.cruise_mps = -1.0  # mission activation resets the cruise speed (on_activation)
         self._change_mode(px4.MISSION)
         return ACCEPTED, "mission started"
 
     def set_current(self, seq: int) -> tuple[int, str]:
-        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT."""
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT (the next leg is a direct flight)."""
         if not (0 <= seq < len(self.mission)):
             return DENIED, f"no mission item {seq}"
         if self._state == COMPLETE:
@@ -303,23 +299,23 @@ class Vehicle:
         self._jumps = {}
         self._state = NOT_STARTED if self.mission else NO_MISSION
         self.current = 0
-        self._prims_item = None
+        self._works, self._works_item = [], None
         self._emit("current", 0)
         if running:
             self._emit("warning", text="Mission replaced during flight: holding")
             self._change_mode(px4.LOITER)
 
     def takeoff(self, alt_rel_m: float | None, en: tuple[float, float] | None = None) -> tuple[int, str]:
-        """NAV_TAKEOFF command: climb to ``alt_rel_m`` above home (None = default), then hold."""
+        """NAV_TAKEOFF command: climb to ``alt_rel_m`` above home (None = MIS_TAKEOFF_ALT), then hold."""
         if not self.armed:
             return DENIED, "takeoff refused: disarmed"
         if not self.on_ground:
             return DENIED, "takeoff refused: already flying"
-        alt = alt_rel_m if alt_rel_m is not None and finite(alt_rel_m) and alt_rel_m > 0.5 else self.limits.takeoff_alt_m
+        alt = alt_rel_m if alt_rel_m is not None and finite(alt_rel_m) and alt_rel_m > 0.5 else self.params["MIS_TAKEOFF_ALT"]
         if alt > MAX_ALT_M:
             return DENIED, f"takeoff refused: altitude {alt:g} m"
         self._change_mode(px4.TAKEOFF, build=False)
-        self._prims = [_Prim("climb", target=(None, None, alt), on_done=self._takeoff_done)]
+        self._works = [_Work("takeoff", (None, None, alt), self._acc_rad(), on_done=self._takeoff_done)]
         return ACCEPTED, f"takeoff to {alt:.1f} m"
 
     def land(self, en: tuple[float, float] | None = None) -> tuple[int, str]:
@@ -327,7 +323,7 @@ class Vehicle:
         if not self.armed or self.on_ground:
             return DENIED, "land refused: not flying"
         self._change_mode(px4.LAND, build=False)
-        self._prims = self._land_prims(en, self.limits.acceptance_radius_m)
+        self._works = self._land_works(en)
         return ACCEPTED, "landing"
 
     def rtl(self) -> tuple[int, str]:
@@ -338,33 +334,15 @@ class Vehicle:
         return ACCEPTED, "returning"
 
     def change_speed(self, kind: float, speed: float) -> tuple[int, str]:
-        """DO_CHANGE_SPEED: kind 0/1 = air/ground speed, 2 = climb, 3 = descent; speed m/s.
-
-        speed -1 = no change, -2 = back to default; values above the limit are clamped."""
-        k = int(kind) if finite(kind) else 1
-        if not finite(speed) or speed == -1:
-            return ACCEPTED, "speed unchanged"
-        if k in (0, 1):
-            default, limit = self.limits.cruise_speed_mps, self.limits.max_speed_mps
-        elif k == 2:
-            default = limit = self.limits.climb_rate_mps
-        elif k == 3:
-            default = limit = self.limits.descent_rate_mps
-        else:
-            return DENIED, f"unknown speed type {kind}"
-        if speed == -2:
-            v = default
-        elif speed <= 0:
-            return DENIED, f"invalid speed {speed}"
-        else:
-            v = min(float(speed), limit)
-        if k in (0, 1):
-            self.h_speed = v
-        elif k == 2:
-            self.climb_rate = v
-        else:
-            self.descent_rate = v
-        return ACCEPTED, f"speed {v:.2f} m/s"
+        """DO_CHANGE_SPEED as PX4's navigator handles it, on its next cycle: param2 > 0 sets the
+        cruise speed (capped at MPC_XY_VEL_MAX when flown), anything else restores MPC_XY_CRUISE;
+        param1 (speed type) is ignored."""
+        v = float(speed) if finite(speed) and speed > EPS else -1.0
+        self._pending_speed = v
+        if v < 0:
+            return ACCEPTED, "speed back to MPC_XY_CRUISE"
+        cap = self.params["MPC_XY_VEL_MAX"]
+        return ACCEPTED, f"speed {v:.2f} m/s" + (f" (flown at MPC_XY_VEL_MAX {cap:g})" if v > cap else "")
 
     # ------------------------------------------------------------------ mode machinery
     def _change_mode(self, mode: tuple[int, int], build: bool = True) -> None:
@@ -376,35 +354,56 @@ class Vehicle:
         self.mode = mode
         if old != mode:
             self._emit("mode", text=px4.name(mode))
-        self._prims = []
-        self._prims_item = None
-        self._descending = False
+        self._works, self._works_item = [], None
+        self._prev_valid = False
         if build:
             self._enter_mode(mode)
 
     def _enter_mode(self, mode: tuple[int, int]) -> None:
-        """Build the primitives for a non-mission mode."""
-        self._prims = []
+        """Set-points of a non-mission mode."""
+        self._works = []
         if not self.armed or self.on_ground:
             return
         if mode == px4.RTL:
-            alt = max(self.pos[2], self.limits.rtl_alt_m)
-            self._prims = [
-                _Prim("climb", target=(None, None, alt)),
-                _Prim("goto", target=(0.0, 0.0, alt), stop=True, radius=self.limits.acceptance_radius_m),
-                _Prim("descend"),
-            ]
+            self._works = self._rtl_works()
         elif mode == px4.LAND:
-            self._prims = [_Prim("descend")]
+            self._works = self._land_works(None)
         elif mode != px4.MISSION:
-            self._prims = [self._hold_prim()]
+            self._works = [self._loiter_work()]
 
-    def _hold_prim(self) -> _Prim:
-        """Hold where the vehicle can stop from its current velocity."""
+    def _stop_point(self) -> tuple[float, float]:
+        """Where the vehicle can stop from its current horizontal speed (braking law)."""
         ve, vn, _ = self.vel
         v = math.hypot(ve, vn)
-        k = v / (2.0 * self.limits.max_accel_mps2)
-        return _Prim("hold", target=(self.pos[0] + ve * k, self.pos[1] + vn * k, self.pos[2]), duration=math.inf)
+        if v < 0.1:
+            return self.pos[0], self.pos[1]
+        a, j = self.params["MPC_ACC_HOR"], self.params["MPC_JERK_AUTO"]
+        d = (v * v + 4.0 * a * a * v / j) / (2.0 * a)
+        return self.pos[0] + ve / v * d, self.pos[1] + vn / v * d
+
+    def _loiter_work(self) -> _Work:
+        e, n = self._stop_point()
+        return _Work("loiter", (e, n, self.pos[2]), self._acc_rad(), hold=math.inf)
+
+    def _rtl_works(self) -> list[_Work]:
+        alt = max(self.pos[2], self.params["RTL_RETURN_ALT"])
+        r = self._acc_rad()
+        works = []
+        if alt - self.pos[2] > self.params["NAV_MC_ALT_RAD"]:
+            works.append(_Work("position", (None, None, alt), r))
+        works.append(_Work("position", (0.0, 0.0, alt), r))
+        works += self._land_works((0.0, 0.0))
+        return works
+
+    def _land_works(self, en: tuple | None, seq: int = -1) -> list[_Work]:
+        """Fly to the land position at the current altitude, stop, then descend (PX4's
+        'move to land' work item for rotary wings)."""
+        works = []
+        if en is not None and math.hypot(en[0] - self.pos[0], en[1] - self.pos[1]) > self._acc_rad():
+            u = self._sp.resolved[2] if self._sp is not None and self._sp.resolved and self._sp.resolved[2] is not None else None
+            works.append(_Work("position", (en[0], en[1], u), self._acc_rad()))
+        works.append(_Work("land", (None, None, None) if en is None else (en[0], en[1], None), self._acc_rad(), seq=seq))
+        return works
 
     def _takeoff_done(self) -> None:
         self._change_mode(px4.LOITER)
@@ -412,9 +411,8 @@ class Vehicle:
     def _set_disarmed(self, text: str) -> None:
         self.armed = False
         self._disarm_at = None
-        self._prims = []
-        self._prims_item = None
-        self._descending = False
+        self._works, self._works_item = [], None
+        self._sp = None
         if self.mode == px4.MISSION and self._state == ACTIVE:
             self._state = PAUSED
         if not self.on_ground:
@@ -422,329 +420,345 @@ class Vehicle:
             self.on_ground = True
             self._emit("landed", text="Vehicle dropped to the ground")
         self.vel = [0.0, 0.0, 0.0]
+        self.acc = [0.0, 0.0, 0.0]
+        self.traj.reset(self.pos)
         self._emit("disarmed", text=text)
+
+    def _acc_rad(self) -> float:
+        return self.params["NAV_ACC_RAD"]
 
     # ------------------------------------------------------------------ mission execution
     def _set_current(self, seq: int) -> None:
         self.current = seq
-        self._prims_item = None
+        self._works_item = None
         if self.mode == px4.MISSION:
-            self._prims = []
+            self._works = []
+            self._prev_valid = False  # MISSION_SET_CURRENT invalidates the previous set-point
         self._emit("current", seq)
 
     def _item_target(self, item: MissionItem) -> tuple:
         """(e | None, n | None, up) of a nav item; None when lat = lon = 0 (current position)."""
         if item.x == 0 and item.y == 0:
             e = n = None
-            if item.frame in AMSL_FRAMES:
-                u = item.z - self.frame.alt0_m
-            else:
-                u = item.z
         else:
             e, n, _ = self.frame.to_enu(item.lat_deg, item.lon_deg, self.frame.alt0_m)
-            u = item.z - self.frame.alt0_m if item.frame in AMSL_FRAMES else item.z
-        if not finite(u):
-            u = None
-        return (e, n, u)
+        u = item.z - self.frame.alt0_m if item.frame in AMSL_FRAMES else item.z
+        return (e, n, u if finite(u) else None)
 
     def _radius(self, item: MissionItem) -> float:
+        """param2 of a waypoint if > 0, else NAV_ACC_RAD (multicopter rule)."""
         r = item.param2 if item.command == NAV_WAYPOINT else float("nan")
-        return float(r) if finite(r) and r > 0 else self.limits.acceptance_radius_m
+        return float(r) if finite(r) and r > EPS else self._acc_rad()
 
-    def _next_nav(self, seq: int) -> MissionItem | None:
+    def _next_position(self, seq: int, here: tuple) -> tuple | None:
+        """The next position set-point after item ``seq`` (skipping DO items such as
+        DO_CHANGE_SPEED), with its unknown coordinates taken from ``here``; None = stop."""
         for it in self.mission[seq + 1:]:
-            if it.command == DO_JUMP:
+            c = it.command
+            if c == DO_JUMP:
                 return None
-            if it.command in NAV_COMMANDS or it.command <= NAV_LAST:
-                return it
+            if c in (NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM, NAV_TAKEOFF):
+                e, n, u = self._item_target(it)
+                return (here[0] if e is None else e, here[1] if n is None else n, here[2] if u is None else u)
+            if c == NAV_LAND:  # PX4 first moves to the land point at the current altitude
+                e, n, _ = self._item_target(it)
+                return here if e is None else (e, n, here[2])
+            if c in NAV_COMMANDS:
+                return None
         return None
 
-    def _mission_tick(self) -> None:
-        """Make sure the primitives belong to the current item; execute DO items inline."""
-        guard = 0
-        while self._prims_item != self.current and self._state == ACTIVE and guard < 64:
-            guard += 1
+    def _mission_tick(self) -> bool:
+        """Make sure the set-points belong to the current item.  A DO item is executed and
+        reached at once but costs a navigator cycle (False = wait for the next cycle)."""
+        for _ in range(64):
+            if self._works_item == self.current or self._state != ACTIVE:
+                return True
             if not (0 <= self.current < len(self.mission)):
                 self._mission_complete()
-                return
+                return False
             item = self.mission[self.current]
             if item.command in NAV_COMMANDS:
-                self._prims = self._nav_prims(item)
-                self._prims_item = self.current
-                return
-            self._do_item(item)
-
-    def _do_item(self, item: MissionItem) -> None:
-        seq = self.current
-        if item.command == DO_JUMP:
-            target = int(item.param1) if finite(item.param1) else -1
-            repeat = int(item.param2) if finite(item.param2) else 0
-            left = self._jumps.get(seq, repeat)
-            if 0 <= target < len(self.mission) and (repeat < 0 or left > 0):
-                self._jumps[seq] = left - 1 if repeat >= 0 else -1
-                self._set_current(target)
-                return
+                self._works = self._nav_works(item)
+                self._works_item = self.current
+                return True
+            if item.command == DO_JUMP:
+                self._do_jump(item)
+                continue
+            if self._do_cycle:
+                return False
+            self._do_cycle = True
+            seq = self.current
+            if item.command == DO_CHANGE_SPEED:
+                result, text = self.change_speed(item.param1, item.param2)
+                self._emit("info" if result == ACCEPTED else "warning", seq, f"item {seq}: {text}")
+            else:
+                self._emit("info", seq, f"item {seq}: command {item.command} ignored")
+            self._emit("reached", seq, state=True)
             self._advance()
+            return False
+        return False
+
+    def _do_jump(self, item: MissionItem) -> None:
+        seq = self.current
+        target = int(item.param1) if finite(item.param1) else -1
+        repeat = int(item.param2) if finite(item.param2) else 0
+        left = self._jumps.get(seq, repeat)
+        if 0 <= target < len(self.mission) and (repeat < 0 or left > 0):
+            self._jumps[seq] = left - 1 if repeat >= 0 else -1
+            self._set_current(target)
+            self._prev_valid = True  # a jump keeps flying the mission's legs
             return
-        if item.command == DO_CHANGE_SPEED:
-            result, text = self.change_speed(item.param1, item.param2)
-            self._emit("info" if result == ACCEPTED else "warning", seq, f"item {seq}: {text}")
-        else:
-            self._emit("info", seq, f"item {seq}: command {item.command} ignored")
-        self._emit("reached", seq, state=True)
         self._advance()
 
     def _advance(self) -> None:
         if self.current + 1 < len(self.mission):
-            self._set_current(self.current + 1)
-            self._mission_tick()
+            self.current += 1
+            self._works_item = None
+            self._emit("current", self.current)
         else:
             self._mission_complete()
 
-    def _item_done(self) -> None:
-        self._advance()
-
     def _mission_complete(self) -> None:
         self._state = COMPLETE
-        self._prims = []
-        self._prims_item = None
+        self._works, self._works_item = [], None
         self._emit("complete", self.current, "Mission finished")
         if not self.on_ground and self.armed:
             self._change_mode(px4.LOITER)
 
-    def _reached_cb(self, seq: int) -> Callable[[], None]:
-        def cb() -> None:
-            self._emit("reached", seq, state=True)
-
-        return cb
-
-    def _nav_prims(self, item: MissionItem) -> list[_Prim]:
-        """Primitives flying one navigation item."""
+    def _nav_works(self, item: MissionItem) -> list[_Work]:
+        """Set-points flying one navigation item (the last one reports the item reached)."""
         seq = self.current
         e, n, u = self._item_target(item)
         radius = self._radius(item)
         cmd = item.command
-        prims: list[_Prim] = []
-        if cmd == NAV_TAKEOFF:
-            alt = u if u is not None and u > 0.5 else self.limits.takeoff_alt_m
-            if self.on_ground or abs(self.pos[2] - alt) > self.limits.alt_acceptance_m:
-                prims.append(_Prim("climb", target=(None, None, alt)))
-            if e is not None and math.hypot(e - self.pos[0], n - self.pos[1]) > radius:
-                prims.append(_Prim("goto", target=(e, n, alt), stop=True, radius=radius))
-            if not prims:
-                prims.append(_Prim("hold", target=(None, None, None), duration=0.0))
-            prims[-1].reached = True
-            prims[-1].on_done = self._item_done
-            return prims
-        if cmd in (NAV_LAND, NAV_RTL):
-            if self.on_ground:
-                self._emit("reached", seq, state=True)
-                return [_Prim("hold", target=(None, None, 0.0), duration=0.0, on_done=self._item_done)]
-            if cmd == NAV_LAND:
-                prims = self._land_prims(None if e is None else (e, n), radius)
-            else:
-                alt = max(self.pos[2], self.limits.rtl_alt_m)
-                prims = [
-                    _Prim("climb", target=(None, None, alt)),
-                    _Prim("goto", target=(0.0, 0.0, alt), stop=True, radius=self.limits.acceptance_radius_m),
-                    _Prim("descend"),
-                ]
-            prims[-1].reached = True
-            prims[-1].on_done = self._item_done
-            return prims
-        # NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM
-        if u is None:
-            u = self.pos[2]
-        if self.on_ground and u < self.limits.alt_acceptance_m:
-            self._emit("info", seq, f"item {seq}: waypoint on the ground, skipped")
+        p = self.params
+        if cmd in (NAV_LAND, NAV_RTL) and self.on_ground:
             self._emit("reached", seq, state=True)
-            return [_Prim("hold", target=(None, None, 0.0), duration=0.0, on_done=self._item_done)]
-        if cmd == NAV_LOITER_UNLIM:
-            hold = math.inf
+            return [_Work("position", (None, None, 0.0), radius, seq=-1, on_done=self._advance)]
+        if cmd == NAV_LAND:
+            works = self._land_works(None if e is None else (e, n), seq=seq)
+        elif cmd == NAV_RTL:
+            works = self._rtl_works()
+            works[-1].seq = seq
+        elif cmd == NAV_TAKEOFF:
+            alt = u if u is not None and u > 0.5 else p["MIS_TAKEOFF_ALT"]
+            works = []
+            if self.on_ground or abs(self.pos[2] - alt) > p["NAV_MC_ALT_RAD"]:
+                works.append(_Work("takeoff", (None, None, alt), radius))
+            if e is not None and math.hypot(e - self.pos[0], n - self.pos[1]) > radius:
+                works.append(_Work("position", (e, n, alt), radius))
+            if not works:
+                works.append(_Work("position", (None, None, alt), radius))
+            works[-1].seq = seq
+        else:  # NAV_WAYPOINT, NAV_LOITER_TIME, NAV_LOITER_UNLIM
+            if u is None:
+                u = self._sp.resolved[2] if self._sp is not None and self._sp.resolved else self.pos[2]
+            if self.on_ground and u < p["NAV_MC_ALT_RAD"]:
+                self._emit("info", seq, f"item {seq}: waypoint on the ground, skipped")
+                self._emit("reached", seq, state=True)
+                return [_Work("position", (None, None, 0.0), radius, on_done=self._advance)]
+            hold = math.inf if cmd == NAV_LOITER_UNLIM else (
+                float(item.param1) if finite(item.param1) and item.param1 > 0 else 0.0)
+            works = []
+            if self.on_ground:  # a mission without takeoff climbs first, as PX4 does
+                works.append(_Work("takeoff", (None, None, max(u, p["MIS_TAKEOFF_ALT"])), radius))
+            # a stop waypoint: hold > 0, autocontinue off, or no next position item
+            nxt = None
+            if cmd == NAV_WAYPOINT and hold == 0.0 and item.autocontinue:
+                nxt = (e, n, u)  # resolved against the target when the set-point starts
+            works.append(_Work("position", (e, n, u), radius, hold=hold, next=nxt, seq=seq))
+        works[-1].on_done = self._advance
+        return works
+
+    # ------------------------------------------------------------------ navigator (20 Hz)
+    def _activate(self, w: _Work) -> None:
+        w.started = True
+        e, n, u = w.target
+        here = self.pos
+        w.resolved = (here[0] if e is None else e, here[1] if n is None else n,
+                      None if w.kind == "land" else (here[2] if u is None else u))
+        if w.next is not None:
+            tgt = (w.resolved[0], w.resolved[1], w.resolved[2])
+            w.next_resolved = self._next_position(self.current, tgt) if w.seq >= 0 else None
+        prev = self._sp
+        if self._prev_valid and prev is not None and prev.resolved is not None and prev.kind != "land":
+            w.prev = (prev.resolved[0], prev.resolved[1], prev.resolved[2])
         else:
-            hold = float(item.param1) if finite(item.param1) and item.param1 > 0 else 0.0
-        if self.on_ground:
-            prims.append(_Prim("climb", target=(None, None, max(u, 2.5))))
-        nxt = self._next_nav(seq)
-        through = cmd == NAV_WAYPOINT and hold == 0.0 and nxt is not None and nxt.command == NAV_WAYPOINT
-        goto = _Prim("goto", target=(e, n, u), stop=not through, radius=radius, reached=True)
-        prims.append(goto)
-        if hold > 0.0:
-            prims.append(_Prim("hold", target=(e, n, u), duration=hold, on_done=self._item_done))
-        else:
-            goto.on_done = self._item_done
-        return prims
+            w.prev = tuple(self.pos)  # no valid previous set-point: direct flight
+        self._prev_valid = True
+        w.t_in = None
+        self._sp = w
 
-    def _land_prims(self, en: tuple | None, radius: float) -> list[_Prim]:
-        prims: list[_Prim] = []
-        if en is not None and math.hypot(en[0] - self.pos[0], en[1] - self.pos[1]) > radius:
-            prims.append(_Prim("goto", target=(en[0], en[1], None), stop=True, radius=radius))
-        prims.append(_Prim("descend", target=None if en is None else (en[0], en[1], 0.0)))
-        return prims
+    def _work_done(self, w: _Work) -> bool:
+        """MissionBlock::is_mission_item_reached: radius and altitude together, then the hold."""
+        if w.kind == "land":
+            return self.on_ground
+        if w.kind == "loiter":
+            return False
+        e, n, u = w.resolved
+        if w.t_in is None:
+            inside = (math.hypot(e - self.pos[0], n - self.pos[1]) <= w.radius
+                      and abs(u - self.pos[2]) <= self.params["NAV_MC_ALT_RAD"])
+            if not inside:
+                return False
+            w.t_in = self.t
+        return self.t - w.t_in >= w.hold - 1e-9
 
-    # ------------------------------------------------------------------ primitives
-    def _start(self, p: _Prim) -> None:
-        p.started = True
-        p.t_start = self.t
-        e, n, u = p.target if p.target is not None else (None, None, None)
-        if p.kind in ("climb", "descend"):
-            e, n = (self.pos[0], self.pos[1]) if e is None else (e, n)
-            u = self.pos[2] if u is None else u
-            if p.kind == "descend":
-                u = 0.0
-        else:
-            e = self.pos[0] if e is None else e
-            n = self.pos[1] if n is None else n
-            u = self.pos[2] if u is None else u
-        p.resolved = (e, n, u)
-        if p.kind == "goto":
-            a = self._anchor
-            if a is not None and math.hypot(a[0] - self.pos[0], a[1] - self.pos[1]) < max(50.0, 3.0 * p.radius):
-                p.line_start = (a[0], a[1])
-            else:
-                p.line_start = (self.pos[0], self.pos[1])
-        self._descending = p.kind == "descend"
-
-    def _eval(self, p: _Prim) -> tuple[bool, _Setpoint | None]:
-        """(done, setpoint) of a started primitive."""
-        e, n, u = p.resolved
-        lim = self.limits
-        if p.kind == "climb":
-            done = abs(self.pos[2] - u) <= lim.alt_acceptance_m
-            return done, _Setpoint(e, n, u, 0.0, True)
-        if p.kind == "descend":
-            if self.on_ground:
-                return True, None
-            return False, _Setpoint(e, n, 0.0, 0.0, True, descend=True)
-        if p.kind == "hold":
-            return self.t - p.t_start >= p.duration - 1e-9, _Setpoint(e, n, u, self.h_speed, True)
-        # goto
-        dx, dy = e - self.pos[0], n - self.pos[1]
-        dh = math.hypot(dx, dy)
-        dz = abs(u - self.pos[2])
-        done = dh <= p.radius and dz <= lim.alt_acceptance_m
-        if not done and not p.stop and dz <= lim.alt_acceptance_m and p.line_start is not None:
-            lx, ly = e - p.line_start[0], n - p.line_start[1]
-            ll = math.hypot(lx, ly)
-            if ll > 1e-6:
-                along = ((self.pos[0] - p.line_start[0]) * lx + (self.pos[1] - p.line_start[1]) * ly) / ll
-                done = along >= ll
-        return done, _Setpoint(e, n, u, min(self.h_speed, lim.max_speed_mps), p.stop, p.line_start)
-
-    def _run_prims(self) -> _Setpoint | None:
+    def _navigate(self) -> None:
+        """One navigator cycle: pending DO_CHANGE_SPEED first, then the mission/mode logic."""
+        self._do_cycle = False
+        if self._pending_speed is not None:
+            self.cruise_mps, self._pending_speed = self._pending_speed, None
+        mission = self.mode == px4.MISSION
         for _ in range(64):
-            if not self._prims:
-                return None
-            p = self._prims[0]
-            if not p.started:
-                self._start(p)
-            done, sp = self._eval(p)
-            if not done:
-                return sp
-            self._prims.pop(0)
-            self._anchor = p.resolved
-            if p.kind == "descend":
-                self._descending = False
-            if p.reached and self.mode == px4.MISSION:
-                self._emit("reached", self.current, state=True)
-            if p.on_done is not None:
-                p.on_done()
-        return None
+            if mission and self._state == ACTIVE and not self._mission_tick():
+                return
+            if not self._works:
+                return
+            w = self._works[0]
+            if not w.started:
+                self._activate(w)
+            if not self._work_done(w):
+                return
+            self._works.pop(0)
+            if w.seq >= 0 and self.mode == px4.MISSION:
+                self._emit("reached", w.seq, state=True)
+            if w.on_done is not None:
+                w.on_done()
+            if not mission:
+                if self._works:
+                    continue
+                return
 
-    # ------------------------------------------------------------------ physics
+    # ------------------------------------------------------------------ flight task + physics
     def step(self, dt: float) -> None:
         """Advance simulated time by ``dt`` seconds."""
         self.t += dt
-        if self._disarm_at is not None and self.t >= self._disarm_at:
+        if self._disarm_at is not None and self.t >= self._disarm_at - 1e-9:
             self._disarm_at = None
             if self.armed and self.on_ground:
                 self._set_disarmed("Disarmed after landing")
-        sp = None
-        if self.armed:
-            if self.mode == px4.MISSION and self._state == ACTIVE:
-                self._mission_tick()
-            sp = self._run_prims()
-            if self.mode == px4.MISSION and self._state == ACTIVE:
-                self._mission_tick()  # an item completed this step: start the next one now
-                if sp is None:
-                    sp = self._run_prims()
-        self._integrate(sp, dt)
+        if not self.armed:
+            return
+        if self.t >= self._nav_t - 1e-9:
+            self._nav_t = max(self._nav_t + NAV_DT, self.t)
+            self._navigate()
+        self._fly(dt)
 
-    def _integrate(self, sp: _Setpoint | None, dt: float) -> None:
-        lim = self.limits
-        a = lim.max_accel_mps2
-        ab = 0.8 * a  # braking profile uses 80 % of the limit so the vehicle can follow it
-        e, n, u = self.pos
-        ve, vn, vu = self.vel
-        if sp is None or (self.on_ground and (sp.descend or sp.u <= 0.0)):
-            vde = vdn = vdu = 0.0  # brake to a stop
-        else:
-            # horizontal: pure pursuit of a point on the leg
-            tx, ty = sp.e, sp.n
-            cx, cy = tx, ty
-            dist = math.hypot(tx - e, ty - n)
-            spd = sp.speed
-            if sp.line_start is not None:
-                lx, ly = tx - sp.line_start[0], ty - sp.line_start[1]
-                ll = math.hypot(lx, ly)
-                if ll > 1e-6:
-                    ux, uy = lx / ll, ly / ll
-                    along = (e - sp.line_start[0]) * ux + (n - sp.line_start[1]) * uy
-                    look = max(5.0, spd * spd / a)
-                    s = min(max(along, 0.0) + look, ll)
-                    if along < ll:
-                        cx, cy = sp.line_start[0] + ux * s, sp.line_start[1] + uy * s
-            if sp.stop:
-                spd = min(spd, math.sqrt(2.0 * ab * dist), dist / dt)
-            if self.on_ground:
-                spd = 0.0  # no taxiing: lift off first
-            cd = math.hypot(cx - e, cy - n)
-            if cd > 1e-9 and spd > 0.0:
-                vde, vdn = (cx - e) / cd * spd, (cy - n) / cd * spd
+    def _limits(self) -> Limits:
+        p = self.params
+        sp = self._sp
+        return Limits(
+            cruise=self.cruise_speed, vel_xy=p["MPC_XY_VEL_MAX"], acc_xy=p["MPC_ACC_HOR"],
+            jerk=p["MPC_JERK_AUTO"], traj_p=p["MPC_XY_TRAJ_P"],
+            xy_accept_rad=sp.radius if sp is not None else p["NAV_ACC_RAD"],
+            z_accept_rad=p["NAV_MC_ALT_RAD"], vel_up=p["MPC_Z_V_AUTO_UP"], vel_down=p["MPC_Z_V_AUTO_DN"],
+            acc_up=p["MPC_ACC_UP_MAX"], acc_down=p["MPC_ACC_DOWN_MAX"], err_max=p["MPC_XY_ERR_MAX"])
+
+    def _waypoints(self, sp: _Work) -> tuple:
+        """FlightTaskAuto::_getCurrentState / _updateInternalWaypoints on the triplet."""
+        tgt = sp.resolved
+        nxt = sp.next_resolved if sp.next_resolved is not None else tgt
+        if sp.kind == "loiter":
+            nxt = tgt
+        prev = sp.prev
+        pe, pn = self.pos[0], self.pos[1]
+        lx, ly = tgt[0] - prev[0], tgt[1] - prev[1]
+        ll = math.hypot(lx, ly)
+        state = "none"
+        closest = None
+        if ll > EPS:
+            ux, uy = lx / ll, ly / ll
+            along = (pe - prev[0]) * ux + (pn - prev[1]) * uy
+            closest = (prev[0] + ux * along, prev[1] + uy * along, tgt[2])
+            if ux * (tgt[0] - pe) + uy * (tgt[1] - pn) < 0.0:
+                state = "target_behind"
+            elif along < 0.0 and math.hypot(pe - prev[0], pn - prev[1]) > sp.radius:
+                state = "previous_infront"
+            elif math.hypot(pe - closest[0], pn - closest[1]) > sp.radius:
+                state = "offtrack"
+        key = id(sp)
+        if key != self._ft_key or state != self._ft_state or state == "offtrack":
+            here = tuple(self.pos)
+            if state == "target_behind":
+                wps = (here, tgt, nxt)
+            elif state == "previous_infront":
+                wps = (here, prev, tgt)
+            elif state == "offtrack":
+                wps = (here, closest, tgt)
             else:
-                vde = vdn = 0.0
-            # vertical
-            if sp.descend:
-                vdu = -max(min(self.descent_rate, math.sqrt(2.0 * ab * max(u, 0.0))), 0.5)
-            else:
-                dz = sp.u - u
-                rate = self.climb_rate if dz > 0 else self.descent_rate
-                mag = min(rate, math.sqrt(2.0 * ab * abs(dz)), abs(dz) / dt)
-                vdu = math.copysign(mag, dz)
-        # acceleration limit
-        dve, dvn = vde - ve, vdn - vn
-        m = math.hypot(dve, dvn)
-        if m > a * dt:
-            dve, dvn = dve * a * dt / m, dvn * a * dt / m
-        dvu = max(-a * dt, min(a * dt, vdu - vu))
-        nve, nvn, nvu = ve + dve, vn + dvn, vu + dvu
-        hs = math.hypot(nve, nvn)
-        if hs > lim.max_speed_mps:
-            nve, nvn = nve * lim.max_speed_mps / hs, nvn * lim.max_speed_mps / hs
-        e += 0.5 * (ve + nve) * dt
-        n += 0.5 * (vn + nvn) * dt
-        u += 0.5 * (vu + nvu) * dt
-        self.acc = [(nve - ve) / dt, (nvn - vn) / dt, (nvu - vu) / dt]
+                wps = (prev, tgt, nxt)
+            self._ft_key, self._ft_state, self._ft_wps = key, state, wps
+        return self._ft_wps
+
+    def _fly(self, dt: float) -> None:
+        sp = self._sp
+        p = self.params
+        if sp is None or sp.resolved is None:
+            sp = self._sp = _Work("loiter", tuple(self.pos), self._acc_rad(), hold=math.inf)
+            sp.started, sp.resolved, sp.prev = True, tuple(self.pos), tuple(self.pos)
+        if self.on_ground:
+            wants_up = sp.kind != "land" and sp.resolved[2] is not None and sp.resolved[2] > self.pos[2] + 0.05
+            if not wants_up:
+                self.traj.reset(self.pos)
+                self.vel = [0.0, 0.0, 0.0]
+                self.acc = [0.0, 0.0, 0.0]
+                return
+        lim = self._limits()
+        wps = self._waypoints(sp)
+        vz_ff = None
+        if sp.kind == "land":
+            vz_ff = -_interpolate(self.pos[2], p["MPC_LAND_ALT2"], max(p["MPC_LAND_ALT1"], p["MPC_LAND_ALT2"]),
+                                  p["MPC_LAND_SPEED"], p["MPC_Z_VEL_MAX_DN"])
+        ramp = None
+        if sp.kind == "takeoff" and self.pos[2] < p["MPC_LAND_ALT1"]:
+            acc = p["MPC_ACC_UP_MAX"]
+            if p["MPC_TKO_RAMP_T"] > EPS:
+                acc = min(acc, p["MPC_TKO_SPEED"] / p["MPC_TKO_RAMP_T"])
+            ramp = (p["MPC_TKO_SPEED"], acc)
+        if self.on_ground:  # nothing moves sideways before lift-off
+            wps = tuple((self.pos[0], self.pos[1], w[2]) if w[2] is not None else w for w in wps)
+        self.traj.update(wps, lim, dt, self.pos, vz_ff=vz_ff, takeoff_ramp=ramp)
+        self._integrate(dt)
+
+    def _integrate(self, dt: float) -> None:
+        """The vehicle tracks the trajectory set-point exactly (no tracking error)."""
+        e, n, u = self.traj.pos
+        ve, vn, vu = self.traj.vel
+        ae, an, au = self.traj.acc
         if u <= 0.0:
             u = 0.0
-            nvu = max(nvu, 0.0)
-            if not self.on_ground and (self._descending or not self.armed or nvu <= 0.0):
-                nve = nvn = nvu = 0.0
+            if not self.on_ground and vu <= 0.0:
+                ve = vn = vu = ae = an = au = 0.0
                 self.on_ground = True
-                self._emit("landed", text="Landing detected", state=False)
-                if self.armed:
-                    self._disarm_at = self.t + lim.land_disarm_delay_s
+                self.traj.reset((e, n, 0.0))
+                self._emit("landed", text="Landing detected")
+                if self.armed and self.params["COM_DISARM_LAND"] > 0:
+                    self._disarm_at = self.t + self.params["COM_DISARM_LAND"]
+            elif self.on_ground and vu < 0.0:
+                ve = vn = vu = ae = an = au = 0.0
+                self.traj.reset((self.pos[0], self.pos[1], 0.0))
+                e, n = self.pos[0], self.pos[1]
         elif self.on_ground and u > 0.05:
             self.on_ground = False
             self._disarm_at = None
             self._emit("airborne", text="Takeoff detected")
         self.pos = [e, n, u]
-        self.vel = [nve, nvn, nvu]
+        self.vel = [ve, vn, vu]
+        self.acc = [ae, an, au]
         # attitude: heading along the horizontal velocity, tilt from the horizontal acceleration
-        if math.hypot(nve, nvn) > 0.5:
-            self.yaw = math.atan2(nve, nvn)
-        ae, an = self.acc[0], self.acc[1]
+        if math.hypot(ve, vn) > 0.5:
+            self.yaw = math.atan2(ve, vn)
         fwd = ae * math.sin(self.yaw) + an * math.cos(self.yaw)
         right = ae * math.cos(self.yaw) - an * math.sin(self.yaw)
         self.pitch = -math.atan2(fwd, G)
         self.roll = math.atan2(right, G)
+
+
+def _interpolate(x: float, x_low: float, x_high: float, y_low: float, y_high: float) -> float:
+    """math::interpolate: y_low below x_low, y_high above x_high, linear in between."""
+    if x <= x_low:
+        return y_low
+    if x >= x_high:
+        return y_high
+    return y_low + (x - x_low) / (x_high - x_low) * (y_high - y_low)

@@ -353,13 +353,16 @@ def same_item(a, b, xy_tol: int = 0) -> bool:
     )
 
 
-def schedule(items: list[Item], accel: float, cruise: float = 10.0, home=HOME, dt: float = 0.02):
-    """Commanded schedule of the NAV_WAYPOINTs after the takeoff: [(seq, t, allowance)].
+def schedule(items: list[Item], accel: float = 3.0, vel_max: float = 12.0, jerk: float = 4.0,
+             cruise: float = 5.0, home=HOME):
+    """PX4 bounds on when each NAV_WAYPOINT after the takeoff is reached: [(seq, t_lo, t_hi)].
 
-    ``t`` (s, from takeoff complete) is the sum of leg length / commanded DO_CHANGE_SPEED speed
-    and the holds of earlier waypoints.  ``allowance`` adds up |delta v| / accel over every
-    velocity change up to the waypoint (start from rest, turns and speed changes at pass-through
-    waypoints, stops at hold waypoints), plus the acceptance radius / speed and a few steps.
+    Times are seconds from takeoff complete.  Each leg is flown at most at its speed
+    v = min(DO_CHANGE_SPEED, MPC_XY_VEL_MAX), so ``t_lo`` is the sum of leg / v and the holds of
+    earlier waypoints, less the acceptance radius (reached R early).  A waypoint costs at most a
+    full stop and restart against that: braking from v takes v / (2a) + 2a / j seconds more than
+    cruising through the braking distance v^2 / 2a + 2av / j, and reaching v from rest takes
+    v / a + a / j for v^2 / 2a + va / 2j metres; ``t_hi`` adds both per waypoint (+ 20 Hz cycles).
     """
     import numpy as np
     import pymap3d
@@ -368,34 +371,24 @@ def schedule(items: list[Item], accel: float, cruise: float = 10.0, home=HOME, d
         e, n, _ = pymap3d.geodetic2enu(it.lat, it.lon, home[2], *home)
         return np.array([e, n])
 
-    nav = [i for i, it in enumerate(items) if it.command in (16, 20, 21, 22)]
     assert items[0].command == mavlink.MAV_CMD_NAV_TAKEOFF
     pos = enu(items[0])
     speed = cruise
     t = 0.0
-    allow = 0.0
-    v_prev = np.zeros(2)  # velocity leaving the previous point (0: stopped)
+    extra = 0.0
     out = []
     for i, it in enumerate(items[1:], start=1):
         if it.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            speed = it.param2
+            speed = it.param2 if it.param2 > 0 else cruise
             continue
         if it.command != mavlink.MAV_CMD_NAV_WAYPOINT:
             break
+        v = min(speed, vel_max)
         wp = enu(it)
-        leg = wp - pos
-        d = float(np.linalg.norm(leg))
-        v_leg = leg / d * speed
-        allow += float(np.linalg.norm(v_leg - v_prev)) / accel
-        t += d / speed
-        hold = it.param1 if it.param1 == it.param1 else 0.0
-        nxt = next((items[j] for j in nav if j > i), None)
-        through = hold == 0 and nxt is not None and nxt.command == mavlink.MAV_CMD_NAV_WAYPOINT
-        stop_allow = 0.0 if through else speed / accel
-        radius = it.param2 if it.param2 and it.param2 == it.param2 else 1.0
-        out.append((i, t, allow + stop_allow + radius / speed + 5 * dt))
-        allow += stop_allow
-        t += hold
-        v_prev = v_leg if through else np.zeros(2)
+        t += float(np.linalg.norm(wp - pos)) / v
+        extra += v / (2 * accel) + 2 * accel / jerk + v / accel + accel / jerk + 0.1
+        radius = it.param2 if it.param2 and it.param2 == it.param2 else 2.0
+        out.append((i, t - radius / v - 0.1, t + extra))
+        t += it.param1 if it.param1 == it.param1 else 0.0
         pos = wp
     return out

@@ -70,7 +70,7 @@ def test_identity_streams_and_requests(sitl):
         # parameters
         gcs.mav.param_request_read_send(1, 1, b"MPC_XY_CRUISE", -1)
         pv = wait_for(gcs, "PARAM_VALUE", None, 2, "PARAM_VALUE")
-        assert pv.param_id == "MPC_XY_CRUISE" and pv.param_value == pytest.approx(10.0)
+        assert pv.param_id == "MPC_XY_CRUISE" and pv.param_value == pytest.approx(5.0)  # PX4 default
 
 
 def test_commands_never_crash_on_nan_and_refuse_sensibly(sitl):
@@ -137,11 +137,12 @@ def test_wrong_target_ids_are_ignored(sitl):
 
 
 def test_flight_timing_at_speedup_20(sitl):
-    """Flown (simulated) time to each waypoint = distance / DO_CHANGE_SPEED speed + holds, within
-    the acceleration allowance; taken from the GLOBAL_POSITION_INT the mock sends just before each
-    MISSION_ITEM_REACHED (stamped with the simulated arrival time)."""
+    """Flown (simulated) time to each waypoint within PX4's bounds (distance / min(DO_CHANGE_SPEED,
+    MPC_XY_VEL_MAX) + holds, plus at most a stop and restart per waypoint); taken from the
+    GLOBAL_POSITION_INT the mock sends just before each MISSION_ITEM_REACHED (stamped with the
+    simulated time of the report)."""
     accel = 5.0
-    mock = sitl("--speedup", "20", "--max-accel-mps2", str(accel))
+    mock = sitl("--speedup", "20", "--max-accel-mps2", str(accel), "--param", "MPC_XY_VEL_MAX=20")
     legs = ((400.0, 0.0, 10.0, 0.0), (800.0, 0.0, 25.0, 0.0), (800.0, 500.0, 25.0, 5.0), (300.0, 500.0, 30.0, 0.0))
     items = sample_mission(legs=legs)
     with Gcs(mock.port) as gcs:
@@ -152,7 +153,7 @@ def test_flight_timing_at_speedup_20(sitl):
         t_reached: dict[int, float] = {}
         last_pos = None
         complete = landed = False
-        deadline = time.monotonic() + 40.0
+        deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline and not (complete and landed):
             m = gcs.recv(["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED", "MISSION_CURRENT", "EXTENDED_SYS_STATE"],
                          timeout=1.0)
@@ -171,9 +172,9 @@ def test_flight_timing_at_speedup_20(sitl):
         assert complete and landed, f"mission did not finish: {t_reached}\n{mock.log()[-2000:]}"
     assert sorted(t_reached) == list(range(len(items)))
     t0 = t_reached[0]
-    for seq, t_sched, allow in schedule(items, accel):
+    for seq, t_lo, t_hi in schedule(items, accel, vel_max=20.0):
         flown = t_reached[seq] - t0
-        assert abs(flown - t_sched) <= allow, (seq, flown, t_sched, allow)
+        assert t_lo <= flown <= t_hi, (seq, flown, t_lo, t_hi)
     # the final position is the landing point
     assert abs(last_pos.lat - items[-1].x) <= 30 and abs(last_pos.lon - items[-1].y) <= 30
 

@@ -1,9 +1,10 @@
-"""Unit tests of the mock's point-mass vehicle and mission executor (no sockets)."""
+"""Unit tests of the mock's PX4-like vehicle and mission executor (no sockets)."""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from conftest_sitl import HOME, Item, offset, sample_mission, schedule
@@ -11,7 +12,8 @@ from sitl_mock import px4
 from sitl_mock._mavlink import mavlink
 from sitl_mock.geo import LocalFrame
 from sitl_mock.items import MissionItem
-from sitl_mock.vehicle import ACCEPTED, DENIED, Limits, Vehicle
+from sitl_mock.params import Params
+from sitl_mock.vehicle import ACCEPTED, DENIED, Vehicle
 
 FRAME = LocalFrame(*HOME)
 DT = 0.02
@@ -47,67 +49,84 @@ def reached(events) -> dict[int, float]:
     return out
 
 
-def start(items, limits=None) -> Vehicle:
-    v = Vehicle(FRAME, limits or Limits())
+def start(items, params=None) -> Vehicle:
+    v = Vehicle(FRAME, params or Params())
     v.set_mission(to_items(items))
     assert v.arm()[0] == ACCEPTED
     assert v.start_mission()[0] == ACCEPTED
     return v
 
 
-@pytest.mark.parametrize("accel", [5.0, 2.5])
-def test_flown_times_match_schedule(accel):
+@pytest.mark.parametrize("accel", [3.0, 5.0])
+def test_flown_times_within_px4_bounds(accel):
     legs = ((300.0, 0.0, 10.0, 0.0), (700.0, 0.0, 20.0, 0.0), (700.0, 400.0, 20.0, 4.0),
             (300.0, 700.0, 30.0, 0.0), (0.0, 700.0, 15.0, 0.0))
     items = sample_mission(legs=legs)
-    v = start(items, Limits(max_accel_mps2=accel))
+    v = start(items, Params(MPC_ACC_HOR=accel, MPC_XY_VEL_MAX=20.0))
     events = fly(v)
     t = reached(events)
     assert sorted(t) == list(range(len(items))), "every item reached exactly once"
     t0 = t[0]  # takeoff complete
-    for seq, t_sched, allow in schedule(items, accel):
+    for seq, t_lo, t_hi in schedule(items, accel, vel_max=20.0):
         flown = t[seq] - t0
-        assert abs(flown - t_sched) <= allow, (seq, flown, t_sched, allow)
+        assert t_lo <= flown <= t_hi, (seq, flown, t_lo, t_hi)
     assert v.mission_state == mavlink.MISSION_STATE_COMPLETE
     assert v.on_ground and not v.armed
 
 
 def test_straight_leg_is_tight():
-    """One 1000 m leg at 20 m/s from rest to a stop: d/v plus the two speed changes only."""
-    items = sample_mission(legs=((1000.0, 0.0, 20.0, 0.0),))
+    """One 1000 m leg at 12 m/s from hover to a stop: d/v plus the jerk-limited start
+    (v/a + a/j s for v^2/2a + va/2j m) and the braking law's stop, reached R early."""
+    items = sample_mission(legs=((1000.0, 0.0, 12.0, 0.0),))
     v = start(items)
     t = reached(fly(v))
     flown = t[2] - t[0]
-    assert 50.0 + 20 / 10 - 0.5 <= flown <= 50.0 + 20 / 10 + 20 / 8 + 0.1
+    a, j, vc = 3.0, 4.0, 12.0
+    start_loss = vc / a + a / j - (vc * vc / (2 * a) + vc * a / (2 * j)) / vc
+    stop_loss_max = vc / (2 * a) + 2 * a / j
+    assert 1000 / vc + start_loss - 2.0 / vc <= flown <= 1000 / vc + start_loss + stop_loss_max
 
 
-def test_hold_and_pass_through():
+def test_hold_counts_from_radius_entry_and_pass_through():
     items = sample_mission(legs=((200.0, 0.0, 10.0, 6.0), (400.0, 0.0, 10.0, 0.0), (600.0, 0.0, 10.0, 0.0)))
     v = start(items)
     events = fly(v)
     t = reached(events)
     snaps = {ev.seq: ev.state for ev in events if ev.kind == "reached"}
     # seq: 0 takeoff, 1 speed, 2 wp(hold 6), 3 wp, 4 wp, 5 land
-    assert math.hypot(snaps[2].ve, snaps[2].vn) < 5.0, "stops at a hold waypoint"
-    current_after_hold = [ev.t for ev in events if ev.kind == "current" and ev.seq == 3]
-    assert current_after_hold and abs(current_after_hold[0] - t[2] - 6.0) <= 2 * DT
-    assert math.hypot(snaps[3].ve, snaps[3].vn) == pytest.approx(10.0, abs=0.3), "passes through without slowing"
-    assert t[4] - t[3] == pytest.approx(20.0, abs=0.5)
+    assert math.hypot(snaps[2].ve, snaps[2].vn) < 0.5, "stopped at the end of the hold"
+    # MISSION_ITEM_REACHED comes after the hold, which started at radius entry (a 20 Hz cycle)
+    entry = [ev.t for ev in events if ev.kind == "current" and ev.seq == 2][0]
+    assert t[2] - entry > 6.0
+    assert [ev.t for ev in events if ev.kind == "current" and ev.seq == 3][0] == pytest.approx(t[2], abs=1e-9)
+    # a straight pass-through is still braked towards it: the braking law with v_end = cruise at
+    # d = R gives the set-point at radius entry; the jerk-limited trajectory lags above it
+    a, j, r, vc = 3.0, 4.0, 2.0, 10.0
+    v_r = max(np.roots([1.0, 4 * a * a / j, -(2 * a * r + vc * vc)]).real)
+    assert v_r <= math.hypot(snaps[3].ve, snaps[3].vn) < vc, "passes through without stopping"
+    # 200 m at 10 m/s to a stop waypoint that is reported while braking
+    assert 20.0 - 0.3 <= t[4] - t[3] <= 20.0 + 10 / 6 + 1.5
 
 
 def test_limits_never_exceeded():
-    lim = Limits(max_speed_mps=12.0, max_accel_mps2=3.0)
+    """Speed <= MPC_XY_VEL_MAX, per-axis acceleration <= MPC_ACC_HOR, jerk <= MPC_JERK_AUTO."""
+    p = Params(MPC_XY_VEL_MAX=12.0, MPC_ACC_HOR=3.0)
     items = sample_mission(legs=((300.0, 0.0, 50.0, 0.0), (300.0, 300.0, 50.0, 0.0), (0.0, 0.0, 8.0, 0.0)))
-    v = Vehicle(FRAME, lim)
+    v = Vehicle(FRAME, p)
     v.set_mission(to_items(items))
     v.arm()
     v.start_mission()
+    vmax = 0.0
     while v.armed and v.t < 900:
-        prev = list(v.vel)
+        prev_v, prev_a = list(v.vel), list(v.acc)
         v.step(DT)
         v.drain_events()
-        assert math.hypot(v.vel[0], v.vel[1]) <= 12.0 + 1e-9
-        assert math.hypot(v.vel[0] - prev[0], v.vel[1] - prev[1]) <= 3.0 * DT + 1e-9
+        vmax = max(vmax, math.hypot(v.vel[0], v.vel[1]))
+        for k in (0, 1):
+            assert abs(v.vel[k] - prev_v[k]) <= 3.0 * DT + 1e-9
+            assert abs(v.acc[k]) <= 3.0 + 1e-9
+            assert abs(v.acc[k] - prev_a[k]) <= 4.0 * DT + 1e-9
+    assert vmax <= 12.0 + 1e-9 and vmax > 11.9
     assert v.mission_state == mavlink.MISSION_STATE_COMPLETE
 
 
@@ -145,7 +164,7 @@ def test_nan_parameters_are_harmless():
     v = start(items)
     events = fly(v)
     assert len(reached(events)) == 4
-    assert v.pos[0] == pytest.approx(100.0, abs=1.5)
+    assert v.pos[0] == pytest.approx(100.0, abs=2.0)  # lands where it is when the waypoint (R 2 m) is reached
     assert v.change_speed(NAN, NAN)[0] == ACCEPTED
     assert v.takeoff(NAN)[0] == DENIED  # disarmed after landing
 
