@@ -184,6 +184,7 @@ class Vehicle:
         self._jumps: dict[int, int] = {}
         self._nav_t = 0.0
         self._do_cycle = False
+        self._do_issued: int | None = None
         self.traj = PositionSmoothing()
         self._ft_key = None
         self._ft_state = None
@@ -431,6 +432,7 @@ class Vehicle:
     def _set_current(self, seq: int) -> None:
         self.current = seq
         self._works_item = None
+        self._do_issued = None
         if self.mode == px4.MISSION:
             self._works = []
             self._prev_valid = False  # MISSION_SET_CURRENT invalidates the previous set-point
@@ -484,18 +486,21 @@ class Vehicle:
             if item.command == DO_JUMP:
                 self._do_jump(item)
                 continue
+            seq = self.current
+            if self._do_issued != seq:  # issued on this cycle, reached on the next
+                self._do_issued = seq
+                if item.command == DO_CHANGE_SPEED:
+                    result, text = self.change_speed(item.param1, item.param2)
+                    self._emit("info" if result == ACCEPTED else "warning", seq, f"item {seq}: {text}")
+                else:
+                    self._emit("info", seq, f"item {seq}: command {item.command} ignored")
+                return False
             if self._do_cycle:
                 return False
             self._do_cycle = True
-            seq = self.current
-            if item.command == DO_CHANGE_SPEED:
-                result, text = self.change_speed(item.param1, item.param2)
-                self._emit("info" if result == ACCEPTED else "warning", seq, f"item {seq}: {text}")
-            else:
-                self._emit("info", seq, f"item {seq}: command {item.command} ignored")
+            self._do_issued = None
             self._emit("reached", seq, state=True)
             self._advance()
-            return False
         return False
 
     def _do_jump(self, item: MissionItem) -> None:
