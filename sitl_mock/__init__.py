@@ -4,7 +4,9 @@
 system id 1, component id 1, behind any pymavlink connection string.
 
 Modules
-    ``vehicle``        point-mass kinematics and the mission executor (pure, no sockets)
+    ``vehicle``        PX4-like navigator, mission executor and vehicle (pure, no sockets)
+    ``trajectory``     PX4's jerk-limited auto-mode trajectory (look-ahead, corner and braking laws)
+    ``params``         PX4 parameter names, defaults, ranges and types
     ``mission_store``  vehicle side of the MAVLink mission protocol (pure state machine)
     ``telemetry``      telemetry messages built from the vehicle state
     ``link``           the pymavlink connection with seeded loss / duplication
@@ -50,15 +52,19 @@ Commands (COMMAND_LONG and COMMAND_INT, each answered with COMMAND_ACK)
     DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT; anything else is MAV_RESULT_UNSUPPORTED.
     Starting a mission (DO_SET_MODE AUTO.MISSION or MISSION_START) is DENIED when disarmed or
     when there is no mission; while the mission runs it is ACCEPTED without restarting.
-    Also served: SET_MODE, MISSION_SET_CURRENT, PING, TIMESYNC and a few PX4 parameters
-    (MIS_TAKEOFF_ALT, MPC_XY_CRUISE, MPC_XY_VEL_MAX, MPC_ACC_HOR_MAX, MPC_Z_VEL_MAX_UP/DN,
-    NAV_ACC_RAD, RTL_RETURN_ALT, COM_DISARM_LAND; PARAM_SET changes the behaviour).
+    Also served: SET_MODE, MISSION_SET_CURRENT, PING, TIMESYNC.
+
+Parameters
+    PX4's parameter protocol over :mod:`sitl_mock.params` (PX4 names, defaults, ranges, types):
+    PARAM_REQUEST_LIST, PARAM_REQUEST_READ by name or index, PARAM_SET, each answered with
+    PARAM_VALUE (INT32 values bytewise, as PX4).  A PARAM_SET PX4 would refuse (unknown name,
+    NaN/inf, outside the range) changes nothing and is answered with a STATUSTEXT naming the
+    parameter and the reason (and the unchanged PARAM_VALUE for a known name).
 
 Flight timing semantics (what a planner can rely on) are described in :mod:`sitl_mock.vehicle`:
-legs are flown along straight lines at the latest DO_CHANGE_SPEED ground speed under the
-acceleration limit, waypoints with hold 0 followed by another waypoint are passed without
-stopping, a waypoint is reported reached on arrival within its acceptance radius and then held
-for param1 seconds.
+PX4's jerk-limited trajectory with the 3-point look-ahead, so every waypoint is approached as if
+the vehicle had to stop at the one after it; waypoints are reached at their acceptance radius,
+holds count from there and MISSION_ITEM_REACHED comes after the hold.
 """
 
 __all__ = ["__version__"]

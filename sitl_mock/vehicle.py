@@ -1,53 +1,51 @@
-"""Point-mass multicopter and mission executor.
+"""PX4-like multicopter (v1.14-v1.16 auto modes) and mission executor.
 
 Pure simulation: no sockets, no wall clock.  :meth:`Vehicle.step` advances simulated time by a
 fixed step ``dt`` (seconds); commands are plain method calls returning a ``MAV_RESULT`` and a
 reason; everything a ground station should hear about is appended to :attr:`Vehicle.events`
-(drained by the server).
+(drained by the server).  Parameters are PX4's (:mod:`sitl_mock.params`), read every step, so
+a PARAM_SET takes effect at once.
 
-Kinematics
-    State is position (east, north, up in metres, up = height above home) and velocity (m/s).
-    Each step the guidance computes a desired velocity, and the actual velocity moves towards it
-    by at most ``max_accel_mps2 * dt`` (horizontal vector limit; the same limit vertically).
-    Horizontal speed never exceeds ``max_speed_mps``; climb/descent rates are limited separately.
+Navigator (every 50 ms of simulated time, PX4's 20 Hz loop)
+    Keeps the position set-point triplet: previous set-point, current (position / takeoff /
+    land / loiter, with its acceptance radius R = waypoint param2 if > 0 else NAV_ACC_RAD) and
+    the next *position* item (DO items such as DO_CHANGE_SPEED are skipped when looking
+    ahead).  A waypoint is a stop (no next) if it holds (param1 > 0), has autocontinue off, or
+    no position item follows.  A waypoint is reached when the vehicle is within R horizontally
+    *and* NAV_MC_ALT_RAD vertically; its hold counts from that moment and MISSION_ITEM_REACHED
+    is sent when the hold ends.  A DO item is issued when it becomes current and is reached on
+    the next cycle; DO_CHANGE_SPEED param2 > 0 sets the cruise speed (anything else restores
+    MPC_XY_CRUISE), which the trajectory caps at MPC_XY_VEL_MAX.  Starting the mission resets
+    the cruise speed.  NAV_LAND first flies to the land point at the current altitude (a stop
+    waypoint), then descends there; MISSION_SET_CURRENT, mode changes and a new mission make the
+    next leg a direct flight (no valid previous set-point).
 
-Legs
-    A NAV_WAYPOINT leg is flown along the straight line from the previous target (or from where
-    the vehicle was, if there is none) to the waypoint, by pure pursuit of a point on that line,
-    at the most recent DO_CHANGE_SPEED ground speed (default ``cruise_speed_mps``).
+Trajectory (every step; :mod:`sitl_mock.trajectory`)
+    PX4's FlightTaskAuto + PositionSmoothing: per-axis jerk-limited velocity smoothing
+    (MPC_JERK_AUTO, MPC_ACC_HOR horizontally, MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX vertically),
+    x and y time-synchronised, speed from the look-ahead over (trajectory position, target,
+    next) that assumes a stop at next: corner law sqrt(MPC_XY_TRAJ_P MPC_ACC_HOR R tan(alpha/2))
+    and braking law v^2 + (4a^2/j) v = 2ad + v_end^2.  Climb at MPC_Z_V_AUTO_UP (MPC_TKO_SPEED
+    during takeoff below MPC_LAND_ALT1, acceleration <= MPC_TKO_SPEED / MPC_TKO_RAMP_T),
+    descend at MPC_Z_V_AUTO_DN; landing descends at MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1,
+    MPC_LAND_SPEED below MPC_LAND_ALT2, linear in between.
 
-    * The waypoint is *reached* when the vehicle is within the acceptance radius (param2; 0 or
-      NaN means ``acceptance_radius_m``) horizontally and within ``alt_acceptance_m`` vertically.
-      MISSION_ITEM_REACHED is reported at that moment (on arrival, before the hold).
-    * Hold (param1 > 0): the vehicle brakes so as to stop at the waypoint, is reached on
-      arrival, then holds ``param1`` simulated seconds at the waypoint before the next item
-      becomes current.
-    * Pass-through (param1 == 0 and the next navigation item is also a NAV_WAYPOINT): the
-      vehicle does not slow down; it turns towards the next leg limited only by the acceleration
-      limit.  So that a corner too sharp to hit within the radius does not cost a loop back, a
-      pass-through waypoint also counts as reached once the vehicle crosses the plane through
-      the waypoint perpendicular to the leg.
-    * Any other waypoint (followed by LAND, RTL, end of mission, ...) is a stop waypoint.
+Vehicle
+    Tracks the trajectory set-point exactly (so the MPC_XY_ERR_MAX time stretch, implemented,
+    never engages).  Touchdown is detected when the trajectory reaches the ground while
+    descending; the vehicle disarms COM_DISARM_LAND seconds later.  Heading follows the
+    horizontal velocity; roll and pitch follow the horizontal acceleration.
 
-    With these rules the time from one waypoint to the next is ``distance / speed + hold``
-    plus an acceleration allowance of at most ``|delta v| / max_accel`` per velocity change.
-
-Takeoff, land, RTL
-    NAV_TAKEOFF climbs vertically at ``climb_rate_mps`` to its altitude, then (if its lat/lon
-    is further than the acceptance radius) flies there and stops; it is reached when the vehicle
-    is at altitude above the takeoff point.  NAV_LAND flies to its lat/lon (0/0 = here), then
-    descends at ``descent_rate_mps`` until touchdown.  NAV_RETURN_TO_LAUNCH climbs to at least
-    ``rtl_alt_m``, flies home and lands.  After touchdown the vehicle disarms after
-    ``land_disarm_delay_s``.  A mission started on the ground whose first navigation item is
-    not a takeoff climbs vertically first (PX4 does the same).  Items with lat = lon = 0 mean
-    "the current position".
-
-Modes (PX4)
-    AUTO.MISSION runs the mission, AUTO.LOITER / POSCTL / ALTCTL / ... hold position (the hold
-    point is where the vehicle can stop), AUTO.TAKEOFF climbs to ``takeoff_alt_m`` then holds,
-    AUTO.LAND lands here, AUTO.RTL returns.  Leaving AUTO.MISSION pauses the mission; coming
+Takeoff, RTL, modes (PX4)
+    NAV_TAKEOFF climbs at the current position to its altitude (MIS_TAKEOFF_ALT if none), then
+    flies to its lat/lon if that is farther than R.  A mission started on the ground whose
+    first navigation item is a waypoint climbs first.  NAV_RETURN_TO_LAUNCH climbs to at least
+    RTL_RETURN_ALT, flies home and lands.  AUTO.MISSION runs the mission; AUTO.LOITER / POSCTL
+    / ... hold at the braking stop point; AUTO.TAKEOFF climbs to MIS_TAKEOFF_ALT then holds;
+    AUTO.LAND lands here; AUTO.RTL returns.  Leaving AUTO.MISSION pauses the mission; coming
     back resumes the current item.  Starting a completed mission restarts it from item 0.
-    A mission upload or clear during a mission switches to AUTO.LOITER.
+    A mission upload or clear during a mission switches to AUTO.LOITER.  Items with
+    lat = lon = 0 mean "the current position".
 """
 
 from __future__ import annotations

@@ -358,8 +358,9 @@ def schedule(items: list[Item], accel: float = 3.0, vel_max: float = 12.0, jerk:
     """PX4 bounds on when each NAV_WAYPOINT after the takeoff is reached: [(seq, t_lo, t_hi)].
 
     Times are seconds from takeoff complete.  Each leg is flown at most at its speed
-    v = min(DO_CHANGE_SPEED, MPC_XY_VEL_MAX), so ``t_lo`` is the sum of leg / v and the holds of
-    earlier waypoints, less the acceptance radius (reached R early).  A waypoint costs at most a
+    v = min(DO_CHANGE_SPEED, MPC_XY_VEL_MAX), so ``t_lo`` is the sum of leg / v and the holds up
+    to and including this waypoint's (MISSION_ITEM_REACHED follows the hold), less the acceptance
+    radius (reached R early).  A waypoint costs at most a
     full stop and restart against that: braking from v takes v / (2a) + 2a / j seconds more than
     cruising through the braking distance v^2 / 2a + 2av / j, and reaching v from rest takes
     v / a + a / j for v^2 / 2a + va / 2j metres; ``t_hi`` adds both per waypoint (+ 20 Hz cycles).
@@ -388,7 +389,7 @@ def schedule(items: list[Item], accel: float = 3.0, vel_max: float = 12.0, jerk:
         t += float(np.linalg.norm(wp - pos)) / v
         extra += v / (2 * accel) + 2 * accel / jerk + v / accel + accel / jerk + 0.1
         radius = it.param2 if it.param2 and it.param2 == it.param2 else 2.0
+        t += it.param1 if it.param1 == it.param1 else 0.0  # reported reached after its hold
         out.append((i, t - radius / v - 0.1, t + extra))
-        t += it.param1 if it.param1 == it.param1 else 0.0
         pos = wp
     return out

@@ -23,7 +23,7 @@ def test_demo_plans_flies_and_records(tmp_path):
     for name in ("solution.npz", "summary.json", "mission.plan", "mission.waypoints", "plan.rrd",
                  "flight.rrd", "trajectory.png", "convergence.png"):
         assert (out / name).stat().st_size > 0, name
-    assert "sitl-mock stopped" in r.stderr
+    assert "sitl-mock stopped" in " ".join(r.stderr.split())  # rich may wrap the line
     assert str(out) in r.stdout
     sol = Solution.load(out)
     assert sol.mode == "mobile" and sol.violations() == []

@@ -228,6 +228,9 @@ def test_sigint_is_a_clean_shutdown(sitl):
     ["--loss", "1.5"],
     ["--home", "95,10,0"],
     ["--speedup", "0"],
+    ["--param", "MPC_XY_VEL_MAX=25"],
+    ["--param", "NO_SUCH_PARAM=1"],
+    ["--param", "MPC_ACC_HOR=nan"],
 ])
 def test_cli_rejects_bad_input(args):
     r = subprocess.run([sys.executable, "-m", "sitl_mock", *args], capture_output=True, timeout=30)
