@@ -299,6 +299,7 @@ class Vehicle:
         self._state = NOT_STARTED if self.mission else NO_MISSION
         self.current = 0
         self._works, self._works_item = [], None
+        self._do_issued = None
         self._emit("current", 0)
         if running:
             self._emit("warning", text="Mission replaced during flight: holding")

@@ -203,7 +203,7 @@ def test_mavproxy_param_set_and_show(sitl, tmp_path):
     with open(out_path, "wb") as out:
         proc = subprocess.Popen(
             [sys.executable, MAVPROXY, f"--master=udpout:127.0.0.1:{mock.port}", "--target-system=1",
-             "--target-component=1", "--no-state"],
+             "--target-component=1", "--no-state", "--cmd=set param_ftp 0"],  # the mock has no MAVLink FTP
             stdin=subprocess.PIPE, stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path)
 
     def wait_for(text: str, timeout: float = 30.0) -> str:
@@ -235,12 +235,13 @@ def test_mavproxy_param_set_and_show(sitl, tmp_path):
         wait_for("MPC_ACC_HOR ", 10.0)
         got = wait_for("COM_OBL_RC_ACT ", 10.0)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        if proc.poll() is None:
+            cmd("exit")
+            try:
+                proc.wait(5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
     shown = {}
     for line in got.splitlines():
         parts = line.replace(">", " ").split()
