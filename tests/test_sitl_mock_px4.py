@@ -222,3 +222,23 @@ def test_takeoff_and_landing_rates_follow_px4_parameters():
     assert np.all(-down[:, 1] <= p["MPC_Z_V_AUTO_DN"] + 1e-9)
     # below MPC_LAND_ALT2 the set-point is MPC_LAND_SPEED; the trajectory is on it within 1 m
     assert_allclose(-down[down[:, 0] < p["MPC_LAND_ALT2"] - 1.0, 1], p["MPC_LAND_SPEED"], atol=0.05)
+
+
+def test_hold_counts_from_radius_entry():
+    """A 5 s hold starts when the vehicle enters R (still braking) and MISSION_ITEM_REACHED
+    comes when it ends, both on 20 Hz navigator cycles."""
+    items = mission([(0.0, 200.0), (0.0, 400.0)], radius=3.0, speed=12.0)
+    items[2] = MissionItem(2, items[2].frame, items[2].command, 0, 1, 5.0, 3.0, 0, NAN,
+                           items[2].x, items[2].y, items[2].z)
+    target = (0.0, 200.0)
+    entry = {}
+
+    def watch(v):
+        if "t" not in entry and math.hypot(v.pos[0] - target[0], v.pos[1] - target[1]) <= 3.0 \
+                and abs(v.pos[2] - ALT) <= 0.8:
+            entry["t"], entry["speed"] = v.t, math.hypot(v.vel[0], v.vel[1])
+
+    v, events = fly(items, on_step=watch)
+    t_reached = next(ev.t for ev in events if ev.kind == "reached" and ev.seq == 2)
+    assert entry["speed"] > 0.5, "the radius is entered while braking"
+    assert 5.0 - 1e-9 <= t_reached - entry["t"] <= 5.0 + 0.12
