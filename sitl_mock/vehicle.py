@@ -15,8 +15,8 @@ Navigator (every 50 ms of simulated time, PX4's 20 Hz loop)
     *and* NAV_MC_ALT_RAD vertically; its hold counts from that moment and MISSION_ITEM_REACHED
     is sent when the hold ends.  A DO item is issued when it becomes current and is reached on
     the next cycle; DO_CHANGE_SPEED param2 > 0 sets the cruise speed (anything else restores
-    MPC_XY_CRUISE), which the trajectory caps at MPC_XY_VEL_MAX.  Starting the mission resets
-    the cruise speed.  NAV_LAND first flies to the land point at the current altitude (a stop
+    MPC_XY_CRUISE), which the trajectory caps at MPC_XY_VEL_MAX.  Starting or resuming the
+    mission resets the cruise speed and replays the speed items before the current one (v1.15+).  NAV_LAND first flies to the land point at the current altitude (a stop
     waypoint), then descends there; MISSION_SET_CURRENT, mode changes and a new mission make the
     next leg a direct flight (no valid previous set-point).
 
@@ -278,9 +278,18 @@ class Vehicle:
             self._jumps = {}
             self._set_current(0)
         self._state = ACTIVE
-        self.cruise_mps = -1.0  # mission activation resets the cruise speed (on_activation)
+        # activation resets the cruise speed; v1.15+ replays the speed items already passed
+        self.cruise_mps = self._cached_speed()
+        self._pending_speed = None
         self._change_mode(px4.MISSION)
         return ACCEPTED, "mission started"
+
+    def _cached_speed(self) -> float:
+        """Cruise after the DO_CHANGE_SPEED items before the current one (-1 = MPC_XY_CRUISE)."""
+        for it in reversed(self.mission[:self.current]):
+            if it.command == DO_CHANGE_SPEED:
+                return float(it.param2) if finite(it.param2) and it.param2 > EPS else -1.0
+        return -1.0
 
     def set_current(self, seq: int) -> tuple[int, str]:
         """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT (the next leg is a direct flight)."""

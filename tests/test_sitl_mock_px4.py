@@ -242,3 +242,24 @@ def test_hold_counts_from_radius_entry():
     t_reached = next(ev.t for ev in events if ev.kind == "reached" and ev.seq == 2)
     assert entry["speed"] > 0.5, "the radius is entered while braking"
     assert 5.0 - 1e-9 <= t_reached - entry["t"] <= 5.0 + 0.12
+
+
+def test_resume_replays_the_speed_items_already_passed():
+    """Leaving AUTO.MISSION and coming back keeps the DO_CHANGE_SPEED cruise (v1.15+ replay)."""
+    from sitl_mock import px4
+
+    v = Vehicle(FRAME, Params())
+    v.set_mission(mission([(0.0, 300.0), (0.0, 600.0)], speed=9.0))
+    v.arm()
+    v.start_mission()
+    assert v.cruise_speed == 5.0, "MPC_XY_CRUISE until the first DO_CHANGE_SPEED"
+    while v.current < 3:
+        v.step(DT)
+    assert v.cruise_speed == 9.0
+    assert v.set_mode(px4.LOITER)[0] == mavlink.MAV_RESULT_ACCEPTED
+    v.change_speed(1, 4.0)  # a speed command while loitering ...
+    for _ in range(100):
+        v.step(DT)
+    assert v.cruise_speed == 4.0
+    assert v.set_mode(px4.MISSION)[0] == mavlink.MAV_RESULT_ACCEPTED
+    assert v.cruise_speed == 9.0, "... is reset on activation and the mission's speed item replayed"
