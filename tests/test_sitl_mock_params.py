@@ -221,7 +221,16 @@ def test_mavproxy_param_set_and_show(sitl, tmp_path):
         proc.stdin.flush()
 
     try:
-        wait_for(f"Received {len(NAMES)} parameters", 40.0)
+        # MAVProxy learns the PX4 (bytewise INT32) encoding from the heartbeat: fetch again once
+        # the vehicle is detected, in case the first fetch finished before that
+        wait_for("Detected vehicle", 40.0)
+        done = f"Received {len(NAMES)} parameters"
+        n0 = wait_for(done, 40.0).count(done)
+        cmd("param fetch")
+        deadline = time.monotonic() + 20
+        while out_path.read_text(errors="replace").count(done) <= n0:
+            assert time.monotonic() < deadline, out_path.read_text(errors="replace")[-2000:]
+            time.sleep(0.1)
         cmd("param set MPC_XY_VEL_MAX 16.5")
         cmd("param set COM_OBL_RC_ACT 5")
         cmd("param set MPC_ACC_HOR -2")
