@@ -1,0 +1,124 @@
+"""Beams for every instant: a dense schedule of re-optimised beams along a planned trajectory.
+
+With beams fixed over a slot the rate is peaked at the slot position (the beams null the
+inter-user interference there) while the UAV moves up to V_max dt within the slot, so the
+delivered rate (:mod:`delivered`) falls short of the slot samples and the sensing margin dips.
+:func:`dense_schedule` re-optimises the beams S times per slot along the path:
+
+* grid: t_i = -dt/2 + i dt / S, i = 0 .. N S (N S + 1 points), i.e. the plan's window
+  [-dt/2, (N - 1/2) dt] from its first to its last instant; the schedule's own t0 is -dt/2 and
+  its slot dt / S, so the file conventions of a plan apply to it unchanged;
+* positions: ``path="smooth"`` samples the flyable trajectory s(t) of
+  :func:`dynamics.smooth_positions` (at rest at q[0] at the first point and at q[N-1] at the
+  last; its steps meet the plan's speed and acceleration at the dense slot), ``"linear"`` the
+  linear interpolation of the plan (S even contains every plan instant);
+* beams: :func:`beamforming.optimize_beams` at every point, warm-started from the neighbour
+  toward the plan instant of the same slot (each slot's chain starts from the plan's beams),
+  slots in parallel (:func:`parallel.pmap`);
+* ``segment_points`` = L > 0 also imposes the sensing constraint at L positions of the path
+  spread over the interval in which each point's beams are in force (both ends included): the
+  sensing rows are those of virtual targets at the same distances (with a ULA the steering
+  vector depends on the distance only, eq. 5), so the problem is P3 with J L rows.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from . import dynamics
+from .beamforming import optimize_beams
+from .parallel import pmap
+from .scenario import Scenario
+from .solution import Solution
+
+
+def dense_times_s(slots: int, slot_s: float, sub_slots: int) -> np.ndarray:
+    """t_i = -dt/2 + i dt / S, i = 0 .. N S (the module docstring)."""
+    S = int(sub_slots)
+    if S < 1:
+        raise ValueError(f"sub_slots must be >= 1, not {sub_slots!r}")
+    return -0.5 * slot_s + np.arange(slots * S + 1) * (slot_s / S)
+
+
+def dense_positions(plan: Solution, sub_slots: int, path: str = "smooth") -> np.ndarray:
+    """Positions of the dense schedule (N S + 1, 2) [m] on the grid of :func:`dense_times_s`."""
+    t = dense_times_s(plan.N, plan.slot_s, sub_slots)
+    if path == "smooth":
+        q = dynamics.smooth_positions(plan.q, plan.slot_s, t)
+        q[0], q[-1] = plan.q[0], plan.q[-1]           # exact: s is at rest there (round-off)
+        return q
+    if path == "linear":
+        tn = np.arange(plan.N) * plan.slot_s
+        return np.column_stack([np.interp(t, tn, plan.q[:, 0]), np.interp(t, tn, plan.q[:, 1])])
+    raise ValueError(f"path must be 'smooth' or 'linear', not {path!r}")
+
+
+def segment_scenario(sc: Scenario, center_m: np.ndarray, positions_m: np.ndarray) -> Scenario:
+    """``sc`` with the sensing rows of every target seen from every one of ``positions_m``.
+
+    Virtual target (l, j) lies east of ``center_m`` at the horizontal distance of m_j from
+    position l, so a(center, virtual) = a(q_l, m_j) and Gamma d^2 is the same (eqs 4, 5, 10a).
+    """
+    c = np.asarray(center_m, dtype=float).reshape(2)
+    p = np.asarray(positions_m, dtype=float).reshape(-1, 2)
+    dist = np.linalg.norm(p[:, None, :] - sc.targets_m[None], axis=-1).reshape(-1)
+    virt = c + dist[:, None] * np.array([1.0, 0.0])
+    return sc.replace(targets_m=virt)
+
+
+def _chain(item, sc: Scenario, method: str, design: str):
+    """Beams along one slot's points, from the plan instant outward, each warm from the last."""
+    points, order, warm0, segments = item
+    out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for branch in order:
+        warm = warm0
+        for i in branch:
+            s = sc if segments is None else segment_scenario(sc, points[i], segments[i])
+            r = optimize_beams(s, points[i], method=method, design=design, warm=warm)
+            out[i] = (r.w, r.R)
+            warm = out[i]
+    return out
+
+
+def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = "smooth",
+                   segment_points: int = 0, method: str = "fast", workers: int | None = None
+                   ) -> Solution:
+    """The dense beam schedule of ``plan`` (module docstring): a Solution of N S + 1 points at
+    slot dt / S with ``extra["schedule_t0_s"] = -dt/2``."""
+    S = int(sub_slots)
+    dt = plan.slot_s
+    t = dense_times_s(plan.N, dt, S)
+    q = dense_positions(plan, S, path)
+    P = q.shape[0]
+    segments = None
+    if segment_points > 0:
+        tp = -0.5 * dt + np.arange(P) * (dt / S)
+        frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
+        ts = tp[:, None] + frac[None, :] * (dt / S)       # the interval of each point's beams
+        tq = np.concatenate([[tp[0] - dt / S], tp, [tp[-1] + dt / S]])
+        qq = np.vstack([q[:1], q, q[-1:]])               # held outside the schedule
+        segments = np.stack([np.interp(ts, tq, qq[:, 0]), np.interp(ts, tq, qq[:, 1])], axis=-1)
+    slot_of = np.clip(np.floor(t / dt + 0.5).astype(int), 0, plan.N - 1)
+    items = []
+    for n in range(plan.N):
+        idx = np.flatnonzero(slot_of == n)
+        if idx.size == 0:
+            continue
+        c = int(idx[np.argmin(np.abs(t[idx] - n * dt))])
+        fwd = [int(i) for i in idx if i >= c]
+        back = [int(i) for i in idx[::-1] if i < c]
+        items.append((q, [fwd, back], (plan.w[n], plan.Rs[n]), segments))
+    design = plan.design if plan.design in ("isac", "comm-only", "sensing-only") else "isac"
+    parts = pmap(functools.partial(_chain, sc=sc, method=method, design=design), items,
+                 workers=workers, description="beam schedule")
+    beams = {i: wr for part in parts for i, wr in part.items()}
+    w = np.stack([beams[i][0] for i in range(P)])
+    R = np.stack([beams[i][1] for i in range(P)])
+    extra = dict(plan.extra)
+    extra.update(schedule_t0_s=-0.5 * dt, sub_slots=S, plan_slot_s=dt, schedule_path=path,
+                 segment_points=int(segment_points))
+    return Solution.build(sc, q, w, R, design=plan.design, mode=plan.mode, gamma=plan.gamma,
+                          slot_s=dt / S, iterations=plan.iterations, history=plan.history,
+                          feasible=plan.feasible, extra=extra)
