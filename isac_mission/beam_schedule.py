@@ -5,9 +5,11 @@ inter-user interference there) while the UAV moves up to V_max dt within the slo
 delivered rate (:mod:`delivered`) falls short of the slot samples and the sensing margin dips.
 :func:`dense_schedule` re-optimises the beams S times per slot along the path:
 
-* grid: t_i = -dt/2 + i dt / S, i = 0 .. N S (N S + 1 points), i.e. the plan's window
-  [-dt/2, (N - 1/2) dt] from its first to its last instant; the schedule's own t0 is -dt/2 and
-  its slot dt / S, so the file conventions of a plan apply to it unchanged;
+* grid: t_i = -dt/2 + i dt / S on the plan's clock, i = 0 .. N S (N S + 1 points), i.e. the
+  plan's window [-dt/2, (N - 1/2) dt] from its first to its last instant. The schedule keeps
+  its own clock (instant i at i dt / S, the motion starts at its first instant) and its slot
+  dt / S, so the file conventions of a plan apply to it unchanged;
+  ``extra["plan_time_offset_s"]`` = -dt/2 is where its 0 falls on the plan's clock;
 * positions: ``path="smooth"`` samples the flyable trajectory s(t) of
   :func:`dynamics.smooth_positions` (at rest at q[0] at the first point and at q[N-1] at the
   last; its steps meet the plan's speed and acceleration at the dense slot), ``"linear"`` the
@@ -86,7 +88,7 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
                    segment_points: int = 0, method: str = "fast", workers: int | None = None
                    ) -> Solution:
     """The dense beam schedule of ``plan`` (module docstring): a Solution of N S + 1 points at
-    slot dt / S with ``extra["schedule_t0_s"] = -dt/2``."""
+    slot dt / S (its own clock: point i at i dt / S)."""
     S = int(sub_slots)
     dt = plan.slot_s
     t = dense_times_s(plan.N, dt, S)
@@ -117,7 +119,7 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
     w = np.stack([beams[i][0] for i in range(P)])
     R = np.stack([beams[i][1] for i in range(P)])
     extra = dict(plan.extra)
-    extra.update(schedule_t0_s=-0.5 * dt, sub_slots=S, plan_slot_s=dt, schedule_path=path,
+    extra.update(plan_time_offset_s=-0.5 * dt, sub_slots=S, plan_slot_s=dt, schedule_path=path,
                  segment_points=int(segment_points))
     return Solution.build(sc, q, w, R, design=plan.design, mode=plan.mode, gamma=plan.gamma,
                           slot_s=dt / S, iterations=plan.iterations, history=plan.history,

@@ -1,10 +1,10 @@
 """What a schedule delivers in continuous time: rate, sensing margin and acceleration (issue 13).
 
 A *schedule* is P points q[i] at the instants t_i = t0 + i * slot_s with beams w[i], R_s[i]
-(a :class:`~isac_mission.solution.Solution`; ``t0`` = ``extra["schedule_t0_s"]``, 0 for a plan
-from the optimiser). The beams of point i are in force while round((t - t0) / slot_s) = i, so
-the schedule's window is [t0 - slot_s / 2, t0 + (P - 1/2) slot_s] (P slots, T for a plan) and
-each point owns one slot of it. The UAV moves along a *path* (times, positions): for a plan its
+(a :class:`~isac_mission.solution.Solution`, on its own clock: t0 = 0 unless given). The beams
+of point i are in force while round((t - t0) / slot_s) = i, so the schedule's window is
+[t0 - slot_s / 2, t0 + (P - 1/2) slot_s] (P slots, T for a plan) and each point owns one slot
+of it. The UAV moves along a *path* (times, positions): for a plan its
 own points, linearly interpolated (at rest at q[0] before t0 and at q[P-1] after the last
 instant, :mod:`dynamics`); for a flight the telemetry.
 
@@ -66,20 +66,15 @@ class Delivered:
         return float(np.sum(w[self.margin_db < -db]) / np.sum(w))
 
 
-def schedule_t0_s(sol) -> float:
-    """t0 of a schedule: ``extra["schedule_t0_s"]`` (a dense schedule) or 0 (a plan)."""
-    return float((sol.extra or {}).get("schedule_t0_s", 0.0))
-
-
 def schedule_window_s(sol, t0_s: float | None = None) -> tuple[float, float]:
     """[t0 - slot_s / 2, t0 + (P - 1/2) slot_s]."""
-    t0 = schedule_t0_s(sol) if t0_s is None else float(t0_s)
+    t0 = 0.0 if t0_s is None else float(t0_s)
     return (t0 - 0.5 * sol.slot_s, t0 + (sol.N - 0.5) * sol.slot_s)
 
 
 def beams_in_force(sol, times_s: np.ndarray, t0_s: float | None = None) -> np.ndarray:
     """Index i of the beams in force at each time: clip(round((t - t0) / slot_s), 0, P - 1)."""
-    t0 = schedule_t0_s(sol) if t0_s is None else float(t0_s)
+    t0 = 0.0 if t0_s is None else float(t0_s)
     t = np.asarray(times_s, dtype=float)
     return np.clip(np.floor((t - t0) / sol.slot_s + 0.5).astype(int), 0, sol.N - 1)
 
@@ -137,7 +132,7 @@ def along_path(sol, path_t_s: np.ndarray, path_q_m: np.ndarray, *,
     position is linear in between and held before the first / after the last sample.
     path_alt_m : (L,) altitudes (default: the plan's H).
     """
-    t0 = schedule_t0_s(sol) if t0_s is None else float(t0_s)
+    t0 = 0.0 if t0_s is None else float(t0_s)
     lo, hi = schedule_window_s(sol, t0) if window_s is None else map(float, window_s)
     pt = np.asarray(path_t_s, dtype=float).reshape(-1)
     pq = np.asarray(path_q_m, dtype=float).reshape(-1, 2)
@@ -162,11 +157,8 @@ def along_path(sol, path_t_s: np.ndarray, path_q_m: np.ndarray, *,
 
 def along_plan(sol, *, nodes_per_piece: int = NODES_PER_PIECE) -> Delivered:
     """The schedule along its own trajectory (its points, linearly interpolated)."""
-    t0 = schedule_t0_s(sol)
-    t = t0 + np.arange(sol.N) * sol.slot_s
-    if sol.N == 1:
-        t = np.array([t0])
-    return along_path(sol, t, sol.q, t0_s=t0, nodes_per_piece=nodes_per_piece)
+    t = np.arange(sol.N) * sol.slot_s
+    return along_path(sol, t, sol.q, nodes_per_piece=nodes_per_piece)
 
 
 def along_track(sol, times_s: np.ndarray, positions_m: np.ndarray,

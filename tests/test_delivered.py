@@ -139,7 +139,7 @@ def test_dense_schedule_delivers_its_reported_rate_on_quick(small_plan):
     assert ds.N == 5 * 4 + 1 and ds.slot_s == 0.5
     assert ds.violations() == []
     d = dl.along_plan(ds)
-    assert_allclose(d.window_s, (-1.25, 9.25))
+    assert_allclose(d.window_s, (-0.25, 10.25))   # its own clock: T + dt / S
     assert d.avg_weighted_sum_rate >= 0.99 * ds.avg_weighted_sum_rate
     assert d.worst_margin_db >= -0.5
     # the plan's per-slot beams held over their slots do not (the reason for the schedule)
