@@ -30,7 +30,7 @@ import functools
 import numpy as np
 
 from . import dynamics
-from .beamforming import optimize_beams
+from .beamforming import SCA_MAX_ITER, optimize_beams
 from .parallel import pmap
 from .scenario import Scenario
 from .solution import Solution
@@ -70,7 +70,7 @@ def segment_scenario(sc: Scenario, center_m: np.ndarray, positions_m: np.ndarray
     return sc.replace(targets_m=virt)
 
 
-def _chain(item, sc: Scenario, method: str, design: str):
+def _chain(item, sc: Scenario, method: str, design: str, max_iter: int):
     """Beams along one slot's points, from the plan instant outward, each warm from the last."""
     points, order, warm0, segments = item
     out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -78,17 +78,22 @@ def _chain(item, sc: Scenario, method: str, design: str):
         warm = warm0
         for i in branch:
             s = sc if segments is None else segment_scenario(sc, points[i], segments[i])
-            r = optimize_beams(s, points[i], method=method, design=design, warm=warm)
+            r = optimize_beams(s, points[i], method=method, design=design, warm=warm,
+                               max_iter=max_iter)
             out[i] = (r.w, r.R)
             warm = out[i]
     return out
 
 
 def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = "smooth",
-                   segment_points: int = 0, method: str = "fast", workers: int | None = None
-                   ) -> Solution:
+                   segment_points: int = 0, method: str = "fast", workers: int | None = None,
+                   max_iter: int = SCA_MAX_ITER) -> Solution:
     """The dense beam schedule of ``plan`` (module docstring): a Solution of N S + 1 points at
-    slot dt / S (its own clock: point i at i dt / S)."""
+    slot dt / S (its own clock: point i at i dt / S).
+
+    ``max_iter`` caps the SCA iterations per point: a few steps from the neighbour's beams
+    track the optimum along the path (points are V dt / S apart) at a fraction of the cost.
+    """
     S = int(sub_slots)
     dt = plan.slot_s
     t = dense_times_s(plan.N, dt, S)
@@ -113,14 +118,15 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
         back = [int(i) for i in idx[::-1] if i < c]
         items.append((q, [fwd, back], (plan.w[n], plan.Rs[n]), segments))
     design = plan.design if plan.design in ("isac", "comm-only", "sensing-only") else "isac"
-    parts = pmap(functools.partial(_chain, sc=sc, method=method, design=design), items,
+    parts = pmap(functools.partial(_chain, sc=sc, method=method, design=design,
+                                   max_iter=int(max_iter)), items,
                  workers=workers, description="beam schedule")
     beams = {i: wr for part in parts for i, wr in part.items()}
     w = np.stack([beams[i][0] for i in range(P)])
     R = np.stack([beams[i][1] for i in range(P)])
     extra = dict(plan.extra)
     extra.update(plan_time_offset_s=-0.5 * dt, sub_slots=S, plan_slot_s=dt, schedule_path=path,
-                 segment_points=int(segment_points))
+                 segment_points=int(segment_points), schedule_max_iter=int(max_iter))
     return Solution.build(sc, q, w, R, design=plan.design, mode=plan.mode, gamma=plan.gamma,
                           slot_s=dt / S, iterations=plan.iterations, history=plan.history,
                           feasible=plan.feasible, extra=extra)
