@@ -127,11 +127,11 @@ def main() -> None:
     res = {"provenance": provenance(), "load_before": load(), "workers": args.workers}
     c0 = cpu_s()
     runs = [reference_s()]
-    jobs = {"quick": ([1, 2, 4, 8, 12, 16], [1, 2, 4], )}
+    jobs = {"quick": ([1, 2, 4, 8, 12, 16], [1, 2, 4])}
     if args.quick:
         jobs = {"quick": ([1, 2, 4, 8], [1])}
     else:
-        jobs["paper"] = ([1, 2, 4, 8, 12, 16], [1, 2, 4])
+        jobs["paper"] = ([1, 2, 4, 8, 12, 16, 32], [1, 2, 4])
     res["scenarios"] = {name: run_scenario(name, subs, seg, args.seg_points, args.workers,
                                            args.plans)
                         for name, (subs, seg) in jobs.items()}
