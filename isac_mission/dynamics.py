@@ -357,6 +357,9 @@ def fly_hover_fly_profile(start_m, hover_m, end_m, slots: int, slot_s: float,
     x, reached = p, True
     if fits(p) is None:
         reached = False
+        if L1 == 0:
+            raise ValueError(f"the end is {np.linalg.norm(e - s):.1f} m from the start: more than "
+                             f"{steps} steps reach ({max_distance_m(steps, *lim):.1f} m)")
         u = (p - s) / L1
         b, c = float(u @ (s - e)), float((s - e) @ (s - e))
         x = None

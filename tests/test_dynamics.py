@@ -168,6 +168,12 @@ def test_fly_hover_fly_profile_unreachable_hover_stops_short():
     assert need > 24
 
 
+def test_fly_hover_fly_profile_unreachable_end_raises():
+    for hover in ([0.0, 0.0], [0.0, 50.0]):
+        with pytest.raises(ValueError, match="steps reach"):
+            dy.fly_hover_fly_profile([0.0, 0.0], hover, [1000.0, 0.0], 10, 1.0, 30.0, 3.0)
+
+
 def test_velocity_reversal_needs_the_acceleration_budget():
     q = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 0.0], [0.0, 0.0]])
     assert dy.violations(q, 1.0, 30.0, 3.0) == []
