@@ -1,9 +1,9 @@
 """Dynamics and beam schedules (issue 13): what a plan delivers in continuous time.
 
 For each scenario (quick.toml, paper.toml) the current mobile ISAC plan (``plan_mobile``,
-kinematic model) is evaluated along its own trajectory (:mod:`isac_mission.delivered`: positions
+kinematic model) is evaluated along its own trajectory (:mod:`isac_mission.analysis.delivered`: positions
 linearly interpolated, the beams of point n in force while round(t / dt) = n), then dense beam
-schedules (:func:`isac_mission.beam_schedule.dense_schedule`) with S sub-slots per slot:
+schedules (:func:`isac_mission.beams.schedule.dense_schedule`) with S sub-slots per slot:
 
 * ``smooth``: points on the flyable moving-average trajectory, beams re-optimised per point;
 * ``smooth+seg L``: the same with the sensing constraint imposed at L positions of the interval
@@ -39,9 +39,9 @@ os.environ.setdefault("ISAC_NO_PROGRESS", "1")
 from baseline_sca import baseline_sca  # noqa: E402
 from common import cpu_s, load, provenance  # noqa: E402
 from isac_mission import Solution, load_scenario  # noqa: E402
-from isac_mission import delivered as dl  # noqa: E402
-from isac_mission.beam_schedule import dense_schedule  # noqa: E402
-from isac_mission.trajectory import plan_mobile  # noqa: E402
+from isac_mission.analysis import delivered as dl  # noqa: E402
+from isac_mission.beams.schedule import dense_schedule  # noqa: E402
+from isac_mission.planning.trajectory import plan_mobile  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results" / "bench_dynamics.json"
 #: The reference job's location (paper.toml, feasible, between the users and the sensing area).

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +126,7 @@ class Solution:
     ref_gain = _delegate("ref_gain", "beta (linear)")
     noise_w = _delegate("noise_w", "sigma^2 [W]")
     max_speed_mps = _delegate("max_speed_mps", "V~max [m/s]")
+    max_accel_mps2 = _delegate("max_accel_mps2", "acceleration limit [m/s^2] (None: kinematic)")
 
     @property
     def origin(self) -> np.ndarray:
@@ -185,7 +187,8 @@ class Solution:
         """Constraints that do not hold, recomputed from q, w and Rs (empty list = all hold).
 
         Checks power (eq. 10b/14b), beampattern gains (10a/14a), R_s PSD, and for mobile
-        solutions the endpoints (11, 12) and the speed limit (13).
+        solutions the endpoints (11, 12), the speed limit (13) and, when ``max_accel_mps2`` is
+        set, the acceleration limit with rest at both ends (:mod:`dynamics`), at ``slot_s``.
         """
         out = []
         p = self.power_w
@@ -204,7 +207,7 @@ class Solution:
                 out.append(f"q[1] = {self.q[0]} is not the start {self.start_m}")
             if not np.allclose(self.q[-1], self.end_m, atol=1e-6):
                 out.append(f"q[N] = {self.q[-1]} is not the end {self.end_m}")
-            for lim in vehicle.limits(self.max_speed_mps, self.slot_s):
+            for lim in vehicle.limits(self.max_speed_mps, self.slot_s, self.max_accel_mps2):
                 out += lim.violations(self.q, speed_rtol)
         return out
 
@@ -229,6 +232,9 @@ class Solution:
         d.mkdir(parents=True, exist_ok=True)
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         arrays.update({name: np.asarray(getattr(self, name)) for name in _SCALARS})
+        # NaN = the paper's kinematic model (no acceleration limit)
+        arrays["max_accel_mps2"] = np.asarray(np.nan if self.max_accel_mps2 is None
+                                              else self.max_accel_mps2)
         np.savez(d / "solution.npz", **arrays)
         (d / "summary.json").write_text(json.dumps(self.summary(), indent=2, sort_keys=True) + "\n")
         return d
@@ -245,13 +251,15 @@ class Solution:
         with np.load(d / "solution.npz") as z:
             arr = {name: z[name] for name in _ARRAYS}
             sca = {name: z[name].item() for name in _SCALARS}
+            acc = z["max_accel_mps2"].item() if "max_accel_mps2" in z.files else math.nan
         sc = dataclasses.replace(
             parse_scenario(summary["scenario"], where=f"{d / 'summary.json'}: scenario"),
             users_m=arr["users"], targets_m=arr["targets"], alpha=arr["alpha"],
             origin=tuple(float(x) for x in arr["origin"]), start_m=arr["start_m"],
             end_m=arr["end_m"], altitude_m=sca["altitude_m"], antennas=int(sca["antennas"]),
             spacing_wavelengths=sca["spacing_wavelengths"], max_power_w=sca["max_power_w"],
-            ref_gain=sca["ref_gain"], noise_w=sca["noise_w"], max_speed_mps=sca["max_speed_mps"])
+            ref_gain=sca["ref_gain"], noise_w=sca["noise_w"], max_speed_mps=sca["max_speed_mps"],
+            max_accel_mps2=None if math.isnan(acc) else float(acc))
         extra = dict(summary.get("extra", {}))
         optima = None
         if "optima_m" in extra:

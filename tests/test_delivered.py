@@ -9,9 +9,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 import isac_mission as im
-from isac_mission import beam_schedule as bs
-from isac_mission import channel, dynamics
-from isac_mission import delivered as dl
+from isac_mission.beams import schedule as bs
+from isac_mission.model import channel, dynamics
+from isac_mission.analysis import delivered as dl
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from isac_mission import dynamics as dy
+from isac_mission.model import dynamics as dy
 
 LIMITS = [(1.0, 30.0, 3.0), (2.0, 30.0, 5.0), (0.5, 20.0, 3.0), (1.0, 5.0, 10.0), (0.3, 12.0, 1.5)]
 
@@ -209,7 +209,7 @@ def test_smooth_positions_are_the_moving_average_and_flyable():
 
 def test_acceleration_limit_cone_bounds_the_second_differences_and_is_dpp():
     N, dt, A = 12, 1.0, 3.0
-    lim = dy.AccelerationLimit(N, dt, A)
+    lim = dy.AccelerationCone(N, dt, A)
     q_l = cp.Parameter((N, 2))
     d = cp.Variable((N, 2))
     target = np.array([200.0, 50.0])

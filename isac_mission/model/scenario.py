@@ -72,6 +72,8 @@ class _Uav(_Strict):
     end_m: Pair
     duration_s: float = Field(gt=0.0)
     slots: int = Field(ge=1)
+    #: Optional acceleration limit [m/s^2]; absent = the paper's kinematic model (speed only).
+    max_accel_mps2: float | None = Field(default=None, gt=0.0, allow_inf_nan=False)
 
 
 class _User(_Strict):
@@ -162,6 +164,9 @@ class Scenario:
     sensing_area_m: tuple | None = None
     #: True when the search box came from a [search] table (else it is the default box).
     search_given: bool = False
+    #: [uav] max_accel_mps2 [m/s^2]: ||v[n+1] - v[n]|| <= A dt with rest at both ends
+    #: (:mod:`dynamics`); None = the paper's kinematic model.
+    max_accel_mps2: float | None = None
 
     @property
     def K(self) -> int:  # noqa: N802 - the paper's symbol
@@ -195,8 +200,9 @@ class Scenario:
 
     @functools.cached_property
     def vehicle_limits(self) -> tuple:
-        """The UAV's limits on a trajectory (:mod:`vehicle`; the speed, eq. 13)."""
-        return vehicle.limits(self.max_speed_mps, self.slot_s)
+        """The UAV's limits on a trajectory (:mod:`vehicle`; the speed, eq. 13, and the
+        acceleration with rest at both ends when ``max_accel_mps2`` is set)."""
+        return vehicle.limits(self.max_speed_mps, self.slot_s, self.max_accel_mps2)
 
     @property
     def gamma_db(self) -> float:
@@ -225,9 +231,12 @@ class Scenario:
             source["radio"]["gamma_db"] = 10.0 * math.log10(g) if g > 0 else -math.inf
         if "antennas" in changes:
             source["radio"]["antennas"] = int(changes["antennas"])
-        for key in ("slots", "duration_s", "max_speed_mps"):
+        for key in ("slots", "duration_s", "max_speed_mps", "max_accel_mps2"):
             if key in changes:
-                source["uav"][key] = changes[key]
+                if changes[key] is None:
+                    source["uav"].pop(key, None)
+                else:
+                    source["uav"][key] = changes[key]
         return dataclasses.replace(self, source=source, **changes)
 
     def to_dict(self) -> dict:
@@ -286,6 +295,7 @@ _MESSAGES = {
     "missing": "required field is missing",
     "int_type": "must be an integer",
     "float_type": "must be a number",
+    "finite_number": "must be a finite number",
     "string_type": "must be a string",
     "too_short": "must have at least {min_length} entries",
     "list_type": "must be a list",
@@ -380,6 +390,7 @@ def parse_scenario(data: dict, *, where: str = "scenario") -> Scenario:
         end_m=end,
         duration_s=f.uav.duration_s,
         slots=f.uav.slots,
+        max_accel_mps2=f.uav.max_accel_mps2,
         users_m=users,
         alpha=alpha,
         targets_m=targets,

@@ -1,6 +1,8 @@
 """Vehicle limits on a trajectory of N slot positions q (N, 2) [m].
 
-The paper's kinematic model bounds the speed only (eq. 13). Each limit is one class that
+The paper's kinematic model bounds the speed only (eq. 13); ``[uav] max_accel_mps2`` adds the
+acceleration limit with rest at both ends (:class:`AccelerationLimit`, :mod:`dynamics`). Each
+limit is one class that
 
 * checks a trajectory exactly (:meth:`holds`, :meth:`first_violation`, :meth:`violations`), as
   the planners' acceptance tests and :meth:`Solution.violations` do, and
@@ -9,8 +11,7 @@ The paper's kinematic model bounds the speed only (eq. 13). Each limit is one cl
   :meth:`set_parameters` writes the values at q^l before every solve).
 
 :func:`limits` lists the limits of a scenario; the trajectory planner collects them from there,
-so another limit (an acceleration bound, say) is one more class here and one more entry in
-:func:`limits`.
+so another limit is one more class here and one more entry in :func:`limits`.
 """
 
 from __future__ import annotations
@@ -20,9 +21,14 @@ from typing import Protocol, Sequence
 import cvxpy as cp
 import numpy as np
 
+from . import dynamics
+
 #: The convex model uses a speed bound this much tighter, so solver tolerance never shows up
 #: as a speed violation (accepted steps are checked against V_max dt exactly).
 SPEED_MARGIN = 1e-7
+#: The same for the acceleration bound: its cones sit on second differences, which carry the
+#: solver's tolerance of three positions (a few 1e-9 relative on a saturated step).
+ACCEL_MARGIN = 1e-6
 #: Relative slack of the exact checks inside the planners.
 CHECK_RTOL = 1e-9
 
@@ -84,9 +90,61 @@ class SpeedLimit:
                                    float(np.linalg.norm(steps, axis=1).max()))
 
 
-def limits(max_speed_mps: float, slot_s: float) -> tuple[TrajectoryLimit, ...]:
+class AccelerationLimit:
+    """||v[n] - v[n-1]|| <= A dt for n = 0 .. N-1 with the rests v[-1] = v[N-1] = 0
+    (:mod:`dynamics`): ||(D2 q)[n]|| <= A dt^2 for the second-difference matrix D2.
+
+    In the trajectory step, D2 q = D2 q^l + D2 delta: one second-order cone per slot, affine in
+    delta, with D2 q^l and the bound as Parameters (DPP).
+    """
+
+    def __init__(self, max_accel_mps2: float, slot_s: float) -> None:
+        self.max_accel_mps2 = float(max_accel_mps2)
+        self.slot_s = float(slot_s)
+        self.max_d2_m = self.max_accel_mps2 * self.slot_s ** 2        # A dt^2
+
+    @staticmethod
+    def second_differences_m(q: np.ndarray) -> np.ndarray:
+        """||(D2 q)[n]|| (N,) [m] (the first and last rows are the departure and arrival)."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        if q.shape[0] < 2:
+            return np.zeros(q.shape[0])
+        return np.linalg.norm(dynamics.second_difference_matrix(q.shape[0]) @ q, axis=1)
+
+    def holds(self, q: np.ndarray, rtol: float = CHECK_RTOL) -> bool:
+        a = self.second_differences_m(q)
+        return bool(a.size == 0 or a.max() <= self.max_d2_m * (1 + rtol))
+
+    def first_violation(self, q: np.ndarray, rtol: float = CHECK_RTOL) -> tuple[int, ...] | None:
+        bad = np.flatnonzero(self.second_differences_m(q) > self.max_d2_m * (1 + rtol))
+        if bad.size == 0:
+            return None
+        n, N = int(bad[0]), int(np.atleast_2d(q).shape[0])
+        return tuple(i for i in (n - 1, n, n + 1) if 0 <= i < N)
+
+    def violations(self, q: np.ndarray, rtol: float) -> list[str]:
+        return dynamics.violations(q, self.slot_s, np.inf, self.max_accel_mps2, rtol)
+
+    @staticmethod
+    def constraints(delta: cp.Variable, N: int) -> tuple[list, dict]:
+        base = cp.Parameter((N, 2), name="d2q")               # D2 q^l
+        amax = cp.Parameter(nonneg=True, name="amax")         # A dt^2
+        D2 = dynamics.second_difference_matrix(N)
+        return [cp.norm(base + D2 @ delta, 2, axis=1) <= amax], {"base": base, "amax": amax}
+
+    def set_parameters(self, params: dict, q: np.ndarray) -> None:
+        d2 = dynamics.second_difference_matrix(q.shape[0]) @ q
+        params["base"].value = d2
+        params["amax"].value = max(self.max_d2_m * (1.0 - ACCEL_MARGIN),
+                                   float(np.linalg.norm(d2, axis=1).max()))
+
+
+def limits(max_speed_mps: float, slot_s: float,
+           max_accel_mps2: float | None = None) -> tuple[TrajectoryLimit, ...]:
     """The vehicle limits of a scenario (or of a solution), in the order they are compiled."""
-    return (SpeedLimit(max_speed_mps, slot_s),)
+    if max_accel_mps2 is None:
+        return (SpeedLimit(max_speed_mps, slot_s),)
+    return (SpeedLimit(max_speed_mps, slot_s), AccelerationLimit(max_accel_mps2, slot_s))
 
 
 def all_hold(lims: Sequence[TrajectoryLimit], q: np.ndarray, rtol: float = CHECK_RTOL) -> bool:

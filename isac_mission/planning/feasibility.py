@@ -22,6 +22,7 @@ import numpy as np
 from ..beams import Method, min_sensing_power
 from ..errors import InfeasibleProblem
 from ..parallel import pmap
+from ..model import dynamics
 from ..model.scenario import Scenario
 
 
@@ -181,8 +182,12 @@ def check_scenario(sc: Scenario, *, gamma_map: GammaMap | None = None, method: M
     if s_ok and e_ok:
         feas_pts = gm.points[mask.ravel()]
         path = feasible_graph_path(feas_pts, sc.start_m, sc.end_m, sc.max_step_m)
-        reachable = path is not None and path.hops <= sc.slots - 1
-        hops = path.hops if path is not None else None
+        hops = route_steps(sc, path.points) if path is not None else None
+        if (sc.max_accel_mps2 is not None and hops is not None and hops > sc.slots - 1
+                and straight_steps(sc) <= sc.slots - 1 and np.all(
+                    slot_gamma_max(sc, _straight_probe(sc), method) >= sc.gamma)):
+            hops = straight_steps(sc)
+        reachable = hops is not None and hops <= sc.slots - 1
         if not reachable:
             min_dur = shortest_feasible_duration(sc, feas_pts)
     return FeasibilityReport(
@@ -199,13 +204,18 @@ def shortest_feasible_duration(sc: Scenario, feasible_points: np.ndarray) -> flo
 
     A path of length L fits into N - 1 steps of V~max T / N when T >= L N / ((N - 1) V~max);
     the graph itself depends on the step, so the shortest path is taken on the grid graph with
-    edges up to the grid diagonal (the finest connectivity the grid can express).
+    edges up to the grid diagonal (the finest connectivity the grid can express). With an
+    acceleration limit the path is flown rest to rest per straight leg (one pause at each
+    corner, :func:`dynamics.route_steps`) and T = N x the shortest such slot (conservative).
     """
     link = max(sc.search_step_m * math.sqrt(2.0), sc.max_step_m)
     path = feasible_graph_path(feasible_points, sc.start_m, sc.end_m, link, weighted=True)
     if path is None:
         return None
     n = max(sc.slots - 1, 1)
+    if sc.max_accel_mps2 is not None:
+        return sc.slots * dynamics.shortest_route_slot_s(path.points, n, sc.max_speed_mps,
+                                                         sc.max_accel_mps2)
     return path.length_m * sc.slots / (n * sc.max_speed_mps)
 
 
@@ -227,22 +237,34 @@ def require_feasible_endpoints(sc: Scenario, method: Method = "fast") -> None:
 # FP2 for the trajectory planner: reachable region, routes, slot checks
 # ---------------------------------------------------------------------------------------------
 
+def straight_steps(sc: Scenario) -> int:
+    """Fewest steps from start to end along the straight line (rest to rest with an
+    acceleration limit, :func:`dynamics.min_steps`; else ceil(L / (V_max dt)))."""
+    L = float(np.linalg.norm(sc.end_m - sc.start_m))
+    return dynamics.min_steps(L, sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+
+
 def speed_infeasible(sc: Scenario, what: str) -> InfeasibleProblem:
     L = float(np.linalg.norm(sc.end_m - sc.start_m))
     n = max(sc.slots - 1, 1)
-    t_min = L * sc.slots / (n * sc.max_speed_mps)
+    t_min = sc.slots * dynamics.shortest_slot_s(L, n, sc.max_speed_mps, sc.max_accel_mps2)
+    if sc.max_accel_mps2 is None:
+        limit = f"of at most V_max dt = {sc.max_step_m:.2f} m"
+        fix = "raise uav.duration_s or uav.max_speed_mps"
+    else:
+        limit = (f"from rest to rest at uav.max_speed_mps = {sc.max_speed_mps:g} m/s and "
+                 f"uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2")
+        fix = "raise uav.duration_s, uav.max_speed_mps or uav.max_accel_mps2"
     return InfeasibleProblem(
         f"{what}: the end ({sc.end_m[0]:.1f}, {sc.end_m[1]:.1f}) m is {L:.1f} m from the start, "
-        f"more than the {sc.slots - 1} steps of at most V_max dt = {sc.max_step_m:.2f} m allow "
-        f"({math.ceil(L / sc.max_step_m - 1e-9)} steps needed); the shortest feasible duration "
-        f"is about {t_min:.1f} s (uav.duration_s = {sc.duration_s:g} s): raise uav.duration_s "
-        f"or uav.max_speed_mps")
+        f"more than the {sc.slots - 1} steps {limit} allow ({straight_steps(sc)} steps "
+        f"needed); the shortest feasible duration is about {t_min:.1f} s "
+        f"(uav.duration_s = {sc.duration_s:g} s): {fix}")
 
 
 def require_reachable(sc: Scenario, what: str = "no feasible trajectory") -> None:
     """Raise InfeasibleProblem when the end is farther from the start than N - 1 steps allow."""
-    if sc.slots > 1 and (np.linalg.norm(sc.end_m - sc.start_m)
-                         > (sc.slots - 1) * sc.max_step_m * (1 + 1e-12)):
+    if sc.slots > 1 and straight_steps(sc) > sc.slots - 1:
         raise speed_infeasible(sc, what)
 
 
@@ -325,16 +347,25 @@ def fp2_route(sc: Scenario, gm: GammaMap, method: Method,
     pts = gm.points[gm.feasible(sc.gamma).ravel()]
     nodes = graph_route(sc, pts, sc.start_m, sc.end_m, method)
     available = sc.slots - 1
-    if nodes is None or len(nodes) - 1 > available:
+    steps = None if nodes is None else route_steps(sc, nodes)
+    if sc.max_accel_mps2 is not None and steps is not None and steps > available:
+        # a rest-to-rest straight flight may still fit where the grid route's corners do not
+        if straight_steps(sc) <= available and np.all(
+                slot_gamma_max(sc, _straight_probe(sc), method) >= sc.gamma):
+            nodes, steps = np.vstack([sc.start_m, sc.end_m]), straight_steps(sc)
+    if nodes is None or steps > available:
         if full_map is not None:
             full = full_map()
             pts = full.points[full.feasible(sc.gamma).ravel()]
         t_min = shortest_feasible_duration(sc, pts)
-        need = (f"the shortest feasible path needs {len(nodes) - 1} steps of at most "
-                f"{sc.max_step_m:.2f} m, {available} are available"
+        how = (f"of at most {sc.max_step_m:.2f} m" if sc.max_accel_mps2 is None else
+               f"flown rest to rest per leg at uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2")
+        need = (f"the shortest feasible path needs {steps} steps {how}, {available} are "
+                f"available"
                 if nodes is not None else "no feasible path connects them at this speed")
         dur = (f"the shortest feasible duration is about {t_min:.1f} s (uav.duration_s = "
                f"{sc.duration_s:g} s): raise uav.duration_s or uav.max_speed_mps"
+               + (" or uav.max_accel_mps2" if sc.max_accel_mps2 is not None else "")
                if t_min is not None else
                "no duration suffices: start and end lie in different feasible regions "
                "(lower radio.gamma_db)")
@@ -344,6 +375,20 @@ def fp2_route(sc: Scenario, gm: GammaMap, method: Method,
             f"set of Gamma = {db(sc.gamma):.2f} dB in {available} steps: {need}; {dur}",
             gamma_max=None, where_m=None)
     return pts, nodes
+
+
+def route_steps(sc: Scenario, nodes: np.ndarray) -> int:
+    """Steps the route ``nodes`` needs: one per hop (kinematic), or every straight leg flown rest
+    to rest with a pause at each corner under an acceleration limit (:mod:`dynamics`)."""
+    if sc.max_accel_mps2 is None:
+        return len(nodes) - 1
+    return dynamics.route_steps(nodes, sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+
+
+def _straight_probe(sc: Scenario) -> np.ndarray:
+    """The straight rest-to-rest flight's slot positions (what the SF design flies)."""
+    return dynamics.straight_profile(sc.start_m, sc.end_m, sc.slots, sc.slot_s,
+                                     sc.max_speed_mps, sc.max_accel_mps2)
 
 
 def require_feasible_slots(sc: Scenario, q: np.ndarray, method: Method, what: str) -> None:

@@ -1,5 +1,10 @@
 """Initial and benchmark trajectories (Algorithm 1, line 1; the SF and FHF benchmarks).
 
+With ``[uav] max_accel_mps2`` set, SF and FHF are the accelerate-cruise-brake profiles of
+:mod:`dynamics` (rest to rest, at least one pause step at the hover point) and the graph route
+is flown rest to rest per straight leg (:func:`dynamics.route_profile`), so every initial
+trajectory meets the acceleration limit by construction.
+
 * :func:`straight_trajectory` -- SF: constant speed from start to end.
 * :func:`fly_hover_fly_trajectory` -- FHF: at V_max to the hover point, hover, at V_max to the
   end (or hover at the furthest point of that segment from which the end is still reachable).
@@ -18,9 +23,20 @@ import numpy as np
 
 from ...beams import Method, min_sensing_power
 from ...errors import InfeasibleProblem
+from ...model import dynamics
 from ...model.scenario import Scenario
 from ...solution import Solution
-from ..feasibility import graph_route, slot_gamma_max, speed_infeasible
+from ..feasibility import graph_route, route_steps, slot_gamma_max, speed_infeasible
+
+
+#: The profiles are built for an acceleration this much below the limit, so the convex steps
+#: that start from them have room under their tightened bound (vehicle.ACCEL_MARGIN).
+PROFILE_ACCEL_MARGIN = 2e-6
+
+
+def _profile_limits(sc: Scenario) -> tuple[float, float, float]:
+    """(slot_s, V, A) for the rest-to-rest profiles of this scenario (``max_accel_mps2`` set)."""
+    return sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2 * (1.0 - PROFILE_ACCEL_MARGIN)
 
 
 def hops(dist_m: float, step_m: float) -> int:
@@ -35,6 +51,11 @@ def straight_trajectory(sc: Scenario) -> np.ndarray:
         if not np.allclose(sc.start_m, sc.end_m):
             raise speed_infeasible(sc, "straight flight")
         return sc.start_m[None].copy()
+    if sc.max_accel_mps2 is not None:
+        try:
+            return dynamics.straight_profile(sc.start_m, sc.end_m, N, *_profile_limits(sc))
+        except ValueError:
+            raise speed_infeasible(sc, "straight flight") from None
     L = float(np.linalg.norm(sc.end_m - sc.start_m))
     if L / (N - 1) > sc.max_step_m * (1 + 1e-12):
         raise speed_infeasible(sc, "straight flight")
@@ -63,6 +84,11 @@ def fly_hover_fly_trajectory(sc: Scenario, hover_point) -> tuple[np.ndarray, dic
             raise speed_infeasible(sc, "fly-hover-fly")
         return s[None].copy(), {"hover_point_m": p.tolist(), "hover_at_m": s.tolist(),
                                 "hover_reached": bool(np.allclose(s, p)), "hover_slots": 1}
+    if sc.max_accel_mps2 is not None:
+        try:
+            return dynamics.fly_hover_fly_profile(s, p, e, N, *_profile_limits(sc))
+        except ValueError:
+            raise speed_infeasible(sc, "fly-hover-fly") from None
     L1 = float(np.linalg.norm(p - s))
     u = (p - s) / L1 if L1 > 0 else np.zeros(2)
     t = None
@@ -103,8 +129,19 @@ def fly_hover_fly_trajectory(sc: Scenario, hover_point) -> tuple[np.ndarray, dic
 
 
 def _retime(sc: Scenario, nodes: np.ndarray, hover_index: int) -> np.ndarray:
-    """Path nodes -> N slot positions: the spare slots hover at ``nodes[hover_index]``."""
+    """Path nodes -> N slot positions: the spare slots hover at ``nodes[hover_index]``.
+
+    With an acceleration limit every straight leg is flown rest to rest
+    (:func:`dynamics.route_profile`; the caller checks the intermediate slots' Gamma_max).
+    """
     N = sc.slots
+    if sc.max_accel_mps2 is not None:
+        try:
+            q = dynamics.route_profile(nodes, N - 1, nodes[hover_index], *_profile_limits(sc))
+        except ValueError as exc:
+            raise InfeasibleProblem(f"the graph route flown rest to rest: {exc}") from None
+        q[0], q[-1] = sc.start_m, sc.end_m
+        return q
     extra = N - len(nodes)
     assert extra >= 0
     q = np.vstack([nodes[:hover_index + 1], np.repeat(nodes[hover_index:hover_index + 1], extra, 0),
@@ -139,7 +176,9 @@ def initial_trajectory(sc: Scenario, hover_point, gamma: float, *, method: Metho
     if min_sensing_power(sc, p, method).gamma_max >= gamma:
         r1 = graph_route(scg, feasible_points, sc.start_m, p, method)
         r2 = graph_route(scg, feasible_points, p, sc.end_m, method)
-        if r1 is not None and r2 is not None and len(r1) + len(r2) - 2 <= sc.slots - 1:
+        if (r1 is not None and r2 is not None
+                and route_steps(sc, r1) + route_steps(sc, r2) + (sc.max_accel_mps2 is not None)
+                <= sc.slots - 1):
             nodes = np.vstack([r1, r2[1:]])
             hover_index = len(r1) - 1
             info["method"] = "graph-path via hover point"
@@ -148,7 +187,15 @@ def initial_trajectory(sc: Scenario, hover_point, gamma: float, *, method: Metho
         hover_index = int(np.argmin(np.linalg.norm(nodes - p, axis=1)))
         info["method"] = "graph-path, hovering at the node nearest the hover point"
     q = _retime(sc, nodes, hover_index)
-    info["hover_at_m"] = q[hover_index].tolist()
+    info["hover_at_m"] = nodes[hover_index].tolist()
+    if sc.max_accel_mps2 is not None:
+        # the rest-to-rest legs put slots between the route's nodes: check them as well
+        gmax = slot_gamma_max(sc, q, method)
+        if np.any(gmax < gamma):
+            raise InfeasibleProblem(
+                f"the rest-to-rest graph route leaves the feasible set at slots "
+                f"{np.flatnonzero(gmax < gamma).tolist()}: raise uav.duration_s or "
+                f"uav.max_accel_mps2")
     return q, info
 
 
@@ -166,7 +213,10 @@ def choose_hover_point(sc: Scenario, hover: Solution) -> np.ndarray:
 
 def _hover_rank(sc: Scenario, p: np.ndarray) -> tuple:
     """Flight steps start -> p -> end, then (x, y): the order of :func:`choose_hover_point`."""
-    V = sc.max_step_m
-    flight = (hops(float(np.linalg.norm(p - sc.start_m)), V)
-              + hops(float(np.linalg.norm(sc.end_m - p)), V))
+    d1, d2 = float(np.linalg.norm(p - sc.start_m)), float(np.linalg.norm(sc.end_m - p))
+    if sc.max_accel_mps2 is None:
+        flight = hops(d1, sc.max_step_m) + hops(d2, sc.max_step_m)
+    else:
+        lim = (sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+        flight = dynamics.min_steps(d1, *lim) + dynamics.min_steps(d2, *lim)
     return flight, round(float(p[0]), 6), round(float(p[1]), 6)

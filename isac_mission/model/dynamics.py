@@ -394,15 +394,110 @@ def fly_hover_fly_profile(start_m, hover_m, end_m, slots: int, slot_s: float,
 
 
 # ---------------------------------------------------------------------------------------------
+# Polyline routes flown rest to rest (the graph-route fallback and its FP2 bound)
+# ---------------------------------------------------------------------------------------------
+
+def route_legs(nodes_m: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """The corners of a polyline: consecutive collinear edges (same direction) merged, repeated
+    nodes dropped; (L + 1, 2) [m]."""
+    p = np.atleast_2d(np.asarray(nodes_m, dtype=float))
+    keep = [p[0]]
+    for x in p[1:]:
+        if np.linalg.norm(x - keep[-1]) > tol:
+            keep.append(x)
+    out = [keep[0]]
+    for i in range(1, len(keep)):
+        if len(out) >= 2 and i < len(keep):
+            a = out[-1] - out[-2]
+            b = keep[i] - out[-1]
+            cross = abs(a[0] * b[1] - a[1] * b[0])
+            if cross <= tol * np.linalg.norm(a) * np.linalg.norm(b) and a @ b > 0:
+                out[-1] = keep[i]
+                continue
+        out.append(keep[i])
+    return np.array(out)
+
+
+def route_steps(nodes_m: np.ndarray, slot_s: float, max_speed_mps: float,
+                max_accel_mps2: float | None) -> int:
+    """Steps to fly the polyline ``nodes_m`` with every leg rest to rest (one pause step at each
+    inner corner under an acceleration limit; kinematic: each leg at full speed, no pause)."""
+    legs = route_legs(nodes_m)
+    lengths = np.linalg.norm(np.diff(legs, axis=0), axis=1)
+    m = sum(min_steps(float(L), slot_s, max_speed_mps, max_accel_mps2) for L in lengths)
+    pauses = max(len(lengths) - 1, 0) if max_accel_mps2 is not None else 0
+    return int(m + pauses)
+
+
+def route_profile(nodes_m: np.ndarray, steps: int, hover_m, slot_s: float,
+                  max_speed_mps: float, max_accel_mps2: float | None) -> np.ndarray:
+    """The polyline flown rest to rest per leg in exactly ``steps`` steps, (steps + 1, 2) [m].
+
+    Each leg takes its fewest steps (:func:`min_steps`, ACB :func:`line_profile`), one pause
+    step at each inner corner; the spare steps hover at the corner nearest ``hover_m``. Every
+    step meets the speed and acceleration limits by construction.
+
+    Raises ValueError when the route needs more than ``steps`` steps.
+    """
+    legs = route_legs(nodes_m)
+    lim = (slot_s, max_speed_mps, max_accel_mps2)
+    need = route_steps(legs, *lim)
+    if need > steps:
+        raise ValueError(f"the route needs {need} steps, only {steps} given")
+    h = int(np.argmin(np.linalg.norm(legs - np.asarray(hover_m, float).reshape(2), axis=1)))
+    pause = 1 if max_accel_mps2 is not None else 0
+    out = [legs[:1]]
+    for i in range(len(legs)):
+        if i == h:
+            out.append(np.repeat(legs[i:i + 1], steps - need, axis=0))
+        if i + 1 < len(legs):
+            if i > 0:
+                out.append(np.repeat(legs[i:i + 1], pause, axis=0))
+            m = min_steps(float(np.linalg.norm(legs[i + 1] - legs[i])), *lim)
+            out.append(line_profile(legs[i], legs[i + 1], m, *lim)[1:])
+    q = np.vstack(out)
+    assert q.shape == (steps + 1, 2), q.shape
+    return q
+
+
+def shortest_route_slot_s(nodes_m: np.ndarray, steps: int, max_speed_mps: float,
+                          max_accel_mps2: float | None) -> float:
+    """The shortest slot dt with :func:`route_steps` (dt) <= ``steps`` (bisection; the step
+    count is non-increasing in dt)."""
+    legs = route_legs(nodes_m)
+    if len(legs) < 2:
+        return 0.0
+    if steps <= 0:
+        return math.inf
+    lim = (max_speed_mps, max_accel_mps2)
+    lengths = np.linalg.norm(np.diff(legs, axis=0), axis=1)
+    # lower bound: every leg alone; upper: each leg gets an equal share of the steps
+    pauses = (len(lengths) - 1) if max_accel_mps2 is not None else 0
+    if steps - pauses < len(lengths):
+        return math.inf
+    hi = max(shortest_slot_s(float(L), (steps - pauses) // len(lengths), *lim) for L in lengths)
+    lo = 0.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid <= 0 or route_steps(legs, mid, *lim) > steps:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-9 * hi:
+            break
+    return hi
+
+
+# ---------------------------------------------------------------------------------------------
 # The convex constraint for the trajectory subproblem
 # ---------------------------------------------------------------------------------------------
 
-class AccelerationLimit:
+class AccelerationCone:
     """||v[n] - v[n-1]|| <= A dt, rests included, as N second-order cones on ``D2 q`` (DPP).
 
     Build once per N, use in a cvxpy problem, and set the bound before each solve::
 
-        lim = AccelerationLimit(N, slot_s, max_accel_mps2)
+        lim = AccelerationCone(N, slot_s, max_accel_mps2)
         cons += lim.constraints(q_l + delta)     # any affine (N, 2) expression of the variable
         lim.update(q_l)                          # bound = max(A dt^2 (1 - margin), used at q_l)
 

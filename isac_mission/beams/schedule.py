@@ -29,11 +29,11 @@ import functools
 
 import numpy as np
 
-from . import dynamics
-from .beamforming import SCA_MAX_ITER, optimize_beams
-from .parallel import pmap
-from .scenario import Scenario
-from .solution import Solution
+from ..model import dynamics
+from .sca import SCA_MAX_ITER, optimize_beams
+from ..parallel import pmap
+from ..model.scenario import Scenario
+from ..solution import Solution
 
 
 def dense_times_s(slots: int, slot_s: float, sub_slots: int) -> np.ndarray:
@@ -124,9 +124,9 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
     beams = {i: wr for part in parts for i, wr in part.items()}
     w = np.stack([beams[i][0] for i in range(P)])
     R = np.stack([beams[i][1] for i in range(P)])
-    extra = dict(plan.extra)
+    extra = dict(plan.diagnostics)
     extra.update(plan_time_offset_s=-0.5 * dt, sub_slots=S, plan_slot_s=dt, schedule_path=path,
                  segment_points=int(segment_points), schedule_max_iter=int(max_iter))
     return Solution.build(sc, q, w, R, design=plan.design, mode=plan.mode, gamma=plan.gamma,
                           slot_s=dt / S, iterations=plan.iterations, history=plan.history,
-                          feasible=plan.feasible, extra=extra)
+                          feasible=plan.feasible, diagnostics=extra)

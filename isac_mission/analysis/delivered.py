@@ -22,7 +22,7 @@ import dataclasses
 
 import numpy as np
 
-from . import channel, dynamics
+from ..model import channel, dynamics
 
 #: Gauss-Legendre nodes per smooth piece (convergence is checked in tests/test_delivered.py).
 NODES_PER_PIECE = 16

@@ -1,0 +1,152 @@
+"""Plans under an acceleration limit ([uav] max_accel_mps2, issue 13): scenario field, initial
+trajectories, planner output and saved files, the unreachable-end message."""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import isac_mission as im
+from isac_mission.errors import ScenarioError
+from isac_mission.model import dynamics, vehicle
+from isac_mission.model.scenario import parse_scenario
+from isac_mission.planning.trajectory.initial import (fly_hover_fly_trajectory,
+                                                      straight_trajectory)
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = ROOT / "missions" / "quick.toml"
+
+
+def second_differences_by_hand(q: np.ndarray) -> np.ndarray:
+    """||q[n+1] - 2 q[n] + q[n-1]|| with q[-1] = q[0], q[N] = q[N-1] (rest at both ends)."""
+    qp = np.vstack([q[:1], q, q[-1:]])
+    return np.linalg.norm(qp[2:] - 2.0 * qp[1:-1] + qp[:-2], axis=1)
+
+
+@pytest.mark.parametrize("bad, phrase", [(0.0, "must be > 0"), (-1.0, "must be > 0"),
+                                         (math.nan, "finite"), (math.inf, "finite"),
+                                         ("3", "must be a number")])
+def test_bad_max_accel_is_rejected_naming_the_field(quick_toml, bad, phrase):
+    d = copy.deepcopy(quick_toml)
+    d["uav"]["max_accel_mps2"] = bad
+    with pytest.raises(ScenarioError) as info:
+        parse_scenario(d)
+    assert "uav.max_accel_mps2:" in str(info.value), str(info.value)
+    assert phrase in str(info.value), str(info.value)
+
+
+def test_absent_max_accel_is_the_kinematic_model(quick_toml):
+    sc = parse_scenario(quick_toml)
+    assert sc.max_accel_mps2 is None
+    assert [type(x) for x in sc.vehicle_limits] == [vehicle.SpeedLimit]
+    d = copy.deepcopy(quick_toml)
+    d["uav"]["max_accel_mps2"] = 3
+    sc3 = parse_scenario(d)
+    assert sc3.max_accel_mps2 == 3.0
+    assert [type(x) for x in sc3.vehicle_limits] == [vehicle.SpeedLimit,
+                                                     vehicle.AccelerationLimit]
+
+
+def test_acceleration_limit_checks_the_rests_and_names_the_slots():
+    lim = vehicle.AccelerationLimit(2.0, 1.0)          # A dt^2 = 2 m
+    q = np.array([[0.0, 0.0], [1.0, 0.0], [3.0, 0.0], [4.0, 0.0]])
+    assert lim.holds(q)
+    assert_allclose(lim.second_differences_m(q), second_differences_by_hand(q))
+    jump = np.array([[0.0, 0.0], [3.0, 0.0], [3.0, 0.0]])   # departs at 3 m/s^2
+    assert not lim.holds(jump)
+    assert lim.first_violation(jump) == (0, 1)
+    assert "departure from rest" in lim.violations(jump, 1e-9)[0]
+
+
+def test_sf_and_fhf_are_acb_profiles_with_the_closed_form_times():
+    sc = im.load_scenario(QUICK).replace(max_accel_mps2=3.0, slots=100, duration_s=40.0)  # dt 0.4 s
+    dt, V, A = sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2
+    for q in (straight_trajectory(sc),
+              fly_hover_fly_trajectory(sc, np.array([500.0, 600.0]))[0]):
+        assert second_differences_by_hand(q).max() <= A * dt * dt * (1 + 1e-9)
+        assert_allclose(q[[0, -1]], [sc.start_m, sc.end_m])
+    # FHF: each leg takes its fewest steps; m steps from rest to rest last (m + 1) dt, which
+    # is never shorter than the continuous accelerate-cruise-brake time and within 2 dt of it
+    p = np.array([500.0, 600.0])
+    q, info = fly_hover_fly_trajectory(sc, p)
+    assert info["hover_reached"]
+    moving = np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-9
+    m1 = int(np.argmax(~moving))                       # first zero step = arrival at p
+    assert_allclose(q[m1], p, atol=1e-9)
+    L1 = float(np.linalg.norm(p - sc.start_m))
+    assert m1 == dynamics.min_steps(L1, dt, V, A * (1 - 2e-6))
+    t_acb = dynamics.acb_time_s(L1, V, A)
+    assert t_acb <= (m1 + 1) * dt + 1e-9 <= t_acb + 2 * dt
+    # SF: the slowest cruise that arrives on time (constant speed between the ramps)
+    v = np.linalg.norm(np.diff(straight_trajectory(sc), axis=0), axis=1) / dt
+    assert_allclose(v.sum() * dt, np.linalg.norm(sc.end_m - sc.start_m))
+    assert_allclose(v[len(v) // 2], v.max())
+
+
+@pytest.fixture(scope="module")
+def accel_plan(tmp_path_factory):
+    sc = im.load_scenario(QUICK).replace(max_accel_mps2=3.0)
+    sol = im.plan_mobile(sc, workers=1, max_outer=4)
+    out = tmp_path_factory.mktemp("accel")
+    sol.save(out)
+    return sc, sol, out
+
+
+def test_saved_plan_meets_the_acceleration_limit_and_rests(accel_plan):
+    sc, sol, out = accel_plan
+    with np.load(out / "solution.npz") as z:
+        q, dt, A = z["q"], float(z["slot_s"]), float(z["max_accel_mps2"])
+        V = float(z["max_speed_mps"])
+    assert A == 3.0
+    assert second_differences_by_hand(q).max() <= A * dt * dt * (1 + 1e-6)
+    assert np.linalg.norm(q[1] - q[0]) <= A * dt * dt * (1 + 1e-6)      # departs from rest
+    assert np.linalg.norm(q[-1] - q[-2]) <= A * dt * dt * (1 + 1e-6)    # arrives at rest
+    assert np.linalg.norm(np.diff(q, axis=0), axis=1).max() <= V * dt * (1 + 1e-6)
+    loaded = im.Solution.load(out)
+    assert loaded.max_accel_mps2 == 3.0
+    assert loaded.violations() == []
+
+
+def test_isac_under_the_limit_is_no_worse_than_its_fhf_start(accel_plan):
+    sc, sol, _ = accel_plan
+    assert sol.history[-1] >= sol.history[0]
+    assert sol.extra["init"]["method"] == "fly-hover-fly"
+
+
+def test_kinematic_plan_saves_nan_for_no_acceleration_limit(tmp_path):
+    sc = im.load_scenario(QUICK)
+    sol = im.solve_beams(sc, (500.0, 500.0))
+    sol.save(tmp_path)
+    with np.load(tmp_path / "solution.npz") as z:
+        assert math.isnan(float(z["max_accel_mps2"]))
+    assert im.Solution.load(tmp_path).max_accel_mps2 is None
+
+
+def test_unreachable_end_under_the_acceleration_limit_exits_2_with_the_shortest_duration(
+        tmp_path):
+    text = QUICK.read_text()
+    assert "slots = 8\n" in text
+    p = tmp_path / "slow.toml"
+    p.write_text(text.replace("slots = 8\n", "slots = 8\nmax_accel_mps2 = 0.5\n"))
+    env = dict(os.environ, ISAC_NO_PROGRESS="1")
+    r = subprocess.run([sys.executable, "-m", "isac_mission.cli", "plan", str(p), "--out",
+                        str(tmp_path / "o"), "--workers", "1"], capture_output=True, text=True,
+                       timeout=600, cwd=ROOT, env=env)
+    assert r.returncode == 2, r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+    assert "max_accel_mps2" in r.stderr
+    # the straight rest-to-rest flight bounds it from below: 100 m in 7 steps of dt with
+    # D_max = A dt^2 (1 + 2 + 3 + 4 + 3 + 2 + 1) gives dt = sqrt(100 / 8), T = 8 dt = 28.3 s
+    t_straight = 8 * dynamics.shortest_slot_s(100.0, 7, 30.0, 0.5)
+    assert_allclose(t_straight, 8 * math.sqrt(12.5))
+    assert "shortest feasible duration is about" in r.stderr
+    t_msg = float(r.stderr.split("shortest feasible duration is about ")[1].split(" s")[0])
+    assert t_msg >= t_straight - 0.05
