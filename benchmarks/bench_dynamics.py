@@ -15,11 +15,18 @@ of time more than 0.5 dB short, the acceleration the path uses, and the schedule
 ratio to a reference job timed in the same run (``benchmarks/baseline_sca.py`` at one paper.toml
 location, run at the start and at the end; their mean is the reference).
 
-    .venv/bin/python benchmarks/bench_dynamics.py                   # both scenarios
-    .venv/bin/python benchmarks/bench_dynamics.py --plans out/dyn   # reuse saved plans
-    .venv/bin/python benchmarks/bench_dynamics.py --quick           # quick.toml, S <= 8
+    .venv/bin/python benchmarks/bench_dynamics.py --s-table                   # S table
+    .venv/bin/python benchmarks/bench_dynamics.py --s-table --plans out/dyn   # reuse plans
+    .venv/bin/python benchmarks/bench_dynamics.py --s-table --quick           # quick, S <= 8
 
 Raw records go to ``benchmarks/results/bench_dynamics.json``; the markdown table to stdout.
+
+Without ``--s-table`` (the default) it measures what was built: for quick.toml, paper.toml and
+paper_px4.toml (V_max 20 m/s, max_accel_mps2 = 3) the kinematic plan (``max_accel_mps2`` unset,
+slot beams held) and the dynamics-aware plan (``max_accel_mps2`` = 3 m/s^2, PX4's MPC_ACC_HOR
+default, with its beam schedule, ``plan_mobile``'s default in that mode): planned (reported)
+rate, continuous-time rate along the plan's own trajectory, worst margin, acceleration used,
+plan time / reference job. Raw records: ``benchmarks/results/bench_dynamics_integration.json``.
 """
 
 from __future__ import annotations
@@ -116,6 +123,80 @@ def table(res: dict) -> str:
     return "\n".join(out)
 
 
+OUT_INTEGRATION = ROOT / "benchmarks" / "results" / "bench_dynamics_integration.json"
+#: The dynamics-aware rows' acceleration limit where the scenario has none (PX4 MPC_ACC_HOR).
+ACCEL_MPS2 = 3.0
+
+
+def integration_row(label: str, sol: Solution, seconds: float, ref: float) -> dict:
+    d = dl.along_plan(sol)
+    from isac_mission.model import dynamics
+    m = dynamics.measure(sol.q, sol.slot_s)
+    return {"row": label, "points": sol.N, "slot_s": sol.slot_s,
+            "sub_slots": sol.diagnostics.get("sub_slots"),
+            "reported": sol.avg_weighted_sum_rate, "continuous": d.avg_weighted_sum_rate,
+            "ratio": d.rate_ratio, "worst_margin_db": d.worst_margin_db,
+            "short_0p5db": d.time_fraction_short(0.5), "max_accel_mps2": m.max_accel_mps2,
+            "max_speed_mps": m.max_speed_mps, "seconds": seconds, "time_per_ref": seconds / ref,
+            "optimiser_rate": sol.diagnostics.get("plan_avg_weighted_sum_rate"),
+            "schedule_s": sol.diagnostics.get("schedule_s"),
+            "violations": len(sol.violations())}
+
+
+def integration(workers: int, out_dir: Path | None) -> None:
+    res = {"provenance": provenance(), "load_before": load(), "workers": workers}
+    c0 = cpu_s()
+    runs = [reference_s()]
+    print("reference", runs, flush=True)
+    res["scenarios"] = {}
+    for name in ("quick", "paper", "paper_px4"):
+        sc = load_scenario(ROOT / "missions" / f"{name}.toml")
+        rows = []
+        for label, scx in (("kinematic plan, slot beams held", sc.replace(max_accel_mps2=None)),
+                           (f"dynamics-aware plan (A = {sc.max_accel_mps2 or ACCEL_MPS2:g}), "
+                            "beam schedule",
+                            sc if sc.max_accel_mps2 else sc.replace(max_accel_mps2=ACCEL_MPS2))):
+            t = time.perf_counter()
+            sol = plan_mobile(scx, workers=workers)
+            sec = time.perf_counter() - t
+            if out_dir is not None:
+                sol.save(out_dir / f"{name}_{'dyn' if scx.max_accel_mps2 else 'kin'}")
+            rows.append(integration_row(label, sol, sec, runs[0]))
+            print(name, rows[-1], flush=True)
+        res["scenarios"][name] = {"slots": sc.slots, "slot_s": sc.slot_s,
+                                  "max_speed_mps": sc.max_speed_mps, "rows": rows}
+    runs.append(reference_s())
+    ref = sum(runs) / len(runs)
+    for r in res["scenarios"].values():
+        for x in r["rows"]:
+            x["time_per_ref"] = x["seconds"] / ref
+    res.update(reference_runs=runs, reference_s=ref, load_after=load(), cpu_s=cpu_s() - c0)
+    OUT_INTEGRATION.parent.mkdir(parents=True, exist_ok=True)
+    OUT_INTEGRATION.write_text(json.dumps(res, indent=2) + "\n")
+    print(integration_table(res))
+
+
+def integration_table(res: dict) -> str:
+    ref = res["reference_s"]
+    out = [f"{res['provenance']}; load before/after {res['load_before']} / {res['load_after']}; "
+           f"{res['workers']} workers; reference job (baseline_sca at paper.toml "
+           f"{tuple(REFERENCE_Q)}) {res['reference_runs'][0]:.1f} s / "
+           f"{res['reference_runs'][1]:.1f} s (start / end), mean {ref:.1f} s.", "",
+           "| scenario | plan | beam points (S) | reported | continuous | ratio | worst margin "
+           "[dB] | time > 0.5 dB short | max accel [m/s^2] | max speed [m/s] | plan time [s] | "
+           "time / ref | violations |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in res["scenarios"].items():
+        for x in r["rows"]:
+            pts = f"{x['points']}" + (f" ({x['sub_slots']})" if x["sub_slots"] else "")
+            out.append(f"| {name} | {x['row']} | {pts} | {x['reported']:.3f} | "
+                       f"{x['continuous']:.3f} | {100 * x['ratio']:.2f} % | "
+                       f"{x['worst_margin_db']:+.2f} | {100 * x['short_0p5db']:.1f} % | "
+                       f"{x['max_accel_mps2']:.1f} | {x['max_speed_mps']:.1f} | "
+                       f"{x['seconds']:.0f} | {x['seconds'] / ref:.2f} | {x['violations']} |")
+    return "\n".join(out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2)
@@ -123,7 +204,13 @@ def main() -> None:
                     help="directory with saved {quick,paper}_isac plans to reuse")
     ap.add_argument("--quick", action="store_true", help="quick.toml only, S <= 8")
     ap.add_argument("--seg-points", type=int, default=3)
+    ap.add_argument("--s-table", action="store_true",
+                    help="the first phase's S table instead of the integration rows")
+    ap.add_argument("--out", type=Path, default=None, help="integration: save the plans here")
     args = ap.parse_args()
+    if not args.s_table:
+        integration(args.workers, args.out)
+        return
     res = {"provenance": provenance(), "load_before": load(), "workers": args.workers}
     c0 = cpu_s()
     runs = [reference_s()]

@@ -97,13 +97,15 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
                        gamma_map=None) -> list[Path]:
     """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution."""
     from .analysis import plots
+    from .beams.schedule import mission_solution
     from .flight import recording
     from .flight.mission import write_mission_files
 
     out_dir.mkdir(parents=True, exist_ok=True)
     sol.save(out_dir)
     written = [out_dir / "solution.npz", out_dir / "summary.json"]
-    written += list(write_mission_files(sol, out_dir))
+    # a beam schedule's waypoints are the optimiser's slots (plan_q), not every beam point
+    written += list(write_mission_files(mission_solution(sol), out_dir))
     written.append(recording.record_plan(sol, out_dir / "plan.rrd", scenario_text=scenario_text))
     if sol.mode == "hover":
         kw = {}
@@ -132,6 +134,10 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          acceptance: Acceptance = typer.Option(
              Acceptance.reoptimised, help="mobile: judge trajectory steps with re-optimised beams, "
                                           "or with the current beams as the paper's Algorithm 1"),
+         sub_slots: Optional[int] = typer.Option(
+             None, "--sub-slots", min=0,
+             help="mobile: beam points per slot of the saved beam schedule (0 = none; default: "
+                  "automatic when uav.max_accel_mps2 is set, none otherwise)"),
          ) -> None:
     """Plan beams and a hover point or trajectory; write solution, mission files, plan.rrd, figures."""
     sc = _load(scenario)
@@ -151,7 +157,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     else:
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
-                          acceptance=acceptance.value)
+                          acceptance=acceptance.value, sub_slots=sub_slots)
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
@@ -159,6 +165,14 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     if sol.mode == "hover":
         opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.hover_points_m)
         err.print(f"hover location(s): {opt} m", highlight=False)
+    if "plan_q" in sol.diagnostics:
+        err.print(f"beam schedule: {sol.diagnostics['sub_slots']} beam points per slot; the "
+                  f"optimiser's {len(sol.diagnostics['plan_q'])} slots average "
+                  f"{sol.diagnostics['plan_avg_weighted_sum_rate']:.4f} bps/Hz", highlight=False,
+                  soft_wrap=True)
+    from .analysis.delivered import report_lines
+    for line in report_lines(sol):
+        err.print(line, highlight=False, soft_wrap=True)
     err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False)
 
 
@@ -166,13 +180,26 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 @user_errors
 def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
           method: MethodChoice = typer.Option(MethodChoice.fast),
-          workers: Optional[int] = typer.Option(None, help="processes (default: all cores)")) -> None:
+          workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
+          plan_dir: Optional[Path] = typer.Option(
+              None, "--plan", help="also report what this plan folder's solution delivers in "
+                                   "continuous time along its own trajectory")) -> None:
     """Feasibility report: Gamma_max over the search area, start and end, reachability (FP2)."""
     from .planning.feasibility import check_scenario
     sc = _load(scenario)
+    plan_sol = None
+    if plan_dir is not None:
+        if not (plan_dir / "solution.npz").is_file():
+            raise ScenarioError(f"--plan {plan_dir}: no solution.npz there")
+        from .solution import Solution
+        plan_sol = Solution.load(plan_dir)
     report, _ = check_scenario(sc, method=method.value, workers=workers)
     for line in report.lines():
         out.print(line, highlight=False)
+    if plan_sol is not None:
+        from .analysis.delivered import report_lines
+        for line in report_lines(plan_sol):
+            out.print(f"plan {plan_dir}: {line}", highlight=False, soft_wrap=True)
     if not (report.start_feasible and report.end_feasible and report.feasible_fraction > 0):
         raise typer.Exit(2)
 
@@ -246,6 +273,12 @@ def review(rrd: Path = typer.Argument(..., help="plan.rrd or flight.rrd"),
         err.print(f"opened {rrd} in the rerun viewer", highlight=False)
         return
     out.print(recording.review_text(rrd), highlight=False)
+    sol_dir = rrd.parent
+    if (sol_dir / "solution.npz").is_file() and (sol_dir / "summary.json").is_file():
+        from .analysis.delivered import report_lines
+        from .solution import Solution
+        for line in report_lines(Solution.load(sol_dir)):
+            out.print(f"  {line}", highlight=False, soft_wrap=True)
 
 
 @app.command()

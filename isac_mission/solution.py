@@ -232,6 +232,10 @@ class Solution:
         d.mkdir(parents=True, exist_ok=True)
         arrays = {name: getattr(self, name) for name in _ARRAYS}
         arrays.update({name: np.asarray(getattr(self, name)) for name in _SCALARS})
+        if "plan_q" in self.diagnostics:      # a beam schedule: the optimiser's trajectory
+            arrays["plan_q"] = np.asarray(self.diagnostics["plan_q"], dtype=float)
+            arrays["plan_slot_s"] = np.asarray(float(self.diagnostics["plan_slot_s"]))
+            arrays["sub_slots"] = np.asarray(int(self.diagnostics["sub_slots"]))
         # NaN = the paper's kinematic model (no acceleration limit)
         arrays["max_accel_mps2"] = np.asarray(np.nan if self.max_accel_mps2 is None
                                               else self.max_accel_mps2)

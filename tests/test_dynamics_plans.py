@@ -150,3 +150,80 @@ def test_unreachable_end_under_the_acceleration_limit_exits_2_with_the_shortest_
     assert "shortest feasible duration is about" in r.stderr
     t_msg = float(r.stderr.split("shortest feasible duration is about ")[1].split(" s")[0])
     assert t_msg >= t_straight - 0.05
+
+
+# ---------------------------------------------------------------------------------------------
+# Beams for every instant: the saved schedule (dynamics-aware mode)
+# ---------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def small_dyn(tmp_path_factory):
+    """quick.toml with 6 slots of 2 s at 15 m/s and 3 m/s^2: the plan and its schedule."""
+    from isac_mission.beams import schedule
+    sc = im.load_scenario(QUICK).replace(slots=6, duration_s=12.0, max_speed_mps=15.0,
+                                         max_accel_mps2=3.0)
+    plan = im.plan_mobile(sc, init=(500.0, 500.0), workers=1, max_outer=3, sub_slots=0)
+    sched = schedule.with_schedule(plan, workers=1)
+    out = tmp_path_factory.mktemp("sched")
+    sched.save(out)
+    return sc, plan, sched, out
+
+
+def test_schedule_delivers_its_reported_rate_in_continuous_time(small_dyn):
+    from isac_mission.analysis import delivered
+    sc, plan, sched, _ = small_dyn
+    S = sched.diagnostics["sub_slots"]
+    assert sched.N == plan.N * S + 1
+    assert_allclose(sched.slot_s, plan.slot_s / S)
+    d = delivered.along_plan(sched)
+    assert_allclose(d.sample_avg_rate, sched.avg_weighted_sum_rate)
+    assert d.avg_weighted_sum_rate >= 0.99 * sched.avg_weighted_sum_rate
+    assert d.worst_margin_db >= -0.5
+
+
+def test_saved_schedule_is_flyable_at_its_own_slot_and_keeps_the_plan(small_dyn):
+    sc, plan, sched, out = small_dyn
+    with np.load(out / "solution.npz") as z:
+        q, dt, A = z["q"], float(z["slot_s"]), float(z["max_accel_mps2"])
+        plan_q, S = z["plan_q"], int(z["sub_slots"])
+        assert_allclose(float(z["plan_slot_s"]), plan.slot_s)
+    assert_allclose(plan_q, plan.q)
+    assert q.shape == (plan.N * S + 1, 2)
+    assert second_differences_by_hand(q).max() <= A * dt * dt * (1 + 1e-6)
+    assert_allclose(q[[0, -1]], [sc.start_m, sc.end_m])
+    assert im.Solution.load(out).violations() == []
+
+
+def test_mission_of_a_schedule_uses_the_optimiser_slots(small_dyn):
+    from isac_mission.beams.schedule import mission_solution
+    _, plan, sched, _ = small_dyn
+    m = mission_solution(sched)
+    assert_allclose(m.q, plan.q)
+    assert_allclose(m.slot_s, plan.slot_s)
+    assert mission_solution(plan) is plan
+
+
+def test_kinematic_mode_has_no_schedule_unless_asked(small_plan_kinematic):
+    sol = small_plan_kinematic
+    assert "plan_q" not in sol.diagnostics and sol.N == sol.scenario.slots
+
+
+@pytest.fixture(scope="module")
+def small_plan_kinematic():
+    sc = im.load_scenario(QUICK).replace(slots=5, duration_s=10.0, max_speed_mps=15.0)
+    return im.plan_mobile(sc, design="straight", workers=1)
+
+
+def test_check_and_review_report_the_continuous_time_rate(small_dyn, tmp_path):
+    _, _, sched, out = small_dyn
+    env = dict(os.environ, ISAC_NO_PROGRESS="1")
+    r = subprocess.run([sys.executable, "-m", "isac_mission.cli", "check", str(QUICK),
+                        "--plan", str(out), "--workers", "1"], capture_output=True, text=True,
+                       timeout=600, cwd=ROOT, env=env)
+    assert r.returncode == 0, r.stderr
+    assert "continuous-time rate along the plan" in r.stdout
+    assert "worst sensing margin over time" in r.stdout
+    assert "acceleration used" in r.stdout and "limit 3 m/s^2" in r.stdout
+    from isac_mission.analysis import delivered
+    d = delivered.along_plan(sched)
+    assert f"{d.avg_weighted_sum_rate:.3f} bps/Hz" in r.stdout

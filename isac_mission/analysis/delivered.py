@@ -190,3 +190,27 @@ def path_motion(times_s: np.ndarray, positions_m: np.ndarray) -> dynamics.Motion
     acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / span
     return dynamics.Motion(float(np.linalg.norm(v, axis=1).max()), float(acc.max()),
                            float(acc[0]), float(acc[-1]))
+
+
+def report_lines(sol) -> list[str]:
+    """What ``isac-mission check --plan`` and ``review`` print about a plan (or schedule):
+    its continuous-time rate along its own trajectory, the worst sensing margin over time and
+    the acceleration it asks of the vehicle (the discrete model with the rests, :mod:`dynamics`)."""
+    d = along_plan(sol)
+    lines = [f"continuous-time rate along the plan: {d.avg_weighted_sum_rate:.3f} bps/Hz "
+             f"({100 * d.rate_ratio:.2f} % of the reported {d.sample_avg_rate:.3f} bps/Hz; "
+             f"{sol.N} beam point(s) every {sol.slot_s:g} s)"]
+    if not np.isfinite(d.worst_margin_db):
+        lines.append("worst sensing margin over time: n/a (no sensing threshold)")
+    else:
+        lines.append(f"worst sensing margin over time: {d.worst_margin_db:+.2f} dB at "
+                     f"t = {d.worst_margin_time_s:.2f} s; more than 0.5 dB short "
+                     f"{100 * d.time_fraction_short(0.5):.1f} % of the time")
+    m = dynamics.measure(sol.q, sol.slot_s) if sol.mode == "mobile" else \
+        dynamics.Motion(0.0, 0.0, 0.0, 0.0)
+    limit = getattr(sol, "max_accel_mps2", None)
+    lim = ("kinematic model, no limit" if limit is None else f"limit {limit:g} m/s^2")
+    lines.append(f"acceleration used: {m.max_accel_mps2:.2f} m/s^2 ({lim}; departure "
+                 f"{m.start_accel_mps2:.2f}, arrival {m.end_accel_mps2:.2f}), "
+                 f"max speed {m.max_speed_mps:.2f} m/s")
+    return lines

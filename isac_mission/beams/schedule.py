@@ -25,7 +25,10 @@ delivered rate (:mod:`delivered`) falls short of the slot samples and the sensin
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
+import time
 
 import numpy as np
 
@@ -130,3 +133,60 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
     return Solution.build(sc, q, w, R, design=plan.design, mode=plan.mode, gamma=plan.gamma,
                           slot_s=dt / S, iterations=plan.iterations, history=plan.history,
                           feasible=plan.feasible, diagnostics=extra)
+
+
+#: Dynamics-aware plans (``[uav] max_accel_mps2`` set): the schedule's sub-slot spacing target
+#: [m] (S = ceil(longest plan step / this), at most MAX_SUB_SLOTS) and its segment points.
+#: benchmarks/RESULTS.md ("Dynamics and beam schedules") measured why: the margin >= -0.5 dB
+#: needs ~2.5 m between beam points without segment rows (segment rows hold it at any S), and
+#: the rate's shortfall shrinks like S^-0.8.
+SCHEDULE_SPACING_M = 2.5
+MAX_SUB_SLOTS = 16
+SEGMENT_POINTS = 3
+
+
+def auto_sub_slots(plan: Solution, spacing_m: float = SCHEDULE_SPACING_M,
+                   max_sub_slots: int = MAX_SUB_SLOTS) -> int:
+    """S for ``plan``: ceil(longest step / ``spacing_m``), in [1, ``max_sub_slots``]."""
+    if plan.N < 2:
+        return 1
+    step = float(np.linalg.norm(np.diff(plan.q, axis=0), axis=1).max())
+    return int(min(max(math.ceil(step / spacing_m - 1e-9), 1), max_sub_slots))
+
+
+def with_schedule(plan: Solution, sub_slots: int | None = None, *, method: str = "fast",
+                  workers: int | None = None, segment_points: int = SEGMENT_POINTS) -> Solution:
+    """The Solution that is flown: the dense schedule of ``plan`` (:func:`dense_schedule` on the
+    smooth path, the sensing constraint on every beam's segment), with the optimiser's sparse
+    trajectory kept as ``diagnostics["plan_q"]`` (``plan_q`` in solution.npz; the mission's
+    waypoints) and its sample average as ``plan_avg_weighted_sum_rate``.
+
+    ``avg_weighted_sum_rate`` of the result is the schedule's own sample average.
+    """
+    t0 = time.perf_counter()
+    S = auto_sub_slots(plan) if sub_slots is None else int(sub_slots)
+    seg = 0 if plan.gamma <= 0 else int(segment_points)
+    sched = dense_schedule(plan.scenario, plan, S, segment_points=seg, method=method,
+                           workers=workers)
+    diag = dict(sched.diagnostics)
+    diag.update(plan_q=plan.q.tolist(), plan_avg_weighted_sum_rate=plan.avg_weighted_sum_rate,
+                schedule_s=time.perf_counter() - t0)
+    return dataclasses.replace(sched, diagnostics=diag,
+                               solve_s=plan.solve_s + time.perf_counter() - t0)
+
+
+def mission_solution(sol: Solution) -> Solution:
+    """The sparse plan behind a schedule (``plan_q`` at ``plan_slot_s``) for the mission's
+    waypoints; beams from the schedule points nearest the plan instants. Returns ``sol`` itself
+    when it is no schedule."""
+    d = sol.diagnostics
+    if "plan_q" not in d:
+        return sol
+    q = np.asarray(d["plan_q"], dtype=float)
+    S, dt = int(d["sub_slots"]), float(d["plan_slot_s"])
+    # plan instant n dt is at schedule index n S + S / 2 (schedule clock starts at -dt / 2)
+    idx = np.clip(np.arange(q.shape[0]) * S + S // 2, 0, sol.N - 1)
+    return Solution.build(sol.scenario, q, sol.w[idx], sol.Rs[idx], design=sol.design,
+                          mode=sol.mode, gamma=sol.gamma, slot_s=dt, iterations=sol.iterations,
+                          history=sol.history, solve_s=sol.solve_s, feasible=sol.feasible,
+                          diagnostics={k: v for k, v in d.items() if k != "plan_q"})

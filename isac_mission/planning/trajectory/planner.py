@@ -172,7 +172,7 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
                 workers: int | None = None, max_outer: int = MAX_OUTER,
                 outer_rtol: float = OUTER_RTOL, init: Any = None,
                 gamma_map: GammaMap | None = None,
-                acceptance: str = "reoptimised") -> Solution:
+                acceptance: str = "reoptimised", sub_slots: int | None = None) -> Solution:
     """Plan a mobile UAV's trajectory and beams (P2 and its benchmarks), ``mode="mobile"``.
 
     Parameters
@@ -191,6 +191,12 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
         hold, then the beams are re-optimised. ``"reoptimised"`` (default) accepts a trial
         trajectory on the objective with the beams re-optimised at it (warm-started from the
         current ones); see the module docstring for why.
+    sub_slots : beams for every instant (:func:`beams.schedule.with_schedule`): None (default)
+        = the dense schedule when the scenario has ``max_accel_mps2`` (S chosen by
+        :func:`beams.schedule.auto_sub_slots`), none in the kinematic mode; 0 = never; S >= 1 =
+        always, S points per slot. The returned Solution is then the schedule (its q, beams and
+        average at slot dt / S), the optimiser's trajectory in ``diagnostics["plan_q"]``.
+        Sensing-only plans have no schedule (their covariances are P9 per point already).
 
     Raises
     ------
@@ -206,14 +212,21 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
         raise ValueError(f"method must be one of {METHODS}, not {method!r}")
     if acceptance not in ACCEPTANCE:
         raise ValueError(f"acceptance must be one of {ACCEPTANCE}, not {acceptance!r}")
+    if sub_slots is not None and (int(sub_slots) != sub_slots or sub_slots < 0):
+        raise ValueError(f"sub_slots must be None or an integer >= 0, not {sub_slots!r}")
     if design == "sensing-only":
         return _plan_sensing_only(sc, method=method, workers=workers, max_outer=max_outer,
                                   outer_rtol=outer_rtol, init=init, acceptance=acceptance)
     if design in ("straight", "fly-hover-fly"):
-        return _plan_benchmark(sc, design, method=method, workers=workers, init=init)
-    return _algorithm1(sc, design, method=method, workers=workers, max_outer=max_outer,
-                       outer_rtol=outer_rtol, init=init, gamma_map=gamma_map,
-                       acceptance=acceptance)
+        sol = _plan_benchmark(sc, design, method=method, workers=workers, init=init)
+    else:
+        sol = _algorithm1(sc, design, method=method, workers=workers, max_outer=max_outer,
+                          outer_rtol=outer_rtol, init=init, gamma_map=gamma_map,
+                          acceptance=acceptance)
+    if sub_slots == 0 or (sub_slots is None and sc.max_accel_mps2 is None):
+        return sol
+    from ...beams.schedule import with_schedule
+    return with_schedule(sol, sub_slots, method=method, workers=workers)
 
 
 def _plan_benchmark(sc: Scenario, design: str, *, method: Method, workers, init) -> Solution:
