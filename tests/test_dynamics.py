@@ -235,3 +235,35 @@ def test_bad_limits_are_rejected():
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="max_accel_mps2"):
             dy.max_distance_m(3, 1.0, 30.0, bad)
+
+
+def test_route_legs_merge_collinear_edges_and_drop_repeats():
+    nodes = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 0.0], [20.0, 0.0], [20.0, 10.0]])
+    assert_allclose(dy.route_legs(nodes), [[0, 0], [20, 0], [20, 10]])
+
+
+def test_route_profile_flies_each_leg_rest_to_rest_with_a_pause_at_corners():
+    dt, V, A = 1.0, 10.0, 2.0
+    nodes = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 30.0]])
+    m1, m2 = dy.min_steps(40.0, dt, V, A), dy.min_steps(30.0, dt, V, A)
+    assert dy.route_steps(nodes, dt, V, A) == m1 + 1 + m2
+    q = dy.route_profile(nodes, m1 + m2 + 4, nodes[2], dt, V, A)   # 3 spare steps at the end
+    assert q.shape == (m1 + m2 + 5, 2)
+    assert dy.violations(q, dt, V, A) == []
+    assert_allclose(q[m1], [40.0, 0.0])                   # at the corner ...
+    assert_allclose(q[m1 + 1], [40.0, 0.0])               # ... for one pause step
+    assert_allclose(q[-4:], np.repeat([[40.0, 30.0]], 4, axis=0))
+    with pytest.raises(ValueError, match="needs"):
+        dy.route_profile(nodes, m1 + m2, nodes[0], dt, V, A)
+
+
+def test_shortest_route_slot_is_the_first_that_fits():
+    V, A, steps = 10.0, 2.0, 20
+    nodes = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 30.0]])
+    dt = dy.shortest_route_slot_s(nodes, steps, V, A)
+    assert dy.route_steps(nodes, dt, V, A) <= steps
+    assert dy.route_steps(nodes, dt * (1 - 1e-6), V, A) > steps
+    # a single straight leg: the closed form
+    line = nodes[:2]
+    assert_allclose(dy.shortest_route_slot_s(line, steps, V, A),
+                    dy.shortest_slot_s(40.0, steps, V, A), rtol=1e-8)

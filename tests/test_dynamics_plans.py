@@ -227,3 +227,14 @@ def test_check_and_review_report_the_continuous_time_rate(small_dyn, tmp_path):
     from isac_mission.analysis import delivered
     d = delivered.along_plan(sched)
     assert f"{d.avg_weighted_sum_rate:.3f} bps/Hz" in r.stdout
+
+
+def test_check_reports_the_end_unreachable_under_the_acceleration_limit():
+    from isac_mission.planning.feasibility import check_scenario
+    sc = im.load_scenario(QUICK).replace(max_accel_mps2=0.5)
+    report, _ = check_scenario(sc, workers=1)
+    assert report.reachable is False
+    assert report.min_duration_s >= 8 * math.sqrt(12.5) - 1e-6    # the straight bound
+    assert "NOT reachable" in "\n".join(report.lines())
+    ok, _ = check_scenario(im.load_scenario(QUICK).replace(max_accel_mps2=3.0), workers=1)
+    assert ok.reachable is True and ok.hops_needed <= 7
