@@ -225,7 +225,8 @@ def plan_docs(draw):
         if where in ("item", "param") and items:
             it = draw(st.sampled_from(items))
             if where == "param":
-                it["params"][draw(st.integers(0, 6))] = draw(JUNK)
+                if it["params"]:        # an earlier mutation may have left a shorter list
+                    it["params"][draw(st.integers(0, len(it["params"]) - 1))] = draw(JUNK)
             else:
                 it[draw(st.sampled_from(["frame", "command", "autoContinue", "type", "params"]))] = draw(JUNK)
         elif where == "mission" and isinstance(mission, dict):
