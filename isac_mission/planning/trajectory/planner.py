@@ -39,8 +39,10 @@ outside the feasible set (Gamma_max(q[n]) < Gamma, checked at every slot), the s
 grid path is used instead: start -> hover point -> end if that fits into N - 1 steps (hovering
 there), else the shortest-hop path start -> end hovering at its node nearest the hover point.
 Every slot position is then a grid point of Q^h (or start/end), steps are <= V_max dt, the
-endpoints exact; the extra slots are spent hovering. ``init=`` overrides this (see
-:func:`plan_mobile`).
+endpoints exact; the extra slots are spent hovering. With ``max_accel_mps2`` the FHF and SF
+trajectories are the accelerate-cruise-brake profiles and the route is flown rest to rest per
+straight leg (:mod:`.initial`), so the start meets the acceleration limit too. ``init=``
+overrides this (see :func:`plan_mobile`).
 
 Trajectory step (P8.l)
 ----------------------
