@@ -238,3 +238,11 @@ def test_check_reports_the_end_unreachable_under_the_acceleration_limit():
     assert "NOT reachable" in "\n".join(report.lines())
     ok, _ = check_scenario(im.load_scenario(QUICK).replace(max_accel_mps2=3.0), workers=1)
     assert ok.reachable is True and ok.hops_needed <= 7
+
+
+def test_a_schedule_can_seed_the_next_plan(small_dyn):
+    sc, plan, sched, _ = small_dyn
+    again = im.plan_mobile(sc, init=sched, workers=1, max_outer=1, sub_slots=0)
+    assert again.N == sc.slots
+    assert again.history[0] >= plan.history[-1] * (1 - 1e-3)
+    assert again.violations() == []

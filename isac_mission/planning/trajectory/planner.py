@@ -149,6 +149,9 @@ def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tu
 def _explicit_init(sc: Scenario, init) -> tuple[np.ndarray, tuple | None] | None:
     """A full initial trajectory from ``init`` (mobile Solution or (N, 2) array), validated."""
     if isinstance(init, Solution) and init.mode == "mobile":
+        if "plan_q" in init.diagnostics:     # a beam schedule: start from its optimiser slots
+            from ...beams.schedule import mission_solution
+            init = mission_solution(init)
         q, warm = init.q.astype(float), (init.w, init.Rs)
     elif init is not None and not isinstance(init, (str, Solution)):
         q = np.asarray(init, dtype=float)
