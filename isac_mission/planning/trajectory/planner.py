@@ -39,8 +39,10 @@ outside the feasible set (Gamma_max(q[n]) < Gamma, checked at every slot), the s
 grid path is used instead: start -> hover point -> end if that fits into N - 1 steps (hovering
 there), else the shortest-hop path start -> end hovering at its node nearest the hover point.
 Every slot position is then a grid point of Q^h (or start/end), steps are <= V_max dt, the
-endpoints exact; the extra slots are spent hovering. ``init=`` overrides this (see
-:func:`plan_mobile`).
+endpoints exact; the extra slots are spent hovering. With ``max_accel_mps2`` the FHF and SF
+trajectories are the accelerate-cruise-brake profiles and the route is flown rest to rest per
+straight leg (:mod:`.initial`), so the start meets the acceleration limit too. ``init=``
+overrides this (see :func:`plan_mobile`).
 
 Trajectory step (P8.l)
 ----------------------
@@ -147,6 +149,9 @@ def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tu
 def _explicit_init(sc: Scenario, init) -> tuple[np.ndarray, tuple | None] | None:
     """A full initial trajectory from ``init`` (mobile Solution or (N, 2) array), validated."""
     if isinstance(init, Solution) and init.mode == "mobile":
+        if "plan_q" in init.diagnostics:     # a beam schedule: start from its optimiser slots
+            from ...beams.schedule import mission_solution
+            init = mission_solution(init)
         q, warm = init.q.astype(float), (init.w, init.Rs)
     elif init is not None and not isinstance(init, (str, Solution)):
         q = np.asarray(init, dtype=float)
