@@ -7,7 +7,7 @@ for ``benchmarks/bench_beamforming.py`` (it is not used by the package):
   Hermitian variables ``cp.Variable((M, M), hermitian=True)`` and ``>> 0`` constraints for
   W_1..W_K and R_s, the objective of eqs (19)-(21) written literally with traces, and solved
   with Clarabel's default settings;
-* the rank-one solution is rebuilt with Prop. 1 (eqs 38-40);
+* the rank-one solution is rebuilt with Prop. 1 (eqs 40-42);
 * it starts from the same point as ``optimize_beams`` (``beams.location._initial_point`` on the
   cheapest sensing covariance of ``min_sensing_power``, made exactly feasible by
   ``beams.location._repair``) and stops by the same rule: relative gain of the true objective

@@ -11,7 +11,7 @@ Methods
 ``sdr``  (the paper's method, section IV)
     SCA on the lifted problem (P4): at each iteration the interference log-term is linearised
     (eqs 19-21), the rank constraint is dropped (SDR5.l, K + 1 PSD cones) and the rank-one
-    solution of Prop. 1 (eqs 38-40) is rebuilt after every solve.
+    solution of Prop. 1 (eqs 40-42) is rebuilt after every solve.
 ``fast`` (the default)
     The *same* SCA, solved in autocorrelation coordinates. With a ULA and LoS channels every
     functional of the problem (rates, beampattern gains, power) is a value of the beampattern

@@ -1,6 +1,6 @@
 """The sdr beamforming method (the paper's, section IV): SCA on the lifted problem (P4) with the
 interference term linearised (eqs 19-21), the rank constraint relaxed (SDR5.l) and the rank-one
-solution rebuilt after every solve by Prop. 1 (eqs 38-40).
+solution rebuilt after every solve by Prop. 1 (eqs 40-42).
 
 :class:`SdrMethod` is its face to the SCA driver (:mod:`isac_mission.beams.sca`).
 """
@@ -41,7 +41,7 @@ def _sdr_problem(M: int, K: int, J: int, sensing: bool, alpha: tuple):
 
 def rank_one_reconstruction(g: np.ndarray, Ws: np.ndarray, R: np.ndarray,
                             rel_floor: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
-    """Prop. 1 (eqs 38-40): w_k = W_k g_k / sqrt(g_k^H W_k g_k), R = sum W_k + R - sum w_k w_k^H.
+    """Prop. 1 (eqs 40-42): w_k = W_k g_k / sqrt(g_k^H W_k g_k), R = sum W_k + R - sum w_k w_k^H.
 
     A user the optimum does not serve has W_k ~ 0; dividing by g_k^H W_k g_k ~ 0 would blow up,
     so such beams (g^H W g below ``rel_floor`` of the largest) are set to zero and their W_k is

@@ -107,7 +107,7 @@ def sensing_thresholds(q: np.ndarray, targets: np.ndarray, altitude_m: float,
 
 
 # ---------------------------------------------------------------------------------------------
-# Derivatives with respect to the UAV position (the first-order terms of eqs 26-37)
+# Derivatives with respect to the UAV position (the first-order terms of eqs 27-37)
 # ---------------------------------------------------------------------------------------------
 
 def quadratic_form_and_grad(q: np.ndarray, points: np.ndarray, X: np.ndarray, antennas: int,
@@ -115,7 +115,7 @@ def quadratic_form_and_grad(q: np.ndarray, points: np.ndarray, X: np.ndarray, an
     """f(q) = a(q, p)^H X a(q, p) and its gradient with respect to q.
 
     This is eta / mu / h_j of eqs 24, 25, 35 (f = tr(X A(q, p)) with A = a a^H, Appendix B) and
-    their gradients gamma / omega / i_j of eqs 28, 29, 36. With phi = 2 pi d / lambda and
+    their gradients gamma / omega / i_j of eqs 30, 31, 36. With phi = 2 pi d / lambda and
     c = H / d(q, p):  df/dc = -2 phi Im(a^H X D a), D = diag(0..M-1), and
     dc/dq = -H (q - p) / d^3.
 
@@ -239,7 +239,7 @@ class LosUla:
 
     def quadratic_form_and_grad(self, q: np.ndarray, points: np.ndarray,
                                 X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """a^H X a toward ``points`` and its gradient in q (eqs 24, 25, 35 / 28, 29, 36)."""
+        """a^H X a toward ``points`` and its gradient in q (eqs 24, 25, 35 / 30, 31, 36)."""
         return quadratic_form_and_grad(q, points, X, self.antennas, self.spacing_wavelengths,
                                        self.altitude_m)
 

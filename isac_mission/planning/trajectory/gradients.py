@@ -19,13 +19,13 @@ def slot_rates_and_grad(sc: Scenario, q: np.ndarray, w: np.ndarray,
 
     Uses the "A" form of eq. 23: r_k = log2(e_k) - log2(f_k) with
 
-        e_k = sum_i |a_k^H w_i|^2 + a_k^H R_s a_k + (sigma^2 / beta) d^2(q, u_k)   (eq. 30)
-        f_k = e_k - |a_k^H w_k|^2                                                  (eq. 31)
+        e_k = sum_i |a_k^H w_i|^2 + a_k^H R_s a_k + (sigma^2 / beta) d^2(q, u_k)   (eq. 32)
+        f_k = e_k - |a_k^H w_k|^2                                                  (eq. 33)
 
     (the SINR of eq. 7 with numerator and denominator multiplied by d^2 / beta). The gradient is
-    log2(e) (grad e_k / e_k - grad f_k / f_k) (eq. 27), where the gradients of the eta / mu terms
-    are eqs 28-29 and the gradient of (sigma^2 / beta) d^2 is (sigma^2 / beta) 2 (q - u_k).
-    The paper's eq. 27 writes (sigma^2 / beta)(q - u_k), i.e. misses the factor 2 of
+    log2(e) (grad e_k / e_k - grad f_k / f_k) (eq. 29), where the gradients of the eta / mu terms
+    are eqs 30-31 and the gradient of (sigma^2 / beta) d^2 is (sigma^2 / beta) 2 (q - u_k).
+    The paper's eq. 29 writes (sigma^2 / beta)(q - u_k), i.e. misses the factor 2 of
     d(||q - u||^2)/dq; this implements the correct gradient (tests check it against finite
     differences).
 

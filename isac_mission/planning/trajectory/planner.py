@@ -47,7 +47,7 @@ Trajectory step (P8.l)
 The rates are linearised in the "A" form of eq. 23, r_k = log2 e_k - log2 f_k with
 e_k = sum_i |a^H w_i|^2 + a^H R_s a + (sigma^2 / beta) d^2(q, u_k) and f_k = e_k - |a^H w_k|^2;
 their gradients use :func:`channel.rank_one_form_and_grad` / :func:`channel.quadratic_form_and_grad`
-(eqs 28, 29, 36; the gradient of d^2 is 2 (q - u_k), eq. 27 drops the 2). The sensing constraints
+(eqs 30, 31, 36; the gradient of d^2 is 2 (q - u_k), eq. 29 drops the 2). The sensing constraints
 are linearised as in eq. 34 with the exact convex right side Gamma (H^2 + ||q - m_j||^2). The
 convex problem (built once per shape with cvxpy Parameters, DPP) is written in the displacement
 delta = q - q^l, with speed (13), endpoints (11, 12) and one trust-region radius per slot (37);
@@ -74,7 +74,7 @@ paper.toml (M = 12) a 0.1 m move along the P7 gradient *loses* 0.07 bps/Hz at a 
 linear model predicts +0.04, and 1 m loses 5 bps/Hz; the fixed-beam inner loop then shrinks its
 radius to ~1 cm and Algorithm 1 stops at the initial trajectory. The value with re-optimised
 beams, V_n(q) = max_w P3(q), is smooth, and by the envelope theorem its gradient is the same
-fixed-beam gradient of eqs 26-29 (measured: +0.190 vs +0.199 predicted over 10 m). Since
+fixed-beam gradient of eqs 27-31 (measured: +0.190 vs +0.199 predicted over 10 m). Since
 per-slot optima make the objective separable, every slot that improved keeps its move (a
 speed-feasible subset of them, dropped greedily by smallest gain) unless the whole trial gains
 more. Radii follow the usual trust-region ratio test per slot (rho = true / predicted gain): a

@@ -101,7 +101,7 @@ def p8_trial(sc: Scenario, q: np.ndarray, grad: np.ndarray, psi: np.ndarray, gam
              sensing_beams: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:
     """One (P8.l) solve at q^l = ``q``: the trial trajectory (N, 2).
 
-    ``grad`` (N, 2) is the gradient of the per-slot objective (the linear objective of eq. 26),
+    ``grad`` (N, 2) is the gradient of the per-slot objective (the linear objective of eq. 27),
     ``psi`` (N,) the trust-region radii, ``sensing_beams`` = (w, R) whose beampattern is
     linearised in the sensing rows (eq. 34) when ``gamma`` > 0.
     """
