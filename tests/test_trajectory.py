@@ -390,3 +390,14 @@ def test_paper_isac_beats_benchmarks_and_comm_only_beats_isac(paper, tmp_path):
     assert isac.avg_weighted_sum_rate >= fhf.avg_weighted_sum_rate
     assert isac.avg_weighted_sum_rate >= sf.avg_weighted_sum_rate
     assert comm.avg_weighted_sum_rate >= isac.avg_weighted_sum_rate
+
+
+def test_isac_stops_with_a_stationarity_certificate(plans):
+    s = plans["isac"]
+    st = s.extra["stationarity"]
+    assert st["certified"], st
+    assert s.extra["stopped"] in ("stationary", "trust region below threshold")
+    if s.extra["stopped"] == "stationary":
+        assert st["model_gain"] <= st["tolerance"]
+    else:
+        assert st["radius_max_m"] == 0.0

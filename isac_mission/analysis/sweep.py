@@ -112,10 +112,12 @@ PAPER_SETTINGS = {("gamma", "hover"): ("Fig. 3", "antennas", 12),
 #: scenario (for comm-only the threshold actually enforced is 0). ``min_sensing_gain_db`` is
 #: min over slots and sensing points of a^H G a / d^2 [dB] (>= gamma_db when sensing holds).
 #: ``x_m, y_m``: the hover point (hover designs; fly-hover-fly: where it hovers); ``optima_m``
-#: every hover optimum found, "x y;x y". ``reason`` is empty when the point was solved.
+#: every hover optimum found, "x y;x y". ``start``: ``cold`` (the planner's own start) or
+#: ``continued from <value>`` (the neighbour's solution won, :mod:`continuation`).
+#: ``reason`` is empty when the point was solved.
 COLUMNS = ("kind", "value", "gamma_db", "antennas", "mode", "design", "method", "feasible",
            "avg_weighted_sum_rate", "iterations", "min_sensing_gain_db", "x_m", "y_m",
-           "optima_m", "reason", "solve_s")
+           "optima_m", "start", "reason", "solve_s")
 #: Columns that depend on timing, not only on the inputs.
 TIMING_COLUMNS = ("solve_s",)
 
@@ -228,7 +230,8 @@ def solve_point(task: Mapping[str, Any]) -> dict:
                            "design": design, "method": method, "feasible": False,
                            "avg_weighted_sum_rate": math.nan, "iterations": None,
                            "min_sensing_gain_db": math.nan, "x_m": None, "y_m": None,
-                           "optima_m": [], "reason": "", "solve_s": math.nan}
+                           "optima_m": [], "start": "cold", "reason": "",
+                           "solve_s": math.nan}
     out: dict[str, Any] = {"status": "error", "row": row, "q_m": None, "traceback": None,
                            "scenario": sc.to_dict()}
     t0 = time.perf_counter()
@@ -255,6 +258,7 @@ def solve_point(task: Mapping[str, Any]) -> dict:
                    iterations=int(sol.iterations), min_sensing_gain_db=_min_sensing_gain_db(sol),
                    x_m=x, y_m=y, optima_m=optima, solve_s=float(sol.solve_s))
         out["q_m"] = sol.q.tolist()
+        out["arrays"] = {"q": np.asarray(sol.q), "w": np.asarray(sol.w), "Rs": np.asarray(sol.Rs)}
         if sol.feasible:
             out["status"] = "ok"
         else:
@@ -293,6 +297,7 @@ def _row_from_json(row: Mapping[str, Any]) -> dict:
         r["value"] = int(r["value"])
     r["optima_m"] = [[float(a), float(b)] for a, b in r.get("optima_m") or []]
     r["feasible"] = bool(r.get("feasible"))
+    r.setdefault("start", "cold")
     return r
 
 
@@ -519,7 +524,7 @@ def _lost(payload: Mapping[str, Any], exc: BaseException) -> dict:
                     "design": payload["design"], "method": payload["method"], "feasible": False,
                     "avg_weighted_sum_rate": math.nan, "iterations": None,
                     "min_sensing_gain_db": math.nan, "x_m": None, "y_m": None, "optima_m": [],
-                    "reason": f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__,
+                    "start": "cold", "reason": f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__,
                     "solve_s": math.nan}}
 
 
@@ -558,7 +563,7 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
               out_dir: str | Path, method: str = "fast", workers: int | None = None,
               dask_address: str | None = None, designs: Sequence[str] | None = None,
               retry_errors: bool = True, figures: bool = True,
-              dask_timeout_s: float = 20.0) -> SweepResult:
+              dask_timeout_s: float = 20.0, continuation: bool = True) -> SweepResult:
     """Plan every (value, design) point not already in ``out_dir``; write CSV and figures.
 
     Parameters
@@ -573,6 +578,10 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
     retry_errors : re-plan points whose file records an unexpected error (not infeasibility)
     figures : write the PNG figures (the CSV is always written)
     dask_timeout_s : how long to try to reach the Dask scheduler
+    continuation : after the cold points, continue the optimised designs along the sweep
+        (:mod:`continuation`: M ascending from the M - 2 solution padded with zeros, Gamma
+        descending from the larger Gamma's solution), keeping the better result per point;
+        runs in this process, the planner using ``workers`` processes
 
     Raises
     ------
@@ -665,6 +674,8 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
                 lost.append(rec["row"])
                 continue
             _write_json_atomic(pdir / f"{name}.json", rec)
+            if res.get("arrays") is not None:
+                _write_npz_atomic(pdir / f"{name}.npz", res["arrays"])
             existing[name] = read_point(pdir / f"{name}.json")
             computed.append(name)
 
@@ -674,6 +685,10 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
         backend = _run_dask(todo, payloads, dask_address, on_done, dask_timeout_s)
     else:
         backend = _run_local(todo, payloads, nworkers, on_done)
+
+    if continuation:
+        _continue_sweep(sc, kind, values, mode, method, designs, pdir, existing, fp, nworkers,
+                        notes)
 
     # -- CSV and figures from all matching point files (+ points whose worker was lost)
     rows = sort_rows([d["row"] for d in existing.values()] + lost)
@@ -697,6 +712,88 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
                        figure_paths=figure_paths, computed=computed, reused=reused,
                        wall_s=time.perf_counter() - t0, backend=backend, plans_run=len(todo),
                        notes=notes)
+
+
+def _write_npz_atomic(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
+    os.replace(tmp, path)
+
+
+def _read_npz(path: Path) -> dict | None:
+    try:
+        with np.load(path) as z:
+            return {k: z[k] for k in ("q", "w", "Rs")}
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: str,
+                    designs: Sequence[str], pdir: Path, existing: dict, fp: str, workers: int,
+                    notes: list[str]) -> None:
+    """The continuation pass (:mod:`continuation`): for each optimised design, in continuation
+    order, plan every point again from its neighbour's final solution and keep the better.
+
+    A point file records ``continuation`` = {"from", "from_rate"} once checked, so a re-run
+    repeats the check only when the neighbour's result changed."""
+    from . import continuation as cont
+
+    seq = cont.order(kind, list(values))
+    for design in designs:
+        if design not in cont.CONTINUED[mode] or (kind == "gamma" and design in GAMMA_FREE):
+            continue
+        prev = prev_value = prev_rate = None
+        for v in seq:
+            name = point_name(kind, v, mode, design)
+            data = existing.get(name)
+            if data is None:
+                prev = None
+                continue
+            row = data["row"]
+            arrays = _read_npz(pdir / f"{name}.npz")
+            mark = data.get("continuation") or {}
+            if prev is not None and not (mark.get("from") == value_token(kind, prev_value)
+                                         and mark.get("from_rate") == prev_rate):
+                psc = _point_scenario(sc, kind, v)
+                t0 = time.perf_counter()
+                start, sol = cont.continued_solution(psc, prev, mode, design, method, workers)
+                best, best_rate = None, (row["avg_weighted_sum_rate"] if row["feasible"]
+                                         else -math.inf)
+                if not math.isfinite(best_rate):
+                    best_rate = -math.inf
+                for cand in (start, sol):
+                    if cand is not None and cand.feasible and cont.better(
+                            cand.avg_weighted_sum_rate, best_rate):
+                        best, best_rate = cand, cand.avg_weighted_sum_rate
+                if best is not None:
+                    x, y, optima = _hover_xy(best)
+                    row = dict(row, feasible=True, avg_weighted_sum_rate=best_rate,
+                               iterations=int(best.iterations),
+                               min_sensing_gain_db=_min_sensing_gain_db(best), x_m=x, y_m=y,
+                               optima_m=optima, reason="",
+                               start=f"continued from {value_token(kind, prev_value)}",
+                               solve_s=float(row.get("solve_s") or 0.0)
+                               + time.perf_counter() - t0)
+                    arrays = {"q": best.q, "w": best.w, "Rs": best.Rs}
+                    _write_npz_atomic(pdir / f"{name}.npz", arrays)
+                    data = dict(data, status="ok", row=row, q_m=best.q.tolist())
+                data["continuation"] = {"from": value_token(kind, prev_value),
+                                        "from_rate": prev_rate}
+                rec = {k: data[k] for k in ("format", "version", "fingerprint", "status", "row",
+                                            "q_m", "computed_at", "scenario", "continuation",
+                                            "traceback") if k in data}
+                _write_json_atomic(pdir / f"{name}.json", rec)
+                existing[name] = read_point(pdir / f"{name}.json")
+            if row["feasible"] and arrays is not None:
+                prev, prev_value, prev_rate = arrays, v, float(row["avg_weighted_sum_rate"])
+            else:
+                prev = None
+        won = [r for r in (existing[point_name(kind, v, mode, design)]["row"] for v in seq
+                           if point_name(kind, v, mode, design) in existing)
+               if r.get("start", "cold") != "cold"]
+        if won:
+            notes.append(f"{design}: {len(won)} point(s) improved by continuation along the "
+                         f"sweep ({', '.join(value_token(kind, r['value']) for r in won)})")
 
 
 def _sensing_box(sc: Scenario):

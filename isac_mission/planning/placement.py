@@ -44,6 +44,10 @@ from ..solution import HoverOptima, Solution
 COARSE_RTOL = 1e-3
 #: Optima whose objective is within this relative distance of the best are all reported.
 OPTIMA_RTOL = 2e-3
+#: The polish (continuous pattern search below the grid step) stops below this step [m] ...
+POLISH_TOL_M = 0.25
+#: ... and a move must gain more than this (relative) to count as an improvement.
+POLISH_RTOL = 1e-6
 #: P1 plans every design the per-location beams know.
 HOVER_DESIGNS = BEAM_DESIGNS
 
@@ -124,6 +128,121 @@ def _refine(start: Evaluation, sc: Scenario, design: Design, method: Method,
                            warm_starts)
 
 
+def _polish(start: Evaluation, sc: Scenario, design: Design, method: Method, spacing_m: float,
+            within=None, tol_m: float | None = None) -> tuple[Evaluation, int, float]:
+    """Continuous pattern search below the grid step: the 8 compass/diagonal neighbours at
+    spacing h (not restricted to any lattice), solved to the full SCA tolerance and warm-started
+    from the centre's beams (a sub-metre move keeps the served users); move to the best improving
+    one, halve h when none improves by more than ``POLISH_RTOL`` (relative), stop when h falls
+    below ``tol_m`` (default :data:`POLISH_TOL_M`). Returns (best, evaluations, final h [m]).
+
+    Infeasible neighbours (Gamma_max < Gamma, outside the search area or ``within``) are skipped.
+    """
+    tol_m = POLISH_TOL_M if tol_m is None else tol_m
+    best, h, n = start, float(spacing_m), 0
+    if best.beams is None or not np.isfinite(best.objective):
+        return best, 0, h
+    lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
+    hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
+    dirs = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy], float)
+    while h >= tol_m:
+        warm = (best.beams.w, best.beams.R) if design != "sensing-only" else None
+        cand = None
+        for d in dirs:
+            p = best.q + h * d / np.linalg.norm(d)
+            if np.any(p < lo - 1e-9) or np.any(p > hi + 1e-9):
+                continue
+            if within is not None and not within(p[None, :])[0]:
+                continue
+            ev = evaluate_location(sc, p, design, method, warm)
+            n += 1
+            if ev.objective > best.objective * (1 + POLISH_RTOL) and (
+                    cand is None or ev.objective > cand.objective):
+                cand = ev
+        if cand is not None:
+            best = cand
+        else:
+            h /= 2.0
+    return best, n, h * 2.0
+
+
+def mirror_axes(sc: Scenario, atol_m: float = 1e-6) -> list[tuple[str, float]]:
+    """The axes ("x", c) (the line x = c) or ("y", c) about which the layout is symmetric.
+
+    Symmetric means: the reflection maps the users onto users of the same weight, the sensing
+    points onto sensing points, {start, end} onto itself and the search area onto itself. The
+    candidate axis is the centre of the search area.
+    """
+    out = []
+    for i, name in enumerate(("x", "y")):
+        area = sc.search_x_m if i == 0 else sc.search_y_m
+        c = 0.5 * (area[0] + area[1])
+        if _user_permutation(sc, i, c, atol_m) is None:
+            continue
+        if not _maps_onto(sc.targets_m, i, c, atol_m):
+            continue
+        if not _maps_onto(np.array([sc.start_m, sc.end_m]), i, c, atol_m):
+            continue
+        out.append((name, float(c)))
+    return out
+
+
+def _reflect(p: np.ndarray, axis: int, c: float) -> np.ndarray:
+    r = np.array(p, dtype=float, copy=True)
+    r[..., axis] = 2.0 * c - r[..., axis]
+    return r
+
+
+def _maps_onto(pts: np.ndarray, axis: int, c: float, atol_m: float) -> bool:
+    r = _reflect(pts, axis, c)
+    dist = np.linalg.norm(r[:, None, :] - pts[None, :, :], axis=-1)
+    return bool(np.all(dist.min(axis=1) <= atol_m))
+
+
+def _user_permutation(sc: Scenario, axis: int, c: float, atol_m: float) -> np.ndarray | None:
+    """perm with reflect(user k) = user perm[k] (same weight), or None."""
+    r = _reflect(sc.users_m, axis, c)
+    dist = np.linalg.norm(r[:, None, :] - sc.users_m[None, :, :], axis=-1)
+    perm = dist.argmin(axis=1)
+    if np.any(dist[np.arange(len(perm)), perm] > atol_m) or len(set(perm.tolist())) != len(perm):
+        return None
+    if not np.allclose(sc.alpha[perm], sc.alpha):
+        return None
+    return perm
+
+
+def mirror_candidates(sc: Scenario, optima: list[Evaluation],
+                      axes: list[tuple[str, float]]) -> list[tuple[np.ndarray, tuple | None]]:
+    """Mirror images of every optimum: (point, warm beams) with the beams of the mirrored users
+    swapped (with a vertical ULA the channel depends on the distance only, so these beams give
+    the mirror point exactly the optimum's rates), for every axis and both axes together."""
+    out = []
+    for ev in optima:
+        for sel in ([0], [1], [0, 1]) if len(axes) == 2 else ([0],):
+            p, perm = ev.q.copy(), np.arange(sc.K)
+            for j in sel:
+                name, c = axes[j]
+                i = 0 if name == "x" else 1
+                p = _reflect(p, i, c)
+                perm = _user_permutation(sc, i, c, 1e-6)[perm]
+            if np.linalg.norm(p - ev.q) <= 1e-6:
+                continue
+            warm = None
+            if ev.beams is not None and ev.beams.design != "sensing-only":
+                warm = (ev.beams.w[np.argsort(perm)], ev.beams.R)
+            out.append((p, warm))
+    return out
+
+
+def _evaluate_mirror(cand, sc: Scenario, design: Design, method: Method,
+                     within=None) -> Evaluation | None:
+    p, warm = cand
+    if within is not None and not within(p[None, :])[0]:
+        return None
+    ev = evaluate_location(sc, p, design, method, warm)
+    return ev if np.isfinite(ev.objective) else None
+
+
 def _distinct_optima(evals: list[Evaluation], min_dist_m: float) -> list[Evaluation]:
     evals = sorted([e for e in evals if np.isfinite(e.objective)], key=lambda e: -e.objective)
     if not evals:
@@ -202,6 +321,27 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         for i, (ev,) in zip(win, solved):
             finals[i] = ev
     optima = _distinct_optima(finals, 1.5 * sc.search_step_m)
+    # Below the grid: the best optima are polished by a continuous pattern search, then every
+    # optimum's mirror image (on a symmetric layout) is evaluated, not assumed.
+    # (``exhaustive`` is the grid search by definition: neither is done there.)
+    n_polish = n_mirror = 0
+    final_step = None
+    axes = [] if exhaustive else mirror_axes(sc)
+    if not exhaustive:
+        polish = functools.partial(_polish, sc=sc, design=design, method=method,
+                                   spacing_m=sc.search_step_m / 2, within=within)
+        polished = pmap(polish, optima, workers=workers, description="P1 polish")
+        optima = [ev for ev, _, _ in polished]
+        n_polish = sum(n for _, n, _ in polished)
+        final_step = max(h for _, _, h in polished)
+    if axes:
+        mirrors = mirror_candidates(sc, optima, axes)
+        mev = pmap(functools.partial(_evaluate_mirror, sc=sc, design=design, method=method,
+                                     within=within),
+                   mirrors, workers=workers, description="P1 mirror images")
+        n_mirror = len(mev)
+        optima = _distinct_optima(optima + [e for e in mev if e is not None],
+                                  1.5 * sc.search_step_m)
     best = optima[0]
     b = best.beams
     return Solution.build(
@@ -212,7 +352,10 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
                                  objectives=tuple(o.objective for o in optima)),
         diagnostics={"locations_evaluated": n_eval, "method": method, "exhaustive": exhaustive,
                "coarse_step_m": step, "gamma_max_db_at_hover": 10 * math.log10(best.gamma_max)
-               if np.isfinite(best.gamma_max) else None})
+               if np.isfinite(best.gamma_max) else None,
+               "polish_final_step_m": final_step, "polish_tol_m": POLISH_TOL_M,
+               "polish_evaluations": n_polish, "mirror_axes": [list(a) for a in axes],
+               "mirror_evaluations": n_mirror})
 
 
 def solve_beams(sc: Scenario, q, design: Design = "isac", *, method: Method = "fast") -> Solution:

@@ -83,12 +83,12 @@ that gained more than ``TR_GROW_RATIO`` of it with the move on the boundary doub
 back to the initial radius (the paper only halves). The sensing rows linearise the full-power
 sensing-only beampattern (P9 at q^l), a first-order model of staying inside Q^h (Gamma_max(q) >= min_j zeta_full,j / d_j^2); a slot whose
 trial position has Gamma_max < Gamma counts as lost. The objective only increases (checked).
-Stops when every radius is frozen, when an iteration without a losing slot gains less than
-``outer_rtol``, or when ``STALL_WINDOW`` iterations together gain less than that.
+Stops only with a certificate: every radius frozen at its floor, or the model's best predicted
+gain at the current radii below ``outer_rtol`` (relative; ``extra.stationarity`` in summary.json).
 
 Constants: TR_INIT_FRAC = 0.5 (psi^(0) = V_max dt / 2, 15 m on paper.toml), TR_MIN_FRAC = 1e-3
 (varsigma-hat = 3 cm there), OUTER_RTOL = 1e-4 (varsigma-bar, relative), MAX_OUTER = 30,
-STALL_WINDOW = 3, TR_SHRINK_RATIO = 0.25, TR_GROW_RATIO = 0.75, MAX_INNER = 60 (fixed-beam inner
+TR_SHRINK_RATIO = 0.25, TR_GROW_RATIO = 0.75, MAX_INNER = 60 (fixed-beam inner
 loop). On paper.toml Algorithm 1 stops after 9 outer iterations (cf. ~12 in the paper's Fig. 5).
 
 Beams per slot are solved across processes (:func:`beam_round`); identical problems (hovering
@@ -350,7 +350,7 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
         q, (w, R) = res.q, res.state
         history, stopped = res.history, res.stopped
         extra.update(outer_log=res.log, beam_iterations_per_round=its_total,
-                     beam_problems_per_round=solved)
+                     beam_problems_per_round=solved, stationarity=res.stationarity.as_dict())
     extra.update(timing=timing, outer_history=history, stopped=stopped)
     return Solution.build(sc, q, w, R, design=design, mode="mobile", gamma=gamma,
                           iterations=len(history) - 1, history=history,

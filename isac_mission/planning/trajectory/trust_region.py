@@ -38,8 +38,9 @@ TR_MIN_FRAC = 1e-3
 #: TR_GROW_RATIO of it on the boundary doubles the radius (at most back to the initial one).
 TR_SHRINK_RATIO = 0.25
 TR_GROW_RATIO = 0.75
-#: Re-optimised acceptance: also stop when STALL_WINDOW iterations together gain < OUTER_RTOL.
-STALL_WINDOW = 3
+#: Re-optimised acceptance: the stationarity measure of the current point is the model's best
+#: predicted gain at the current radii (the P8.l optimum: mean over slots of grad . step, in
+#: bps/Hz); the loop stops when it is below OUTER_RTOL (relative) or every radius is at its floor.
 #: At most this many P8.l solves per trajectory step.
 MAX_INNER = 60
 
@@ -145,6 +146,27 @@ def sensing_trajectory_step(sc: Scenario, q: np.ndarray, R: np.ndarray, **kw) ->
                          "P10 trajectory", **kw)
 
 
+@dataclasses.dataclass(frozen=True)
+class Stationarity:
+    """The stopping certificate of the re-optimised loop (summary.json ``extra.stationarity``).
+
+    model_gain : the model's best predicted gain at the final point and radii [objective units]
+        (None when the loop ended without a model solve at the final point)
+    tolerance : outer_rtol x |objective|, the bound model_gain had to meet
+    radius_max_m : largest trust radius left; radius_floor_m : the floor (TR_MIN_FRAC V_max dt)
+    certified : model_gain <= tolerance, or every radius at its floor
+    """
+
+    model_gain: float | None
+    tolerance: float
+    radius_max_m: float
+    radius_floor_m: float
+    certified: bool
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
 @dataclasses.dataclass
 class OuterResult:
     q: np.ndarray
@@ -153,6 +175,7 @@ class OuterResult:
     history: list
     log: list
     stopped: str
+    stationarity: Stationarity | None = None
 
 
 def _limit_feasible_subset(sc: Scenario, q: np.ndarray, q_try: np.ndarray, good: np.ndarray,
@@ -188,9 +211,14 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
     subset of them, see :func:`_limit_feasible_subset`) unless the whole trial gains more;
     slots that lost (or became infeasible), or gained less than TR_SHRINK_RATIO of the
     prediction, halve their radius, and freeze below TR_MIN; slots that gained more than
-    TR_GROW_RATIO of it on the boundary double it (at most to the initial radius). Stops when every radius is frozen, when an iteration without a losing slot gains
-    less than ``outer_rtol`` (relative), when the last STALL_WINDOW iterations together gain
-    less than that, or after ``max_outer`` iterations.
+    TR_GROW_RATIO of it on the boundary double it (at most to the initial radius).
+
+    Stopping, with a certificate (:class:`Stationarity`): only when every radius is frozen (at
+    its floor), or when the model's best predicted gain at the current point and radii (the
+    P8.l optimum, mean over slots) is below ``outer_rtol`` x |objective| (first-order
+    stationarity at that radius: no step inside the trust region is predicted to gain more),
+    or, uncertified, after ``max_outer`` iterations. The measure is checked before the trial is
+    re-optimised, so the certifying iteration costs one model solve, no beam round.
     """
     N = q.shape[0]
     V = sc.max_step_m
@@ -202,6 +230,7 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
     history = [float(values.mean())]
     log_: list[dict] = []
     stopped = "max_outer"
+    model_gain = None
     for it in range(1, max_outer + 1):
         if psi.max() <= 0.0:
             stopped = "trust region below threshold"
@@ -209,6 +238,10 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
         t0 = time.perf_counter()
         q_try, pred = solve_trial(q, state, psi)
         t1 = time.perf_counter()
+        model_gain = float(np.sum(pred)) / N
+        if model_gain <= outer_rtol * max(abs(float(values.mean())), 1e-300):
+            stopped = "stationary"
+            break
         length = np.linalg.norm(q_try - q, axis=1)
         moved = length > 1e-9
         state_try, v_try, feas = reoptimise(q_try, moved, state)
@@ -218,7 +251,7 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
         bad = moved & ~good
         entry = {"moved": int(moved.sum()), "improved": int(good.sum()), "worse": int(bad.sum()),
                  "infeasible": int((moved & ~feas).sum()), "radius_max_m": float(psi.max()),
-                 "model_s": t1 - t0, "reoptimise_s": t2 - t1}
+                 "model_gain": model_gain, "model_s": t1 - t0, "reoptimise_s": t2 - t1}
         before = float(values.mean())
         keep = _limit_feasible_subset(sc, q, q_try, good, v_try - values)
         gain_keep = float(np.sum((v_try - values)[keep]))
@@ -257,14 +290,17 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
             raise AssertionError(f"{what}: outer objective decreased {before} -> {after}")
         history.append(after)
         entry["objective"] = after
+        entry["actual_gain"] = after - before
         log_.append(entry)
-        tol = outer_rtol * max(abs(after), 1e-300)
-        if (not bad.any() and after - before <= tol) or (
-                it >= STALL_WINDOW and after - history[-1 - STALL_WINDOW] <= tol):
-            stopped = "converged"
-            break
+        if pick.any():
+            model_gain = None           # the measure belongs to the point before the move
+    tol = outer_rtol * max(abs(float(values.mean())), 1e-300)
+    floor = psi.max() <= 0.0
+    cert = Stationarity(model_gain=model_gain, tolerance=tol,
+                        radius_max_m=float(psi.max()), radius_floor_m=rmin,
+                        certified=bool(floor or (model_gain is not None and model_gain <= tol)))
     return OuterResult(q=q, state=state, values=values, history=history, log=log_,
-                       stopped=stopped)
+                       stopped=stopped, stationarity=cert)
 
 
 def fixed_beam_loop(q: np.ndarray, state: tuple, value: float, step, reoptimise, *,

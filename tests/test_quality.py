@@ -1,0 +1,109 @@
+"""Optimum quality (issue 16): zero padding across M, mirror images, the hover polish below the
+grid, continuation along sweeps, the stopping certificate. quick.toml, kept small."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import isac_mission as im
+from isac_mission.analysis import continuation as cont
+from isac_mission.analysis import sweep as sw
+from isac_mission.beams import optimize_beams
+from isac_mission.planning import placement
+from isac_mission.solution import Solution
+
+
+def test_zero_padded_beams_are_feasible_at_m_plus_2_with_the_same_rates(quick):
+    small = quick.replace(antennas=4)
+    q = np.array([480.0, 520.0])      # sensing active at M = 4
+    r = optimize_beams(small, q)
+    sol4 = Solution.build(small, q[None], r.w[None], r.R[None], design="isac", mode="hover")
+    w6, R6 = cont.pad_beams(r.w, r.R, 6)
+    assert w6.shape == (quick.K, 6) and R6.shape == (6, 6)
+    sol6 = Solution.build(quick, q[None], w6[None], R6[None], design="isac", mode="hover")
+    # rates and gains recomputed with the channel model at M = 6 are those at M = 4
+    assert_allclose(sol6.rates, sol4.rates, rtol=1e-12)
+    assert_allclose(sol6.gains, sol4.gains, rtol=1e-12)
+    assert sol6.violations() == []
+    # and the M = 6 optimum started there is no worse
+    r6 = optimize_beams(quick, q, warm=(w6, R6))
+    assert r6.objective >= sol6.avg_weighted_sum_rate * (1 - 1e-9)
+    with pytest.raises(ValueError):
+        cont.pad_beams(w6, R6, 4)
+
+
+def test_continuation_order_keeps_feasibility():
+    assert cont.order("antennas", [8, 12, 10]) == [8, 10, 12]
+    assert cont.order("gamma", [-60.0, -40.0, float("-inf"), -50.0]) == [-40.0, -50.0, -60.0,
+                                                                         float("-inf")]
+
+
+def test_mirror_axes_of_quick_and_a_broken_symmetry(quick, quick_toml):
+    assert placement.mirror_axes(quick) == [("x", 500.0)]
+    perm = placement._user_permutation(quick, 0, 500.0, 1e-6)
+    assert perm.tolist() == [2, 1, 0]
+    import copy
+    data = copy.deepcopy(quick_toml)
+    data["users"][0]["weight"] = 2.0             # the mirror user has weight 1: not symmetric
+    assert placement.mirror_axes(im.parse_scenario(data)) == []
+
+
+def test_mirror_beams_give_the_mirror_point_the_same_rates(quick):
+    q = np.array([430.0, 420.0])
+    ev = placement.evaluate_location(quick, q, "isac", "fast")
+    ((p, warm),) = placement.mirror_candidates(quick, [ev], placement.mirror_axes(quick))
+    assert_allclose(p, [570.0, 420.0])
+    a = Solution.build(quick, q[None], ev.beams.w[None], ev.beams.R[None], design="isac",
+                       mode="hover")
+    b = Solution.build(quick, p[None], warm[0][None], warm[1][None], design="isac", mode="hover")
+    assert_allclose(b.avg_weighted_sum_rate, a.avg_weighted_sum_rate, rtol=1e-10)
+    assert_allclose(b.rates[0], a.rates[0][[2, 1, 0]], rtol=1e-10)
+    assert b.violations() == []
+
+
+@pytest.fixture(scope="module")
+def hover(quick):
+    return im.plan_hover(quick, "isac", workers=2)
+
+
+def test_hover_point_beats_the_1m_grid_around_it(quick, hover):
+    """The polish goes below the 25 m grid: no point of a 1 m grid around the reported
+    point is better by more than 0.05 %."""
+    assert hover.extra["polish_final_step_m"] <= 2 * placement.POLISH_TOL_M
+    rate = hover.avg_weighted_sum_rate
+    for dx in (-1.0, 0.0, 1.0):
+        for dy in (-1.0, 0.0, 1.0):
+            if dx == dy == 0.0:
+                continue
+            ev = placement.evaluate_location(quick, hover.q[0] + [dx, dy], "isac", "fast")
+            assert ev.objective <= rate * (1 + 5e-4), (dx, dy, ev.objective, rate)
+    # the mirror image is reported with the same rate
+    pts = np.array(hover.hover_optima.points_m)
+    assert len(pts) == 2
+    assert_allclose(pts[1], [1000.0 - pts[0][0], pts[0][1]], atol=1e-9)
+    assert_allclose(hover.hover_optima.objectives[1], hover.hover_optima.objectives[0],
+                    rtol=1e-6)
+
+
+def test_antenna_sweep_is_monotone_by_continuation(quick, tmp_path):
+    res = sw.run_sweep(quick, "antennas", [4, 6], mode="hover", out_dir=tmp_path,
+                       designs=("isac", "comm-only"), workers=2, figures=False)
+    for design in ("isac", "comm-only"):
+        rates = cont.summarise(res.rows, "antennas", design)
+        assert len(rates) == 2
+        assert rates[1] >= rates[0] * (1 - 5e-4), (design, rates)
+    # the stored solutions are what the rows say
+    for r in res.rows:
+        name = sw.point_name("antennas", r["value"], "hover", r["design"])
+        arr = sw._read_npz(tmp_path / "points" / f"{name}.npz")
+        sc = quick.replace(antennas=r["value"])
+        sol = Solution.build(sc, arr["q"], arr["w"], arr["Rs"], design=r["design"],
+                             mode="hover", gamma=0.0 if r["design"] == "comm-only" else None)
+        assert_allclose(sol.avg_weighted_sum_rate, r["avg_weighted_sum_rate"], rtol=1e-9)
+        assert sol.violations() == []
+    # a re-run repeats nothing
+    again = sw.run_sweep(quick, "antennas", [4, 6], mode="hover", out_dir=tmp_path,
+                         designs=("isac", "comm-only"), workers=2, figures=False)
+    assert again.computed == [] and again.rows == res.rows
