@@ -107,3 +107,29 @@ def test_antenna_sweep_is_monotone_by_continuation(quick, tmp_path):
     again = sw.run_sweep(quick, "antennas", [4, 6], mode="hover", out_dir=tmp_path,
                          designs=("isac", "comm-only"), workers=2, figures=False)
     assert again.computed == [] and again.rows == res.rows
+
+
+def test_value_gradient_with_multipliers_matches_finite_differences(quick):
+    """At (420, 440) on quick.toml two sensing constraints are active; the derivative of the
+    re-optimised value V(q) = max P3(q) is the fixed-beam gradient plus the multipliers' term,
+    not the fixed-beam gradient alone."""
+    from isac_mission.planning.trajectory import gradients as gr
+    q0 = np.array([420.0, 440.0])
+    r0 = optimize_beams(quick, q0, rtol=1e-10)
+    assert r0.sensing_dual is not None and np.sum(r0.sensing_dual > 1e-3) >= 1
+    _, g = gr.slot_objective_and_grad(quick, q0[None], r0.w[None], r0.R[None])
+    m = gr.sensing_multiplier_grad(quick, q0[None], r0.w[None], r0.R[None],
+                                   r0.sensing_dual[None], quick.gamma)
+    eps = 0.1
+    fd = []
+    for x in range(2):
+        d = np.zeros(2)
+        d[x] = eps
+        vp = optimize_beams(quick, q0 + d, rtol=1e-10, warm=(r0.w, r0.R)).objective
+        vm = optimize_beams(quick, q0 - d, rtol=1e-10, warm=(r0.w, r0.R)).objective
+        fd.append((vp - vm) / (2 * eps))
+    assert_allclose(g[0] + m[0], fd, rtol=5e-3, atol=1e-3)
+    assert abs(g[0][0] - fd[0]) > 0.03            # the fixed-beam gradient alone is off
+    # the sdr method gives the same multipliers (same iterates, same KKT point)
+    r1 = optimize_beams(quick, q0, method="sdr", rtol=1e-10, warm=(r0.w, r0.R))
+    assert_allclose(r1.sensing_dual, r0.sensing_dual, rtol=2e-2, atol=1e-2 * r0.sensing_dual.max())

@@ -86,7 +86,7 @@ def test_csv_format_is_deterministic():
     row = dict(kind="gamma", value=-43.0, gamma_db=-43.0, antennas=6, mode="hover", design="isac",
                method="fast", feasible=True, avg_weighted_sum_rate=0.1 + 0.2, iterations=3,
                min_sensing_gain_db=-43.0000001, x_m=450.0, y_m=425.0,
-               optima_m=[[450.0, 425.0], [550.0, 425.0]], reason="", solve_s=1.25)
+               optima_m=[[450.0, 425.0], [550.0, 425.0]], start="cold", reason="", solve_s=1.25)
     bad = dict(row, value=-30.0, gamma_db=-30.0, feasible=False, avg_weighted_sum_rate=math.nan,
                iterations=None, min_sensing_gain_db=math.nan, x_m=None, y_m=None, optima_m=[],
                reason="no location meets Gamma, see (500.0, 600.0) m")
@@ -96,7 +96,7 @@ def test_csv_format_is_deterministic():
     assert lines[0] == ",".join(sw.COLUMNS) and lines[0].endswith(",solve_s")
     assert lines[1].startswith("gamma,-inf,-inf,6,hover,comm-only")
     assert "0.30000000000000004" in lines[2] and "450.0 425.0;550.0 425.0" in lines[2]
-    assert lines[3].startswith("gamma,-30.0,-30.0,6,hover,isac,fast,false,,,,,,,\"no location")
+    assert lines[3].startswith("gamma,-30.0,-30.0,6,hover,isac,fast,false,,,,,,,cold,\"no location")
     assert sw.csv_text([comm, row, bad]) == text              # order of input does not matter
     assert "solve_s" not in sw.strip_timing(text) and sw.strip_timing(text).count("\n") == 4
 
@@ -135,6 +135,9 @@ def test_local_sweep_matches_single_runs(local_hover, quick):
     for g in (-40.0, -37.0):
         sol = plan_hover(quick.replace(gamma_db=g), "isac", workers=1)
         (r,) = [r for r in rows if r["design"] == "isac" and r["value"] == g]
+        if r["start"] != "cold":            # continuation found better: never worse than cold
+            assert r["avg_weighted_sum_rate"] > sol.avg_weighted_sum_rate
+            continue
         assert_allclose(r["avg_weighted_sum_rate"], sol.avg_weighted_sum_rate, rtol=1e-12)
         assert_allclose([r["x_m"], r["y_m"]], sol.q[0])
         assert r["iterations"] == sol.iterations

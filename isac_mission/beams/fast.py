@@ -55,7 +55,7 @@ def _gram_problem(M: int, K: int, J: int, sensing: bool, alpha: tuple, beams: in
         Bt = cp.Parameter((J, n2))
         t = cp.Parameter(J, nonneg=True)
         cons.append(Bt @ S >= t)
-        params.update(Bt=Bt, t=t)
+        params.update(Bt=Bt, t=t, sensing_rows=cons[-1])   # multipliers: see sca.BeamResult
     params["S_balance"] = cons[0]      # its multiplier certifies reduced solves
     return cp.Problem(cp.Maximize(objective), cons), Qs, params
 
@@ -87,6 +87,7 @@ class GramProgram:
         self.active_set = active_set
         self.last_reduced = False
         self._frozen = None
+        self.sensing_dual = None
         spacing = sc.spacing_wavelengths
         om_u = trigpoly.phase(channel.cos_aod(ld.q, sc.users_m, sc.altitude_m), spacing)
         om_t = trigpoly.phase(channel.cos_aod(ld.q, sc.targets_m, sc.altitude_m), spacing)
@@ -162,6 +163,9 @@ class GramProgram:
             par["Bt"].value = self.Bt
             par["t"].value = self.ld.t * (1.0 + THRESHOLD_MARGIN)
         solve_checked(prob, f"fast beamforming at q=({self.ld.q[0]:.1f}, {self.ld.q[1]:.1f})")
+        if self.ld.sensing:
+            lam = par["sensing_rows"].dual_value
+            self.sensing_dual = None if lam is None else np.maximum(np.asarray(lam, float), 0.0)
         nu = par["S_balance"].dual_value
         self._frozen = None if nu is None else (~keep, lin, Th0, np.asarray(nu, dtype=float))
         Q = psd_part(np.stack([np.asarray(Qv.value) for Qv in Qs]))
@@ -286,6 +290,11 @@ class FastMethod:
 
     def objective(self, Th: np.ndarray) -> float:
         return self.prog.objective(Th)
+
+    @property
+    def sensing_dual(self) -> np.ndarray | None:
+        """Multipliers (J,) of the scaled sensing rows of the last solve (None: no sensing)."""
+        return self.prog.sensing_dual
 
     @property
     def last_reduced(self) -> bool:

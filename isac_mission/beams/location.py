@@ -105,6 +105,11 @@ class BeamResult:
     gamma: float
     gamma_max: float
     solve_s: float
+    #: Multipliers of the sensing constraints a_j^H G a_j - Gamma d_j^2 >= 0 at the returned
+    #: beams (J,) [bps/Hz per W], from the last SCA solve (at a converged point, the KKT
+    #: multipliers of P3); None without sensing constraints. dV/dq of the optimal value adds
+    #: sum_j lambda_j d(a_j^H G a_j - Gamma d_j^2)/dq to the fixed-beam gradient.
+    sensing_dual: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -172,3 +177,41 @@ def _initial_point(ld: LocationData, R_min: np.ndarray | None) -> tuple[np.ndarr
     w = Gg / np.sqrt(K * np.maximum(energy, 1e-300))[:, None]
     R = psd_part(G0 - w.T @ w.conj())
     return w, R
+
+
+def initial_points(ld: LocationData, R_min: np.ndarray | None, R_full: np.ndarray | None,
+                   count: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``count`` feasible starts covering different local optima (multi-start), first the
+    default :func:`_initial_point` (every user served).
+
+    The SCA keeps the set of served users it starts from (a zero beam is a fixed point of the
+    minorise-maximise step), so the starts differ in that set: the strongest users
+    (alpha_k ||g_k||^2) alone, pairs, halves ...; then the full-power sensing covariance
+    carved into beams (the Prop. 1 construction on R_full, no extra power: the sensing-only
+    end of the trade-off). Each is made feasible the same way as the default start.
+    """
+    K = ld.g.shape[0]
+    out = [_initial_point(ld, R_min)]
+    strength = ld.alpha * np.sum(np.abs(ld.g) ** 2, axis=1)
+    rank = np.argsort(-strength)
+    sizes = [s for s in (1, 2, max(1, K // 2), K - 1) if 0 < s < K]
+    seen = set()
+    for s in sizes:
+        if len(out) >= count:
+            break
+        if s in seen:
+            continue
+        seen.add(s)
+        keep = np.zeros(K, bool)
+        keep[rank[:s]] = True
+        w, R = _initial_point(ld, R_min)
+        # serve only ``keep``: the dropped beams' power moves to the served ones (scaled up)
+        w = np.where(keep[:, None], w, 0.0)
+        p_w = float(np.sum(np.abs(w) ** 2))
+        spare = 1.0 - p_w - float(np.trace(R).real)
+        if p_w > 0 and spare > 0:
+            w = w * math.sqrt((p_w + spare) / p_w)
+        out.append((w, R))
+    if len(out) < count and R_full is not None:
+        out.append(_initial_point(ld, R_full))
+    return out[:count]

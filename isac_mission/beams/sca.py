@@ -49,7 +49,8 @@ from ..errors import SolverFailed
 from ..model.scenario import Scenario
 from .fast import FastMethod
 from .location import (BEAM_DESIGNS, METHODS, BeamResult, Design, LocationData, Method,
-                       _initial_point, _repair, location_data, scaled_objective)
+                       _initial_point, _repair, initial_points, location_data,
+                       scaled_objective)
 from .sdr import SdrMethod
 from .sensing import SensingResult, infeasible_here, min_sensing_power
 
@@ -59,6 +60,12 @@ log = logging.getLogger(__name__)
 SCA_RTOL = 1e-5
 #: ... or after this many iterations.
 SCA_MAX_ITER = 200
+#: Cold starts per location (multi-start, :func:`location.initial_points`): each runs the SCA
+#: to START_RTOL, the best is continued to the full tolerance. Chosen from the local-optimum
+#: table in benchmarks/RESULTS.md (bench_multistart.py). Warm-started solves use one start.
+DEFAULT_STARTS = 1
+#: Tolerance of the competing starts (ranking only).
+START_RTOL = 1e-3
 
 
 class BeamMethod(Protocol):
@@ -102,6 +109,7 @@ def _method(name: str, sc: Scenario, ld: LocationData, R_full: np.ndarray | None
 
 def _sca(meth: BeamMethod, w: np.ndarray, R: np.ndarray, rtol: float, max_iter: int,
          q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, list, str, bool, int]:
+    # (the multipliers of the last solve stay on ``meth.sensing_dual``)
     """The SCA loop from the feasible scaled start (w, R): (w, R, objective, history, status,
     converged, iterations). Raises SolverFailed when the first solve or the final beams fail
     (the caller may fall back to another method)."""
@@ -159,7 +167,8 @@ def _sca(meth: BeamMethod, w: np.ndarray, R: np.ndarray, rtol: float, max_iter: 
 def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design = "isac",
                    warm: tuple[np.ndarray, np.ndarray] | None = None,
                    sensing: SensingResult | None = None, rtol: float = SCA_RTOL,
-                   max_iter: int = SCA_MAX_ITER, active_set: bool = True) -> BeamResult:
+                   max_iter: int = SCA_MAX_ITER, active_set: bool = True,
+                   starts: int | None = None) -> BeamResult:
     """Solve (P3) at location ``q`` (2,) [m] for one design.
 
     Parameters
@@ -170,6 +179,8 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
         when it (repaired if needed) is at least as good as the cold start.
     sensing : a :func:`min_sensing_power` result at this ``q`` if already computed.
     active_set : fast method only: leave unpowered beams out of intermediate solves.
+    starts : cold starts (multi-start; default :data:`DEFAULT_STARTS`) when ``warm`` is None:
+        each runs to START_RTOL, the best one continues to ``rtol``.
 
     Raises
     ------
@@ -211,6 +222,21 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
         raise SolverFailed(f"could not build a feasible starting point at q={q}")
     w, R = fixed
     best = scaled_objective(ld, w, R)     # to choose between the cold and the warm start
+    n_starts = DEFAULT_STARTS if starts is None else int(starts)
+    if warm is None and n_starts > 1:
+        # Multi-start: every start to START_RTOL, the best continues below.
+        top = -math.inf
+        for w0, R0 in initial_points(ld, R_min, R_full, n_starts):
+            f0 = _repair(ld, w0, R0, R_full)
+            if f0 is None:
+                continue
+            m0 = _method(method, sc, ld, R_full, active_set)
+            try:
+                w1, R1, v1, *_ = _sca(m0, *f0, max(rtol, START_RTOL), max_iter, q)
+            except SolverFailed:
+                continue
+            if v1 > top:
+                top, (w, R), best = v1, (w1, R1), v1
     if warm is not None:
         ws, Rs_ = np.asarray(warm[0]) / math.sqrt(P), np.asarray(warm[1]) / P
         fixed = _repair(ld, ws, Rs_, R_full)
@@ -230,7 +256,10 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
                  meth.fallback)
         meth = _method(meth.fallback, sc, ld, R_full, active_set)
         w, R, best, history, status, converged, it = _sca(meth, w, R, rtol, max_iter, q)
+    dual = getattr(meth, "sensing_dual", None)
     return BeamResult(q=q, w=w * math.sqrt(P), R=R * P, objective=best, history=tuple(history),
                       iterations=it, converged=converged, status=status, method=meth.name,
                       design=design, gamma=gamma, gamma_max=gamma_max,
-                      solve_s=time.perf_counter() - t0)
+                      solve_s=time.perf_counter() - t0,
+                      # scaled rows are (gain - Gamma d^2) / P_max: per W, divide by P_max
+                      sensing_dual=None if dual is None else dual / P)

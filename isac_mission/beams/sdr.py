@@ -34,7 +34,7 @@ def _sdr_problem(M: int, K: int, J: int, sensing: bool, alpha: tuple):
         F = cp.Parameter((J, 4 * M * M))
         t = cp.Parameter(J, nonneg=True)
         cons.append(F @ cp.sum(V, axis=0) >= t)
-        params.update(F=F, t=t)
+        params.update(F=F, t=t, sensing_rows=cons[-1])
     prob = cp.Problem(cp.Maximize(objective), cons)
     return prob, Zs, params
 
@@ -74,8 +74,10 @@ def _lifted_objective(ld: LocationData, Ws: np.ndarray, R: np.ndarray) -> float:
     return float(ld.alpha @ np.log2(1.0 + sig / interf))
 
 
-def _sdr_step(ld: LocationData, w: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """One SCA iteration (SDR5.l at the local point (w, R)) followed by Prop. 1."""
+def _sdr_step(ld: LocationData, w: np.ndarray, R: np.ndarray,
+              duals: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """One SCA iteration (SDR5.l at the local point (w, R)) followed by Prop. 1; the sensing
+    rows' multipliers go to ``duals["sensing"]`` when given."""
     K, M = ld.g.shape
     J = ld.a.shape[0]
     prob, Zs, par = _sdr_problem(M, K, J, ld.sensing, tuple(ld.alpha.tolist()))
@@ -91,6 +93,8 @@ def _sdr_step(ld: LocationData, w: np.ndarray, R: np.ndarray) -> tuple[np.ndarra
         par["F"].value = embed_functional(ld.a)
         par["t"].value = ld.t * (1.0 + THRESHOLD_MARGIN)
     solve_checked(prob, f"SDR5.l at q=({ld.q[0]:.1f}, {ld.q[1]:.1f})")
+    if duals is not None and ld.sensing and par["sensing_rows"].dual_value is not None:
+        duals["sensing"] = np.maximum(np.asarray(par["sensing_rows"].dual_value, float), 0.0)
     Xs = np.stack([psd_part(unembed(Z.value)) for Z in Zs])
     Ws, Rd = Xs[:K], Xs[K]
     w_bar, R_bar = rank_one_reconstruction(ld.g, Ws, Rd)
@@ -116,12 +120,18 @@ class SdrMethod:
 
     def __init__(self, ld: LocationData, R_full: np.ndarray | None) -> None:
         self.ld, self.R_full = ld, R_full
+        self._duals: dict = {}
+
+    @property
+    def sensing_dual(self) -> np.ndarray | None:
+        """Multipliers (J,) of the scaled sensing rows of the last solve (None: no sensing)."""
+        return self._duals.get("sensing")
 
     def start(self, w: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return w, R
 
     def step(self, state: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        return _sdr_step(self.ld, *state)
+        return _sdr_step(self.ld, *state, duals=self._duals)
 
     def repair(self, state):
         return _repair(self.ld, *state, self.R_full)

@@ -71,6 +71,31 @@ def slot_gains_and_grad(sc: Scenario, q, w, R) -> tuple[np.ndarray, np.ndarray]:
     return sc.channel.quadratic_form_and_grad(np.asarray(q, dtype=float), sc.targets_m, G)
 
 
+#: The trajectory model (P8.l, re-optimised acceptance) uses the gradient of the value with
+#: re-optimised beams, V_n(q) = max P3(q): the fixed-beam gradient plus the sensing multipliers'
+#: term (:func:`sensing_multiplier_grad`). False: the fixed-beam gradient alone (envelope
+#: theorem without constraints), as before issue 16.
+MULTIPLIER_GRADIENT = True
+
+
+def sensing_multiplier_grad(sc: Scenario, q, w, R, lam, gamma: float) -> np.ndarray:
+    """sum_j lambda_j[n] d/dq (a_j^H G a_j - Gamma d_j^2) per slot (N, 2) [bps/Hz per m].
+
+    With the sensing constraints c_j(q, G) = a^H(q, m_j) G a(q, m_j) - Gamma d^2(q, m_j) >= 0
+    active, the value with re-optimised beams V(q) = max {f(q, w) : c_j >= 0, power} has, by the
+    envelope theorem for constrained problems, dV/dq = df/dq + sum_j lambda_j dc_j/dq at the
+    KKT multipliers lambda_j >= 0 [bps/Hz per W] of the beam problem (``BeamResult.sensing_dual``).
+    dc_j/dq = i_j (eq. 36) - 2 Gamma (q - m_j). ``lam`` (N, J); zeros where inactive.
+    """
+    q = np.asarray(q, dtype=float)
+    lam = np.asarray(lam, dtype=float)
+    if gamma <= 0 or not np.any(lam):
+        return np.zeros_like(q)
+    _, dg = slot_gains_and_grad(sc, q, w, R)                       # (N, J, 2)
+    off = channel.horizontal_offsets(q, sc.targets_m)              # (N, J, 2) q - m_j
+    return np.einsum("nj,njx->nx", lam, dg - 2.0 * gamma * off)
+
+
 def slot_objectives(sc: Scenario, q, w, R) -> np.ndarray:
     """sum_k alpha_k r_k[n] per slot (N,) [bps/Hz], recomputed with :mod:`channel`."""
     return sc.channel.rates(q, w, R) @ sc.alpha

@@ -73,8 +73,10 @@ interference, and moving the UAV by a centimetre shifts the steering phases off 
 paper.toml (M = 12) a 0.1 m move along the P7 gradient *loses* 0.07 bps/Hz at a slot where the
 linear model predicts +0.04, and 1 m loses 5 bps/Hz; the fixed-beam inner loop then shrinks its
 radius to ~1 cm and Algorithm 1 stops at the initial trajectory. The value with re-optimised
-beams, V_n(q) = max_w P3(q), is smooth, and by the envelope theorem its gradient is the same
-fixed-beam gradient of eqs 27-31 (measured: +0.190 vs +0.199 predicted over 10 m). Since
+beams, V_n(q) = max_w P3(q), is smooth, and by the envelope theorem its gradient is the
+fixed-beam gradient of eqs 27-31 plus, where sensing constraints are active, their multipliers'
+term sum_j lambda_j d(a_j^H G a_j - Gamma d_j^2)/dq (``gradients.sensing_multiplier_grad``; the
+multipliers come from the beam solver). Since
 per-slot optima make the objective separable, every slot that improved keeps its move (a
 speed-feasible subset of them, dropped greedily by smallest gain) unless the whole trial gains
 more. Radii follow the usual trust-region ratio test per slot (rho = true / predicted gain): a
@@ -111,8 +113,10 @@ from ..feasibility import (GammaMap, db, fp2_route, gamma_max_map, plan_gamma_ma
                            reachable_mask, require_feasible_endpoints, require_feasible_slots,
                            require_reachable)
 from ..placement import plan_hover
-from .gradients import (normalised_gains_and_grad, slot_min_normalised_gain,
-                        slot_objective_and_grad, slot_objectives, slot_sensing_ok)
+from . import gradients
+from .gradients import (normalised_gains_and_grad, sensing_multiplier_grad,
+                        slot_min_normalised_gain, slot_objective_and_grad, slot_objectives,
+                        slot_sensing_ok)
 from .initial import (choose_hover_point, fly_hover_fly_trajectory, initial_trajectory,
                       straight_trajectory)
 from .slots import FullPowerSensing, beam_round
@@ -329,7 +333,9 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
 
         def solve_trial(ql, state, psi):
             ts_ = time.perf_counter()
-            _, g = slot_objective_and_grad(sc, ql, *state)
+            _, g = slot_objective_and_grad(sc, ql, state[0], state[1])
+            if gradients.MULTIPLIER_GRADIENT and gamma > 0:   # gradient of the re-optimised value
+                g = g + sensing_multiplier_grad(sc, ql, *state, gamma)
             sb = None
             if full is not None:
                 sb = (np.zeros((len(ql), sc.K, sc.M), complex), full(ql))
@@ -343,11 +349,11 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
             timing["beams_s"].append(br.seconds)
             its_total.append(int(br.iterations.sum()))
             solved.append(br.solved)
-            return (br.w, br.R), slot_objectives(sc, qt, br.w, br.R), br.feasible
+            return (br.w, br.R, br.sensing_dual), slot_objectives(sc, qt, br.w, br.R), br.feasible
 
-        res = reoptimising_loop(sc, q, (w, R), values, solve_trial, reoptimise,
+        res = reoptimising_loop(sc, q, (w, R, b.sensing_dual), values, solve_trial, reoptimise,
                                  max_outer=max_outer, outer_rtol=outer_rtol, what="Algorithm 1")
-        q, (w, R) = res.q, res.state
+        q, (w, R, _) = res.q, res.state
         history, stopped = res.history, res.stopped
         extra.update(outer_log=res.log, beam_iterations_per_round=its_total,
                      beam_problems_per_round=solved, stationarity=res.stationarity.as_dict())

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from ...beams import Method, min_sensing_power, optimize_beams
-from ...errors import InfeasibleProblem
+from ...errors import InfeasibleProblem, SolverFailed
 from ...model.scenario import Scenario
 from ...parallel import pmap
 
@@ -31,14 +31,23 @@ def _slot_beams(item, sc: Scenario, method: Method, design: str):
     except InfeasibleProblem:
         if warm is None:
             raise
-        return None, None, 0, "infeasible"
-    return r.w, r.R, r.iterations, r.status
+        return None, None, 0, "infeasible", None
+    except SolverFailed:
+        # A trial position on the edge of the feasible set (Gamma_max(q) equal to Gamma to
+        # ~1e-12) can defeat the conic solver; the slot keeps its warm beams and counts as not
+        # feasible there (a trial slot that is lost), which is what it nearly is.
+        if warm is None:
+            raise
+        return None, None, 0, "solver failed", None
+    return r.w, r.R, r.iterations, r.status, r.sensing_dual
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class BeamRound:
     """P6 result: beams (N, K, M), (N, M, M); ``feasible`` (N,) False where Gamma_max(q[n]) <
-    Gamma (those slots keep their warm-start beams); ``solved`` distinct problems solved."""
+    Gamma (those slots keep their warm-start beams); ``solved`` distinct problems solved;
+    ``sensing_dual`` (N, J) the multipliers of the sensing constraints per slot [bps/Hz per W]
+    (zeros without sensing; slots not solved keep the third entry of ``warm`` if given)."""
 
     w: np.ndarray
     R: np.ndarray
@@ -47,6 +56,7 @@ class BeamRound:
     statuses: dict
     solved: int
     seconds: float
+    sensing_dual: np.ndarray | None = None
 
 
 def _key(q: np.ndarray, warm) -> bytes:
@@ -61,7 +71,8 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
                only: np.ndarray | None = None, description: str = "P6 beams") -> BeamRound:
     """P6 at a trajectory: N per-slot P3 problems, across processes (order-preserving).
 
-    ``warm`` = (w, R) per slot warm-starts every slot from its own previous beams; ``only``
+    ``warm`` = (w, R) per slot (or (w, R, sensing_dual)) warm-starts every slot from its own
+    previous beams; ``only``
     (N,) bool restricts the solves to some slots (the others keep ``warm``). Identical problems
     (same position and warm start, e.g. hovering slots) are solved once; the worker processes
     are kept between rounds (:mod:`parallel`), so each compiles its cvxpy problems once.
@@ -90,21 +101,25 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
         w = np.zeros((N, sc.K, sc.M), complex)
         R = np.zeros((N, sc.M, sc.M), complex)
     its = np.zeros(N, int)
+    lam = np.zeros((N, sc.J))
+    if warm is not None and len(warm) > 2 and warm[2] is not None:
+        lam[:] = warm[2]
     feasible = np.ones(N, bool)
     statuses: dict[str, int] = {}
     for n in range(N):
         if which[n] < 0:
             statuses["unchanged"] = statuses.get("unchanged", 0) + 1
             continue
-        wn, Rn, itn, st = res[which[n]]
+        wn, Rn, itn, st, dn = res[which[n]]
         statuses[st] = statuses.get(st, 0) + 1
         its[n] = itn
         if wn is None:
             feasible[n] = False
             continue
         w[n], R[n] = wn, Rn
+        lam[n] = 0.0 if dn is None else dn
     return BeamRound(w=w, R=R, iterations=its, feasible=feasible, statuses=statuses,
-                     solved=len(items), seconds=time.perf_counter() - t0)
+                     solved=len(items), seconds=time.perf_counter() - t0, sensing_dual=lam)
 
 
 class FullPowerSensing:

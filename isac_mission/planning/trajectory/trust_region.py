@@ -291,6 +291,7 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
         history.append(after)
         entry["objective"] = after
         entry["actual_gain"] = after - before
+        entry["predicted_gain"] = float(np.sum(pred[pick])) / N     # of the moves kept
         log_.append(entry)
         if pick.any():
             model_gain = None           # the measure belongs to the point before the move
