@@ -59,15 +59,21 @@ def main() -> None:
     args = ap.parse_args()
     sc = im.load_scenario(ROOT / "missions/paper.toml")
     rng = np.random.default_rng(0)
-    out, tried = [], 0
+    out = []
+    qs = np.column_stack([rng.uniform(*sc.search_x_m, 6 * args.locations),
+                          rng.uniform(*sc.search_y_m, 6 * args.locations)])
+    # screen feasibility first (one SDP each), so the workers only solve feasible locations
+    qs = [q for q in qs if min_sensing_power(sc, q).gamma_max >= sc.gamma][:args.locations]
+    partial = ROOT / "benchmarks/results/bench_multistart.partial.json"
     with ProcessPoolExecutor(args.workers) as pool:
-        while len(out) < args.locations:
-            qs = np.column_stack([rng.uniform(*sc.search_x_m, 2 * args.locations),
-                                  rng.uniform(*sc.search_y_m, 2 * args.locations)])
-            for r in pool.map(run_location, qs):
-                tried += 1
-                if r is not None and len(out) < args.locations:
-                    out.append(r)
+        for r in pool.map(run_location, qs):
+            if r is not None:
+                out.append(r)
+                partial.write_text(json.dumps(out) + "\n")
+    report(out)
+
+
+def report(out: list) -> None:
     V = np.array([r["values"] for r in out])
     ref = V.max(axis=1)
     lines = ["| starts | local optima (of %d) | worst loss | mean SCA time per location [s] |"
@@ -89,4 +95,8 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    if sys.argv[1:2] == ["--report"]:     # the table from a partial run
+        report(json.loads((ROOT / "benchmarks/results/bench_multistart.partial.json").read_text()))
+    else:
+        main()

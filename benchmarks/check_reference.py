@@ -62,7 +62,8 @@ def main() -> int:
     got = {name: numbers(name) for name in names}
     if args.save:
         REFERENCE.parent.mkdir(parents=True, exist_ok=True)
-        REFERENCE.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
+        old = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
+        REFERENCE.write_text(json.dumps({**old, **got}, indent=1, sort_keys=True) + "\n")
         print(f"wrote {REFERENCE}")
         return 0
     ref = json.loads(REFERENCE.read_text())

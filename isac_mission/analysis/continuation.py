@@ -77,18 +77,27 @@ def continued_solution(sc: Scenario, prev: dict, mode: str, design: str, method:
         return None, None
     try:
         if mode == "hover":
-            from ..planning.placement import _polish, evaluate_location
+            from ..planning import placement as pl
             from ..solution import HoverOptima
-            ev = evaluate_location(sc, q[0], design, method, warm=(w[0], R[0]))
+            ev = pl.evaluate_location(sc, q[0], design, method, warm=(w[0], R[0]))
             if ev.beams is None:
                 return start, None
-            ev, _, step = _polish(ev, sc, design, method, sc.search_step_m / 2)
+            ev, _, step = pl._polish(ev, sc, design, method, sc.search_step_m / 2)
+            optima = [ev]
+            axes = pl.mirror_axes(sc)
+            if axes:       # the mirror images too, as P1 reports them
+                mirrors = [pl._evaluate_mirror(c, sc, design, method)
+                           for c in pl.mirror_candidates(sc, [ev], axes)]
+                optima = pl._distinct_optima(optima + [m for m in mirrors if m is not None],
+                                             1.5 * sc.search_step_m)
+            ev = optima[0]
             r = ev.beams
             sol = Solution.build(sc, ev.q[None], r.w[None], r.R[None], design=design,
                                  mode="hover", gamma=r.gamma, iterations=r.iterations,
                                  history=r.history, solve_s=r.solve_s,
-                                 hover_optima=HoverOptima(points_m=(tuple(ev.q.tolist()),),
-                                                          objectives=(r.objective,)),
+                                 hover_optima=HoverOptima(
+                                     points_m=tuple(tuple(o.q.tolist()) for o in optima),
+                                     objectives=tuple(o.objective for o in optima)),
                                  diagnostics={"method": method, "start": "neighbour",
                                               "polish_final_step_m": step})
         else:
