@@ -35,7 +35,11 @@ Output folder
     trajectory, (N, 2)), ``computed_at`` (the swept value at which the planner actually ran: the
     Gamma-independent designs comm-only and sensing-only are planned once per antenna count in a
     gamma sweep and their result copied to every Gamma), ``scenario`` (the solved scenario's TOML
-    tables) and, for errors, ``traceback``.
+    tables), ``continuation`` (once the continuation pass checked the point: the neighbour's
+    value and rate it started from) and, for errors, ``traceback``.
+``points/<name>.npz``
+    the point's solution arrays ``q``, ``w``, ``Rs`` (the start of the neighbour's
+    continuation, :mod:`continuation`); copied GAMMA_FREE points have none.
 ``sweep.csv``
     rebuilt from all matching point files: one row per point and design, sorted by value then
     design, columns :data:`COLUMNS`. Floats are written with ``repr`` precision (``-inf``/``inf``),
