@@ -49,7 +49,7 @@ Trajectory step (P8.l)
 The rates are linearised in the "A" form of eq. 23, r_k = log2 e_k - log2 f_k with
 e_k = sum_i |a^H w_i|^2 + a^H R_s a + (sigma^2 / beta) d^2(q, u_k) and f_k = e_k - |a^H w_k|^2;
 their gradients use :func:`channel.rank_one_form_and_grad` / :func:`channel.quadratic_form_and_grad`
-(eqs 28, 29, 36; the gradient of d^2 is 2 (q - u_k), eq. 27 drops the 2). The sensing constraints
+(eqs 30, 31, 36; the gradient of d^2 is 2 (q - u_k), eq. 29 drops the 2). The sensing constraints
 are linearised as in eq. 34 with the exact convex right side Gamma (H^2 + ||q - m_j||^2). The
 convex problem (built once per shape with cvxpy Parameters, DPP) is written in the displacement
 delta = q - q^l, with speed (13), endpoints (11, 12) and one trust-region radius per slot (37);
@@ -75,8 +75,10 @@ interference, and moving the UAV by a centimetre shifts the steering phases off 
 paper.toml (M = 12) a 0.1 m move along the P7 gradient *loses* 0.07 bps/Hz at a slot where the
 linear model predicts +0.04, and 1 m loses 5 bps/Hz; the fixed-beam inner loop then shrinks its
 radius to ~1 cm and Algorithm 1 stops at the initial trajectory. The value with re-optimised
-beams, V_n(q) = max_w P3(q), is smooth, and by the envelope theorem its gradient is the same
-fixed-beam gradient of eqs 26-29 (measured: +0.190 vs +0.199 predicted over 10 m). Since
+beams, V_n(q) = max_w P3(q), is smooth, and by the envelope theorem its gradient is the
+fixed-beam gradient of eqs 27-31 plus, where sensing constraints are active, their multipliers'
+term sum_j lambda_j d(a_j^H G a_j - Gamma d_j^2)/dq (``gradients.sensing_multiplier_grad``; the
+multipliers come from the beam solver). Since
 per-slot optima make the objective separable, every slot that improved keeps its move (a
 speed-feasible subset of them, dropped greedily by smallest gain) unless the whole trial gains
 more. Radii follow the usual trust-region ratio test per slot (rho = true / predicted gain): a
@@ -85,12 +87,12 @@ that gained more than ``TR_GROW_RATIO`` of it with the move on the boundary doub
 back to the initial radius (the paper only halves). The sensing rows linearise the full-power
 sensing-only beampattern (P9 at q^l), a first-order model of staying inside Q^h (Gamma_max(q) >= min_j zeta_full,j / d_j^2); a slot whose
 trial position has Gamma_max < Gamma counts as lost. The objective only increases (checked).
-Stops when every radius is frozen, when an iteration without a losing slot gains less than
-``outer_rtol``, or when ``STALL_WINDOW`` iterations together gain less than that.
+Stops only with a certificate: every radius frozen at its floor, or the model's best predicted
+gain at the current radii below ``outer_rtol`` (relative; ``extra.stationarity`` in summary.json).
 
 Constants: TR_INIT_FRAC = 0.5 (psi^(0) = V_max dt / 2, 15 m on paper.toml), TR_MIN_FRAC = 1e-3
 (varsigma-hat = 3 cm there), OUTER_RTOL = 1e-4 (varsigma-bar, relative), MAX_OUTER = 30,
-STALL_WINDOW = 3, TR_SHRINK_RATIO = 0.25, TR_GROW_RATIO = 0.75, MAX_INNER = 60 (fixed-beam inner
+TR_SHRINK_RATIO = 0.25, TR_GROW_RATIO = 0.75, MAX_INNER = 60 (fixed-beam inner
 loop). On paper.toml Algorithm 1 stops after 9 outer iterations (cf. ~12 in the paper's Fig. 5).
 
 Beams per slot are solved across processes (:func:`beam_round`); identical problems (hovering
@@ -113,8 +115,10 @@ from ..feasibility import (GammaMap, db, fp2_route, gamma_max_map, plan_gamma_ma
                            reachable_mask, require_feasible_endpoints, require_feasible_slots,
                            require_reachable)
 from ..placement import plan_hover
-from .gradients import (normalised_gains_and_grad, slot_min_normalised_gain,
-                        slot_objective_and_grad, slot_objectives, slot_sensing_ok)
+from . import gradients
+from .gradients import (normalised_gains_and_grad, sensing_multiplier_grad,
+                        slot_min_normalised_gain, slot_objective_and_grad, slot_objectives,
+                        slot_sensing_ok)
 from .initial import (choose_hover_point, fly_hover_fly_trajectory, initial_trajectory,
                       straight_trajectory)
 from .slots import FullPowerSensing, beam_round
@@ -347,7 +351,9 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
 
         def solve_trial(ql, state, psi):
             ts_ = time.perf_counter()
-            _, g = slot_objective_and_grad(sc, ql, *state)
+            _, g = slot_objective_and_grad(sc, ql, state[0], state[1])
+            if gradients.MULTIPLIER_GRADIENT and gamma > 0:   # gradient of the re-optimised value
+                g = g + sensing_multiplier_grad(sc, ql, *state, gamma)
             sb = None
             if full is not None:
                 sb = (np.zeros((len(ql), sc.K, sc.M), complex), full(ql))
@@ -361,14 +367,14 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
             timing["beams_s"].append(br.seconds)
             its_total.append(int(br.iterations.sum()))
             solved.append(br.solved)
-            return (br.w, br.R), slot_objectives(sc, qt, br.w, br.R), br.feasible
+            return (br.w, br.R, br.sensing_dual), slot_objectives(sc, qt, br.w, br.R), br.feasible
 
-        res = reoptimising_loop(sc, q, (w, R), values, solve_trial, reoptimise,
+        res = reoptimising_loop(sc, q, (w, R, b.sensing_dual), values, solve_trial, reoptimise,
                                  max_outer=max_outer, outer_rtol=outer_rtol, what="Algorithm 1")
-        q, (w, R) = res.q, res.state
+        q, (w, R, _) = res.q, res.state
         history, stopped = res.history, res.stopped
         extra.update(outer_log=res.log, beam_iterations_per_round=its_total,
-                     beam_problems_per_round=solved)
+                     beam_problems_per_round=solved, stationarity=res.stationarity.as_dict())
     extra.update(timing=timing, outer_history=history, stopped=stopped)
     return Solution.build(sc, q, w, R, design=design, mode="mobile", gamma=gamma,
                           iterations=len(history) - 1, history=history,
