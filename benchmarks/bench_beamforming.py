@@ -354,6 +354,113 @@ def profile_fast(sc, qs, warm_pairs=None, top: int = 20) -> str:
     return "\n".join(lines)
 
 
+# ---------------------------------------------------------------------------------------------
+# Large arrays and many users: the columns method (issue 17)
+# ---------------------------------------------------------------------------------------------
+
+def arc_users(K: int) -> tuple[np.ndarray, np.ndarray]:
+    """K users on paper.toml's arc (centre (500, 400) m, radius 130 m, the lower half), weight 1."""
+    phi = np.linspace(np.pi, 2 * np.pi, K)
+    return np.column_stack([500 + 130 * np.cos(phi), 400 + 130 * np.sin(phi)]), np.ones(K)
+
+
+def _draw(sc, n: int, seed: int) -> np.ndarray:
+    """n feasible locations of sc (the columns method's sensing LP as the screen)."""
+    rng = np.random.default_rng(seed)
+    lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
+    hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
+    out = []
+    while len(out) < n:
+        q = rng.uniform(lo, hi)
+        if bf.min_sensing_power(sc, q, "columns").gamma_max >= sc.gamma:
+            out.append(q)
+    return np.array(out)
+
+
+def run_large(sc0, antennas: list[int], users: list[int], n: int, fast_max_m: int,
+              fast_locations: int, seed: int = SEED, log=print) -> dict:
+    """Per configuration (M, K): columns cold / warm (from the solution 20 m away), SCA steps,
+    objective vs fast (M <= fast_max_m, first ``fast_locations`` locations), all as ratios to
+    the reference job (baseline_sca.py at paper.toml's first location, timed here)."""
+    t_all = time.perf_counter()
+    load0 = load()
+    q_ref = draw_locations(sc0, 1, seed)[0][0]
+    t0 = time.perf_counter()
+    ref = baseline_sca(sc0, q_ref, retry=True)
+    ref_s = time.perf_counter() - t0
+    log(f"# reference job: baseline_sca at q=({q_ref[0]:.1f}, {q_ref[1]:.1f}) M={sc0.M} "
+        f"{ref_s:.1f} s ({ref.iterations} it); load {load()}")
+    configs = [(m, sc0.K) for m in antennas] + [(24, k) for k in users]
+    rows = []
+    for M, K in configs:
+        sc = sc0.replace(antennas=M)
+        if K != sc0.K:
+            u, w = arc_users(K)
+            sc = sc.replace(users_m=u, alpha=w)
+        qs = _draw(sc, n, seed)
+        rng = np.random.default_rng(seed + 1)
+        bf.optimize_beams(sc, qs[0], method="columns", max_iter=1)   # build problems (untimed)
+        for i, q in enumerate(qs):
+            row = {"M": M, "K": K, "q": q.tolist(), "load_before": load()}
+            t, c, r = timed(lambda: bf.optimize_beams(sc, q, method="columns"), 1)
+            row.update(cols_s=t, cols_cpu=c, cols_obj=r.objective, cols_iter=r.iterations,
+                       cols_status=r.status)
+            p = neighbour_columns(sc, q, rng)
+            nb = bf.optimize_beams(sc, p, method="columns")
+            t, c, r = timed(lambda: bf.optimize_beams(sc, q, method="columns",
+                                                      warm=(nb.w, nb.R)), 1)
+            row.update(warm_s=t, warm_cpu=c, warm_obj=r.objective, warm_iter=r.iterations,
+                       warm_status=r.status)
+            if M <= fast_max_m and i < fast_locations:
+                t, c, r = timed(lambda: bf.optimize_beams(sc, q, method="fast"), 1)
+                row.update(fast_s=t, fast_cpu=c, fast_obj=r.objective, fast_iter=r.iterations,
+                           fast_status=r.status,
+                           gap_pct=100 * (r.objective - row["cols_obj"]) / r.objective)
+            row["load_after"] = load()
+            rows.append(row)
+            log(f"M={M:2d} K={K:2d} q=({q[0]:6.1f},{q[1]:6.1f}) columns {row['cols_s']:.2f}s/"
+                f"{row['cols_iter']}it obj {row['cols_obj']:.5f} warm {row['warm_s']:.2f}s/"
+                f"{row['warm_iter']}it" + (f" fast {row['fast_s']:.2f}s/{row['fast_iter']}it "
+                f"gap {row['gap_pct']:+.4f}%" if "fast_s" in row else "")
+                + f" load {row['load_after']}")
+    return {"scenario": sc0.name, "seed": seed, "ref_s": ref_s, "ref_q": q_ref.tolist(),
+            "ref_iter": ref.iterations, "load_start": load0, "load_end": load(),
+            "wall_s": time.perf_counter() - t_all, "rows": rows}
+
+
+def neighbour_columns(sc, q: np.ndarray, rng) -> np.ndarray:
+    lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
+    hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
+    for _ in range(50):
+        phi = rng.uniform(0, 2 * np.pi)
+        p = q + WARM_DISTANCE_M * np.array([math.cos(phi), math.sin(phi)])
+        if np.all(p >= lo) and np.all(p <= hi) and \
+                bf.min_sensing_power(sc, p, "columns").gamma_max >= sc.gamma:
+            return p
+    raise RuntimeError(f"no feasible neighbour of {q}")
+
+
+def summary_large(res: dict) -> str:
+    ref = res["ref_s"]
+    out = [f"Reference job (baseline_sca.py, paper.toml M = 12, one location, same run): "
+           f"{ref:.1f} s. Load average {res['load_start']} at start, {res['load_end']} at end.",
+           "", "| M | K | locations | columns cold [s] (median, max) | / reference | warm [s] | "
+           "/ reference | SCA steps cold (median) | fast [s] | columns - fast objective [%] |",
+           "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    keys = sorted({(r["M"], r["K"]) for r in res["rows"]}, key=lambda x: (x[1], x[0]))
+    for M, K in keys:
+        rs = [r for r in res["rows"] if r["M"] == M and r["K"] == K]
+        med = lambda k: statistics.median([r[k] for r in rs])  # noqa: E731
+        fast = [r for r in rs if "fast_s" in r]
+        fcell = (f"{statistics.median([r['fast_s'] for r in fast]):.2f}" if fast else "-")
+        gcell = (", ".join(f"{-r['gap_pct']:+.4f}" for r in fast) if fast else "-")
+        out.append(f"| {M} | {K} | {len(rs)} | {med('cols_s'):.2f}, "
+                   f"{max(r['cols_s'] for r in rs):.2f} | {med('cols_s') / ref:.2f} | "
+                   f"{med('warm_s'):.2f} | {med('warm_s') / ref:.2f} | {med('cols_iter'):.0f} | "
+                   f"{fcell} | {gcell} |")
+    return "\n".join(out)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="beamforming benchmark (fast / sdr / baseline)")
     ap.add_argument("--scenario", default=str(ROOT / "missions" / "paper.toml"))
@@ -370,7 +477,26 @@ def main(argv=None) -> int:
     ap.add_argument("--sdr-from", type=Path,
                     help="reuse sdr results of an earlier --json run (same seed), skip sdr and "
                          "the baseline: a quick re-measure of the fast method")
+    ap.add_argument("--antennas", help="large-array run of the columns method, e.g. 12,24,48,64")
+    ap.add_argument("--users", help="... and K users at M = 24, e.g. 8,16,32")
+    ap.add_argument("--fast-max-m", type=int, default=24,
+                    help="large-array run: also time fast up to this M")
+    ap.add_argument("--fast-locations", type=int, default=1,
+                    help="large-array run: fast on this many locations per configuration")
     args = ap.parse_args(argv)
+    if args.antennas or args.users:
+        sc = load_scenario(args.scenario)
+        print(f"# bench_beamforming large arrays: {sc.name}, {os.cpu_count()} cores, "
+              f"load {load()}; {provenance()}", flush=True)
+        ints = lambda x: [int(v) for v in x.split(",")] if x else []  # noqa: E731
+        res = run_large(sc, ints(args.antennas), ints(args.users), args.locations,
+                        args.fast_max_m, args.fast_locations, args.seed,
+                        log=lambda s: print(s, flush=True))
+        print()
+        print(summary_large(res))
+        if args.json:
+            args.json.write_text(json.dumps(res, indent=1))
+        return 0
     if args.quick:
         args.locations, args.baseline, args.repeat, args.unscaled = 6, 2, 1, 1
     sc = load_scenario(args.scenario)

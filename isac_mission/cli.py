@@ -50,8 +50,10 @@ class DesignChoice(str, enum.Enum):
 
 
 class MethodChoice(str, enum.Enum):
+    auto = "auto"
     fast = "fast"
     sdr = "sdr"
+    columns = "columns"
 
 
 class Acceptance(str, enum.Enum):
@@ -163,7 +165,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder (default out/<name>)"),
          mode: Mode = typer.Option(Mode.mobile, help="mobile (P2) or hover (P1)"),
          design: DesignChoice = typer.Option(DesignChoice.isac, help="proposed design or a benchmark"),
-         method: MethodChoice = typer.Option(MethodChoice.fast, help="beamforming method (sdr = the paper's reference)"),
+         method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (sdr = the paper's reference; auto = fast below 24 antennas, columns from 24)"),
          workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
          exhaustive: bool = typer.Option(False, help="hover: evaluate every search.step_m grid point"),
          acceptance: Acceptance = typer.Option(
@@ -214,7 +216,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 @app.command()
 @user_errors
 def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
-          method: MethodChoice = typer.Option(MethodChoice.fast),
+          method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (auto = fast below 24 antennas, columns from 24)"),
           workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
           plan_dir: Optional[Path] = typer.Option(
               None, "--plan", help="also report what this plan folder's solution delivers in "
@@ -372,7 +374,7 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
           values: Optional[str] = typer.Option(None, help="comma-separated values (gamma in dB)"),
           mode: Mode = typer.Option(Mode.mobile),
           out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder"),
-          method: MethodChoice = typer.Option(MethodChoice.fast),
+          method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (auto = fast below 24 antennas, columns from 24)"),
           workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
           dask: Optional[str] = typer.Option(None, help="run on this Dask scheduler (tcp://HOST:PORT)")) -> None:
     """Parameter sweeps of the paper's section VI (Figs 2, 3, 10, 11)."""

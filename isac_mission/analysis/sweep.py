@@ -101,7 +101,7 @@ GAMMA_FREE = frozenset({"comm-only", "sensing-only"})
 #: Designs left out of the rate figure (no communication objective).
 NOT_PLOTTED = frozenset({"sensing-only"})
 DEFAULT_VALUES = {"gamma": (-70.0, -60.0, -50.0, -45.0, -43.0, -40.0, -37.0),
-                  "antennas": (8, 10, 12, 14, 16, 18, 20)}
+                  "antennas": (8, 10, 12, 14, 16, 18, 20, 24, 28, 32)}
 #: The paper's settings per figure (section VI), for the notes in :meth:`SweepResult.lines`.
 PAPER_SETTINGS = {("gamma", "hover"): ("Fig. 3", "antennas", 12),
                   ("gamma", "mobile"): ("Fig. 10", "antennas", 16),
@@ -555,7 +555,7 @@ def _run_dask(tasks: list[_Task], payloads: list[dict], address: str, on_done,
 
 
 def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mobile",
-              out_dir: str | Path, method: str = "fast", workers: int | None = None,
+              out_dir: str | Path, method: str = "auto", workers: int | None = None,
               dask_address: str | None = None, designs: Sequence[str] | None = None,
               retry_errors: bool = True, figures: bool = True,
               dask_timeout_s: float = 20.0) -> SweepResult:
@@ -568,6 +568,8 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
     values : the swept values (see :func:`parse_values`)
     mode : "hover" (P1) or "mobile" (P2)
     designs : default :data:`DEFAULT_DESIGNS` of the mode; any of :data:`ALL_DESIGNS`
+    method : beamforming method; "auto" resolves per point (fast below 24 antennas, columns
+        from 24) and each point file records the method it used
     workers : local processes (None: all cores); ignored with ``dask_address``
     dask_address : "tcp://HOST:PORT" of a running Dask scheduler
     retry_errors : re-plan points whose file records an unexpected error (not infeasibility)
@@ -584,8 +586,9 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
         raise ScenarioError(f"sweep kind must be one of {KINDS}, not {kind!r}")
     if mode not in MODES:
         raise ScenarioError(f"sweep mode must be one of {MODES}, not {mode!r}")
-    if method not in ("fast", "sdr"):
-        raise ScenarioError(f"method must be fast or sdr, not {method!r}")
+    from ..beams.location import METHODS, resolve_method
+    if method not in METHODS:
+        raise ScenarioError(f"method must be one of {', '.join(METHODS)}, not {method!r}")
     designs = tuple(DEFAULT_DESIGNS[mode] if designs is None else designs)
     bad = [d for d in designs if d not in ALL_DESIGNS[mode]]
     if bad:
@@ -598,10 +601,18 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
             raise ScenarioError("sweep: no values given")
         values = parse_values(kind, ",".join(repr(float(v)) if kind == "gamma" else str(v)
                                              for v in values))
+
+    def point_method(v) -> str:
+        # ``auto`` is recorded as the method it resolves to at the point's M: an auto sweep's
+        # points below 24 antennas are fast points (same fingerprint, reused both ways).
+        return resolve_method(method, int(v) if kind == "antennas" else sc.M)
+
+    def fp_of(v) -> str:
+        return fingerprint(sc, kind, mode, point_method(v))
+
     out = Path(out_dir)
     pdir = out / "points"
     pdir.mkdir(parents=True, exist_ok=True)
-    fp = fingerprint(sc, kind, mode, method)
     notes: list[str] = []
 
     # -- what is already there
@@ -609,7 +620,8 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
     foreign = 0
     for f in sorted(pdir.glob("*.json")):
         data = read_point(f)
-        if data is None or data.get("fingerprint") != fp:
+        if data is None or data.get("fingerprint") != fp_of(
+                data["row"].get("antennas", 0) if kind == "antennas" else None):
             foreign += 1
             continue
         existing[f.stem] = data
@@ -638,7 +650,7 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
                 src = shared_done[key]
                 res = {"status": src["status"], "row": src["row"], "q_m": src.get("q_m"),
                        "scenario": src.get("scenario"), "traceback": src.get("traceback")}
-                rec = _point_record(kind, v, res, sc, fp, src.get("computed_at"))
+                rec = _point_record(kind, v, res, sc, fp_of(v), src.get("computed_at"))
                 _write_json_atomic(pdir / f"{name}.json", rec)
                 existing[name] = read_point(pdir / f"{name}.json")
                 reused.append(name)
@@ -653,14 +665,15 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
     parallel = dask_address is not None or (len(todo) > 1 and (workers is None or workers > 1))
     nworkers = default_workers() if workers is None else max(1, int(workers))
     inner = 1 if parallel else nworkers
-    payloads = [{"scenario": t.scenario, "mode": mode, "design": t.design, "method": method,
+    payloads = [{"scenario": t.scenario, "mode": mode, "design": t.design,
+                 "method": point_method(t.value),
                  "workers": inner, "kind": kind, "value": t.value} for t in todo]
     computed: list[str] = []
     lost: list[dict] = []
 
     def on_done(task: _Task, res: dict) -> None:
         for name, v in zip(task.names, task.values):
-            rec = _point_record(kind, v, res, sc, fp, task.value)
+            rec = _point_record(kind, v, res, sc, fp_of(v), task.value)
             if res["status"] == "lost":
                 lost.append(rec["row"])
                 continue

@@ -17,9 +17,21 @@ from ..conic import psd_part
 from ..model import channel
 from ..model.scenario import Scenario
 
-#: A beamforming method (``--method``): see :mod:`isac_mission.beams.sca`.
-Method = Literal["fast", "sdr"]
-METHODS = ("fast", "sdr")
+#: A beamforming method (``--method``): see :mod:`isac_mission.beams.sca`; ``auto`` is resolved
+#: by :func:`resolve_method` (the one place that decides).
+Method = Literal["fast", "sdr", "columns", "auto"]
+METHODS = ("fast", "sdr", "columns", "auto")
+#: ``auto`` uses the columns method (:mod:`beams.columns`) from this many antennas on and fast
+#: below: measured crossover (benchmarks/RESULTS.md "Large arrays"); M <= 20 (the paper's
+#: range) keeps the fast method's numbers unchanged.
+AUTO_COLUMNS_FROM_M = 24
+
+
+def resolve_method(method: str, antennas: int) -> str:
+    """``auto`` -> "columns" for antennas >= AUTO_COLUMNS_FROM_M, else "fast"; others as given."""
+    if method == "auto":
+        return "columns" if antennas >= AUTO_COLUMNS_FROM_M else "fast"
+    return method
 #: A per-location design: P3 with Gamma, P3 with Gamma = 0, P9 (R_s only).
 Design = Literal["isac", "comm-only", "sensing-only"]
 #: The designs of one location's beams; the hover designs of P1 too.

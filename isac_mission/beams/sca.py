@@ -1,7 +1,8 @@
 """Transmit beamforming at one UAV location: problem (P3) and its benchmarks, by SCA.
 
-One driver (:func:`optimize_beams`) runs the SCA for either method behind the
-:class:`BeamMethod` interface (:class:`fast.FastMethod`, :class:`sdr.SdrMethod`); when the fast
+One driver (:func:`optimize_beams`) runs the SCA for every method behind the
+:class:`BeamMethod` interface (:class:`fast.FastMethod`, :class:`sdr.SdrMethod`,
+:class:`columns.ColumnsMethod`); when the fast
 method fails at a location (its first solve, or the final spectral factors), the location is
 solved again by its ``fallback``, sdr. A new method is one class with that interface and one
 entry in :data:`_METHODS`.
@@ -25,6 +26,9 @@ Methods
     reconstruction; R_s comes out rank one. The iterates coincide with the sdr method's (tests
     check it), only cheaper. Beams with (almost) no power are left out of a solve (active set);
     a Lagrange-duality certificate, not a full solve, confirms that they could not gain.
+``columns`` (large arrays, :class:`columns.ColumnsMethod`) and ``auto`` (fast below
+    AUTO_COLUMNS_FROM_M antennas, columns from there; :func:`location.resolve_method`)
+    The same SCA, each step solved by column generation over rank-one atoms: no M x M cone.
 
 Designs: ``isac`` (Gamma of the scenario), ``comm-only`` (Gamma = 0), ``sensing-only`` (P9: R_s
 only, max-min gain / d^2).
@@ -47,9 +51,10 @@ import numpy as np
 
 from ..errors import SolverFailed
 from ..model.scenario import Scenario
+from .columns import ColumnsMethod
 from .fast import FastMethod
 from .location import (BEAM_DESIGNS, METHODS, BeamResult, Design, LocationData, Method,
-                       _initial_point, _repair, location_data, scaled_objective)
+                       _initial_point, _repair, location_data, resolve_method, scaled_objective)
 from .sdr import SdrMethod
 from .sensing import SensingResult, infeasible_here, min_sensing_power
 
@@ -97,6 +102,8 @@ def _method(name: str, sc: Scenario, ld: LocationData, R_full: np.ndarray | None
             active_set: bool) -> BeamMethod:
     if name == "fast":
         return FastMethod(sc, ld, R_full, active_set)
+    if name == "columns":
+        return ColumnsMethod(sc, ld, R_full)
     return SdrMethod(ld, R_full)
 
 
@@ -164,7 +171,7 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
 
     Parameters
     ----------
-    method : "fast" | "sdr"
+    method : "fast" | "sdr" | "columns" | "auto" (resolved by :func:`location.resolve_method`)
     design : "isac" | "comm-only" | "sensing-only"
     warm : (w, R) in physical units from a neighbouring location or a previous round; used
         when it (repaired if needed) is at least as good as the cold start.
@@ -180,6 +187,7 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
         raise ValueError(f"method must be one of {METHODS}, not {method!r}")
     if design not in BEAM_DESIGNS:
         raise ValueError(f"design must be one of {BEAM_DESIGNS}, not {design!r}")
+    method = resolve_method(method, sc.M)
     t0 = time.perf_counter()
     q = np.asarray(q, dtype=float).reshape(2)
     P = sc.max_power_w

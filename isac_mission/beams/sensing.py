@@ -1,7 +1,8 @@
 """Sensing-only problem at one location: minimum power for unit thresholds (FP4 / P9).
 
 By homogeneity one SDP gives FP4 for every Gamma, the P9 optimum and Gamma_max(q)
-(:func:`min_sensing_power`); both beamforming methods start from it.
+(:func:`min_sensing_power`); every beamforming method starts from it. The columns method
+solves the same problem as an LP over rank-one atoms (:func:`min_power_for_gains`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from ..conic import embed_functional, psd_part, solve_checked, unembed
 from ..errors import InfeasibleProblem, SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
-from .location import THRESHOLD_MARGIN, Method
+from .location import THRESHOLD_MARGIN, Method, resolve_method
 
 
 @functools.lru_cache(maxsize=None)
@@ -41,6 +42,50 @@ def _sensing_problem_fast(M: int, J: int):
     s = cp.Parameter(J, nonneg=True)
     prob = cp.Problem(cp.Minimize(theta[0]), [B @ theta >= s])
     return prob, theta, B, s
+
+
+#: The columns method's sensing LP stops when its value is within this (relative) of the
+#: duality lower bound (the SDPs are solved to ~1e-8; Gamma_max agrees to ~1e-7, see tests).
+SENSING_RTOL = 1e-7
+#: Atoms (eigenvectors) added per column-generation round of the sensing LP.
+SENSING_ATOMS_PER_ROUND = 3
+
+
+def min_power_for_gains(a: np.ndarray, s: np.ndarray, max_rounds: int = 200
+                        ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """min tr R s.t. a_j^H R a_j >= s_j, R >= 0 (FP4 with unit Gamma), over rank-one atoms.
+
+    R = sum_n lam_n x_n x_n^H: for a fixed pool an LP (HiGHS); with its multipliers nu >= 0
+    the best new atom is the top eigenvector of N = sum_j nu_j a_j a_j^H, and
+    s . nu / lambda_max(N) is a lower bound on the minimum (nu / lambda_max(N) is dual
+    feasible). Stops when the LP value is within SENSING_RTOL of that bound. No M x M cone:
+    the work per round is one LP with J rows and one M x M eigenproblem.
+
+    Returns (lam (n,), atoms (n, M), value, lower bound).
+    """
+    from scipy.optimize import linprog
+    J, M = a.shape
+    atoms = a / math.sqrt(M)                       # matched beams toward each point
+    lower = 0.0
+    for _ in range(max_rounds):
+        T = np.abs(a.conj() @ atoms.T) ** 2        # (J, n)
+        res = linprog(np.ones(atoms.shape[0]), A_ub=-T, b_ub=-s, bounds=(0, None),
+                      method="highs")
+        if res.status != 0:
+            raise SolverFailed(f"sensing LP: {res.message}")
+        nu = np.maximum(-np.asarray(res.ineqlin.marginals), 0.0)
+        N = (a.T * nu) @ a.conj()                  # sum_j nu_j a_j a_j^H
+        vals, vecs = np.linalg.eigh(N)
+        lower = max(lower, float(s @ nu) / float(vals[-1]))
+        if res.fun <= lower * (1.0 + SENSING_RTOL) or vals[-1] <= 1.0 + SENSING_RTOL:
+            break
+        keep = res.x > 1e-12 * res.fun
+        atoms = np.vstack([atoms[keep], vecs[:, -SENSING_ATOMS_PER_ROUND:].T])
+    else:
+        raise SolverFailed(f"sensing LP: no convergence in {max_rounds} rounds "
+                           f"(value {res.fun:.9g}, bound {lower:.9g})")
+    keep = res.x > 0
+    return res.x[keep], atoms[keep], float(res.fun), lower
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -74,8 +119,10 @@ def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult
     R = P_max R_unit / tr(R_unit), and Gamma_max(q) = P_max / tr(R_unit). ``method="sdr"``
     solves it with a Hermitian M x M matrix (real 2M x 2M embedding); ``"fast"`` with a real
     M x M Gram matrix of the beampattern polynomial, and returns the rank-one R = r r^H of its
-    spectral factor r.
+    spectral factor r; ``"columns"`` by :func:`min_power_for_gains` (no M x M cone; R_unit of
+    rank <= J). ``"auto"`` is resolved by :func:`location.resolve_method`.
     """
+    method = resolve_method(method, sc.M)
     t0 = time.perf_counter()
     q = np.asarray(q, dtype=float).reshape(2)
     cos_t = channel.cos_aod(q, sc.targets_m, sc.altitude_m)
@@ -89,6 +136,10 @@ def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult
         s.value = d2 / scale * (1.0 + THRESHOLD_MARGIN)
         solve_checked(prob, where)
         R = psd_part(unembed(Z.value))
+    elif method == "columns":
+        where = f"sensing LP at q=({q[0]:.1f}, {q[1]:.1f})"
+        lam, atoms, _, _ = min_power_for_gains(a, d2 / scale * (1.0 + THRESHOLD_MARGIN))
+        R = np.einsum("n,nm,nl->ml", lam, atoms, atoms.conj())
     else:
         prob, theta, B, s = _sensing_problem_fast(sc.M, sc.J)
         B.value = trigpoly.basis(trigpoly.phase(cos_t, sc.spacing_wavelengths), sc.M)
