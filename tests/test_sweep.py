@@ -53,7 +53,7 @@ def dask_cluster():
 # ------------------------------------------------------------------------------ unit level
 def test_parse_values():
     assert sw.parse_values("gamma", None) == [-70.0, -60.0, -50.0, -45.0, -43.0, -40.0, -37.0]
-    assert sw.parse_values("antennas", "") == [8, 10, 12, 14, 16, 18, 20]
+    assert sw.parse_values("antennas", "") == [8, 10, 12, 14, 16, 18, 20, 24, 28, 32]
     assert sw.parse_values("gamma", "-60, -inf,-42.5,-60") == [-60.0, -math.inf, -42.5]
     assert sw.parse_values("antennas", "8,12,16.0") == [8, 12, 16]
     for kind, text in (("gamma", "abc"), ("gamma", "inf"), ("gamma", "nan"),
@@ -274,6 +274,21 @@ def test_antennas_sweep_small(quick, tmp_path):
     # more antennas, a better sensing-only beampattern
     assert rows[1]["min_sensing_gain_db"] >= rows[0]["min_sensing_gain_db"] - 1e-6
     assert not any("paper" in n for n in res.notes)       # no paper figure sweeps M in hover
+
+
+def test_auto_sweep_records_each_point_under_its_resolved_method(quick, tmp_path):
+    res = sw.run_sweep(quick, "antennas", [6, 24], mode="hover", out_dir=tmp_path,
+                       designs=("sensing-only",), method="auto", workers=1)
+    rows = sw.read_csv(res.csv_path)
+    assert [(r["antennas"], r["method"]) for r in rows] == [(6, "fast"), (24, "columns")]
+    assert res.plans_run == 2
+    # the M = 6 point is a fast point: a fast sweep reuses it, and so does auto again
+    again = sw.run_sweep(quick, "antennas", [6], mode="hover", out_dir=tmp_path,
+                         designs=("sensing-only",), method="fast", workers=1)
+    assert again.plans_run == 0 and len(again.reused) == 1
+    both = sw.run_sweep(quick, "antennas", [6, 24], mode="hover", out_dir=tmp_path,
+                        designs=("sensing-only",), method="auto", workers=1)
+    assert both.plans_run == 0 and len(both.reused) == 2
 
 
 # ------------------------------------------------------------------------------ mobile
