@@ -67,6 +67,13 @@ class SweepKind(str, enum.Enum):
 
 
 
+def _resolved(method: MethodChoice, sc) -> str:
+    """The method a plan or check runs (``auto`` decided by the scenario's M), so that
+    summary.json records it."""
+    from .beams.location import resolve_method
+    return resolve_method(method.value, sc.M)
+
+
 def _fail(code: int, message: str) -> None:
     # The message is plain text (it quotes file content: "[min, max]", "[/x]", ":smile:"),
     # never rich markup or emoji codes.
@@ -188,12 +195,12 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                      f"{', '.join(HOVER_DESIGNS)}")
         from .planning.feasibility import gamma_max_map
         from .planning.placement import plan_hover
-        sol = plan_hover(sc, design.value, method=method.value, exhaustive=exhaustive,
+        sol = plan_hover(sc, design.value, method=_resolved(method, sc), exhaustive=exhaustive,
                          workers=workers)
-        gamma_map = gamma_max_map(sc, method=method.value, workers=workers)
+        gamma_map = gamma_max_map(sc, method=_resolved(method, sc), workers=workers)
     else:
         from .planning.trajectory import plan_mobile
-        sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
+        sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
@@ -230,7 +237,7 @@ def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
             raise ScenarioError(f"--plan {plan_dir}: no solution.npz there")
         from .solution import Solution
         plan_sol = Solution.load(plan_dir)
-    report, _ = check_scenario(sc, method=method.value, workers=workers)
+    report, _ = check_scenario(sc, method=_resolved(method, sc), workers=workers)
     for line in report.lines():
         out.print(line, highlight=False)
     if plan_sol is not None:
