@@ -20,6 +20,8 @@ The paper's own settings differ between figures, so to reproduce them edit the s
 * Fig. 10 (mobile, rate vs Gamma): M = 16 -> set ``radio.antennas = 16``;
 * Fig. 11 (mobile, rate vs M): Gamma = -60 dB -> set ``radio.gamma_db = -60.0``.
 
+The default M axis is the paper's 8..20 and then 24, 28, 32 (the columns method, via ``auto``).
+
 :func:`run_sweep` notes such differences in :meth:`SweepResult.lines`, it never changes them.
 
 Output folder
@@ -27,7 +29,8 @@ Output folder
 ``points/<kind>=<value>_<mode>_<design>.json``
     one file per point and design, written as soon as the point is done (atomically). A re-run
     into the same folder skips every point whose file exists and matches the sweep (same kind,
-    mode, method and scenario apart from the swept field: the file's ``fingerprint``); points that
+    mode, method and scenario apart from the swept field: the file's ``fingerprint``; ``auto``
+    counts as the method it resolves to at the point's M, so fast points are shared); points that
     raised something other than :class:`~isac_mission.errors.InfeasibleProblem` (``status`` =
     ``"error"``) are retried. Content: ``format``, ``version``, ``fingerprint``, ``status``
     (``ok`` | ``infeasible`` | ``error``), ``row`` (the CSV row below, JSON types, non-finite
