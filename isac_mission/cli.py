@@ -50,8 +50,10 @@ class DesignChoice(str, enum.Enum):
 
 
 class MethodChoice(str, enum.Enum):
+    auto = "auto"
     fast = "fast"
     sdr = "sdr"
+    columns = "columns"
 
 
 class Acceptance(str, enum.Enum):
@@ -63,6 +65,13 @@ class SweepKind(str, enum.Enum):
     gamma = "gamma"
     antennas = "antennas"
 
+
+
+def _resolved(method: MethodChoice, sc) -> str:
+    """The method a plan or check runs (``auto`` decided by the scenario's M), so that
+    summary.json records it."""
+    from .beams.location import resolve_method
+    return resolve_method(method.value, sc.M)
 
 
 def _fail(code: int, message: str) -> None:
@@ -163,7 +172,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder (default out/<name>)"),
          mode: Mode = typer.Option(Mode.mobile, help="mobile (P2) or hover (P1)"),
          design: DesignChoice = typer.Option(DesignChoice.isac, help="proposed design or a benchmark"),
-         method: MethodChoice = typer.Option(MethodChoice.fast, help="beamforming method (sdr = the paper's reference)"),
+         method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (sdr = the paper's reference; auto = fast below 24 antennas, columns from 24)"),
          workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
          exhaustive: bool = typer.Option(False, help="hover: evaluate every search.step_m grid point"),
          acceptance: Acceptance = typer.Option(
@@ -186,12 +195,12 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                      f"{', '.join(HOVER_DESIGNS)}")
         from .planning.feasibility import gamma_max_map
         from .planning.placement import plan_hover
-        sol = plan_hover(sc, design.value, method=method.value, exhaustive=exhaustive,
+        sol = plan_hover(sc, design.value, method=_resolved(method, sc), exhaustive=exhaustive,
                          workers=workers)
-        gamma_map = gamma_max_map(sc, method=method.value, workers=workers)
+        gamma_map = gamma_max_map(sc, method=_resolved(method, sc), workers=workers)
     else:
         from .planning.trajectory import plan_mobile
-        sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
+        sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
@@ -214,7 +223,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 @app.command()
 @user_errors
 def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
-          method: MethodChoice = typer.Option(MethodChoice.fast),
+          method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (auto = fast below 24 antennas, columns from 24)"),
           workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
           plan_dir: Optional[Path] = typer.Option(
               None, "--plan", help="also report what this plan folder's solution delivers in "
@@ -228,7 +237,7 @@ def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
             raise ScenarioError(f"--plan {plan_dir}: no solution.npz there")
         from .solution import Solution
         plan_sol = Solution.load(plan_dir)
-    report, _ = check_scenario(sc, method=method.value, workers=workers)
+    report, _ = check_scenario(sc, method=_resolved(method, sc), workers=workers)
     for line in report.lines():
         out.print(line, highlight=False)
     if plan_sol is not None:
@@ -372,7 +381,7 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
           values: Optional[str] = typer.Option(None, help="comma-separated values (gamma in dB)"),
           mode: Mode = typer.Option(Mode.mobile),
           out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder"),
-          method: MethodChoice = typer.Option(MethodChoice.fast),
+          method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (auto = fast below 24 antennas, columns from 24)"),
           workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
           dask: Optional[str] = typer.Option(None, help="run on this Dask scheduler (tcp://HOST:PORT)")) -> None:
     """Parameter sweeps of the paper's section VI (Figs 2, 3, 10, 11)."""
