@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,13 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("ISAC_NO_PROGRESS", "1")
+# The interrupt tests send SIGINT to console scripts started from here. A runner that starts
+# pytest in the background (SIGINT ignored) would pass the ignore on to them, and Python keeps an
+# inherited SIG_IGN instead of raising KeyboardInterrupt; a handled SIGINT here reaches children
+# as the default, so they behave as started from a terminal.
+signal.signal(signal.SIGINT, signal.default_int_handler)
+# Every module that imports pymavlink must see MAVLink 2 first.
+os.environ.setdefault("MAVLINK20", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 MISSIONS = ROOT / "missions"
