@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import signal
 import sys
 
+from .disturbance import GUST_MODELS, wind_from
 from .link import LinkError, check_loopback
 from .server import Config, MockAutopilot
 from .params import DEFS, ParamError, Params
@@ -79,6 +81,17 @@ def build_parser() -> argparse.ArgumentParser:
         d = DEFS[name]
         p.add_argument("--" + flag.replace("_", "-"), type=_positive, default=None,
                        help=f"sets {name} (PX4 default {d.default:g} {d.unit}; clamped to [{d.min:g}, {d.max:g}])")
+    w = p.add_argument_group("disturbances (seeded by --seed; 0 when not given)")
+    w.add_argument("--wind-mps", default=None, metavar="S", help="steady wind speed, m/s (sets SIH_WIND_N/E)")
+    w.add_argument("--wind-dir-deg", default=None, metavar="D",
+                   help="direction the wind blows FROM, degrees from north, clockwise (default 0)")
+    w.add_argument("--gust-mps", default=None, metavar="S",
+                   help="gust standard deviation per horizontal axis, m/s (MOCK_GUST_SPD)")
+    w.add_argument("--gust-model", default=None, metavar="NAME",
+                   help=f"gust model: {' or '.join(GUST_MODELS)} (MOCK_GUST_MODEL; default gauss-markov)")
+    w.add_argument("--gust-tau-s", default=None, metavar="T", help="Gauss-Markov gust correlation time, s (MOCK_GUST_TAU)")
+    w.add_argument("--gps-noise-m", default=None, metavar="S",
+                   help="standard deviation of the position estimate error per horizontal axis, m (MOCK_GPS_NOISE)")
     p.add_argument("--physics-step-s", type=_positive, default=0.02, help="simulated time step (s)")
     p.add_argument("--mission-timeout-s", type=_positive, default=5.0,
                    help="abandon an upload after this long (wall s) without progress")
@@ -88,6 +101,44 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     g.add_argument("-q", "--quiet", action="store_true", help="warnings only")
     return p
+
+
+def _number(flag: str, text: str, lo: float = 0.0) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise ValueError(f"{flag}: not a number ({text!r})") from None
+    if not math.isfinite(v) or v < lo:
+        raise ValueError(f"{flag}: must be a finite number >= {lo:g} (got {text})")
+    return v
+
+
+def _disturbance_flags(args, params: Params) -> None:
+    """Set the disturbance parameters from the flags; ValueError (one line) on bad input."""
+    speed = _number("--wind-mps", args.wind_mps) if args.wind_mps is not None else None
+    if args.wind_dir_deg is not None:
+        d = _number("--wind-dir-deg", args.wind_dir_deg, lo=-math.inf)
+    else:
+        d = 0.0
+    if speed is not None or args.wind_dir_deg is not None:
+        n, e = wind_from(speed or 0.0, d)
+        try:
+            params.set("SIH_WIND_N", n)
+            params.set("SIH_WIND_E", e)
+        except ParamError as exc:
+            raise ValueError(f"--wind-mps: {exc}") from None
+    if args.gust_model is not None:
+        if args.gust_model not in GUST_MODELS:
+            raise ValueError(f"--gust-model: unknown model {args.gust_model!r} (expected {', '.join(GUST_MODELS)})")
+        params.set("MOCK_GUST_MODEL", GUST_MODELS[args.gust_model])
+    for flag, name in (("gust_mps", "MOCK_GUST_SPD"), ("gust_tau_s", "MOCK_GUST_TAU"), ("gps_noise_m", "MOCK_GPS_NOISE")):
+        text = getattr(args, flag)
+        if text is not None:
+            opt = "--" + flag.replace("_", "-")
+            try:
+                params.set(name, _number(opt, text))
+            except ParamError as exc:
+                raise ValueError(f"{opt}: {exc}") from None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,6 +153,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sitl-mock: {exc}", file=sys.stderr)
             return 2
     params = Params()
+    try:
+        _disturbance_flags(args, params)
+    except ValueError as exc:
+        print(f"sitl-mock: {exc}", file=sys.stderr)
+        return 2
     log = logging.getLogger("sitl_mock")
     for flag, name in SHORTCUTS.items():
         value = getattr(args, flag)

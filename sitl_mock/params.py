@@ -44,6 +44,9 @@ _DEFS = (
     ParamDef("MPC_XY_ERR_MAX", 2.0, 0.1, 10.0, "m", REAL32, "trajectory time stretch when the vehicle lags"),
     ParamDef("MPC_XY_P", 0.95, 0.0, 2.0, "1/s", REAL32, "horizontal position gain"),
     ParamDef("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, "1/s", REAL32, "horizontal velocity gain"),
+    ParamDef("MPC_XY_VEL_I_ACC", 0.4, 0.0, 60.0, "1/s^2", REAL32, "horizontal velocity integral gain"),
+    ParamDef("MPC_XY_VEL_D_ACC", 0.2, 0.1, 2.0, "", REAL32, "horizontal velocity derivative gain"),
+    ParamDef("MPC_Z_P", 1.0, 0.0, 1.5, "1/s", REAL32, "vertical position gain (OFFBOARD)"),
     ParamDef("MPC_Z_V_AUTO_UP", 3.0, 0.5, 8.0, "m/s", REAL32, "climb rate in auto modes"),
     ParamDef("MPC_Z_V_AUTO_DN", 1.5, 0.5, 4.0, "m/s", REAL32, "descent rate in auto modes"),
     ParamDef("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", REAL32, "maximum climb rate"),
@@ -64,8 +67,19 @@ _DEFS = (
     ParamDef("MIS_TAKEOFF_ALT", 2.5, 0.0, 80.0, "m", REAL32, "takeoff altitude when none is given"),
     ParamDef("RTL_RETURN_ALT", 60.0, 0.0, 150.0, "m", REAL32, "return altitude above home"),
     ParamDef("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", REAL32, "disarm this long after landing"),
-    ParamDef("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", REAL32, "offboard signal timeout (served; offboard not simulated)"),
-    ParamDef("COM_OBL_RC_ACT", 0, 0, 7, "", INT32, "offboard loss action (served; offboard not simulated)"),
+    ParamDef("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", REAL32, "offboard signal timeout"),
+    ParamDef("COM_OBL_RC_ACT", 0, 0, 7, "", INT32, "offboard loss action after COM_FAIL_ACT_T of hold: "
+             "0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm"),
+    ParamDef("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s", REAL32, "hold this long after a failsafe before its action"),
+    # PX4 SIH's wind (simulator_sih): the wind blows FROM this direction (N, E components)
+    ParamDef("SIH_WIND_N", 0.0, -30.0, 30.0, "m/s", REAL32, "steady wind, north component of where it blows from"),
+    ParamDef("SIH_WIND_E", 0.0, -30.0, 30.0, "m/s", REAL32, "steady wind, east component of where it blows from"),
+    # mock-only (no PX4 counterpart): gusts, GPS error of the estimate, drag
+    ParamDef("MOCK_GUST_SPD", 0.0, 0.0, 20.0, "m/s", REAL32, "gust standard deviation per horizontal axis"),
+    ParamDef("MOCK_GUST_MODEL", 0, 0, 1, "", INT32, "gust model: 0 Gauss-Markov (MOCK_GUST_TAU), 1 Dryden"),
+    ParamDef("MOCK_GUST_TAU", 2.0, 0.1, 600.0, "s", REAL32, "Gauss-Markov gust correlation time"),
+    ParamDef("MOCK_GPS_NOISE", 0.0, 0.0, 50.0, "m", REAL32, "standard deviation of the position estimate error per horizontal axis"),
+    ParamDef("MOCK_DRAG", 0.35, 0.0, 5.0, "1/s", REAL32, "linear drag: acceleration per m/s of air-relative velocity"),
 )
 
 #: Parameter definitions by name, in PX4 parameter-index order of this mock.

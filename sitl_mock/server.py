@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import select
 import sys
 import threading
@@ -54,6 +55,7 @@ FAST_STREAMS = (
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
     mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_DEBUG_VECT,
 )
 
 
@@ -76,7 +78,7 @@ class MockAutopilot:
         self.cfg = config
         lat, lon, alt = config.home
         self.frame = LocalFrame(float(lat), float(lon), float(alt))
-        self.vehicle = Vehicle(self.frame, config.params)
+        self.vehicle = Vehicle(self.frame, config.params, seed=config.seed)
         self.store = MissionStore(
             on_change=self._on_mission_change,
             get_current=lambda: self.vehicle.current,
@@ -103,6 +105,7 @@ class MockAutopilot:
             mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lambda: telemetry.local_position_ned(self.vehicle.snapshot()),
             mavlink.MAVLINK_MSG_ID_ATTITUDE: lambda: telemetry.attitude(self.vehicle.snapshot()),
             mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: telemetry.autopilot_version,
+            mavlink.MAVLINK_MSG_ID_DEBUG_VECT: lambda: telemetry.true_position(self.vehicle),
         }
         self._handlers = {
             "HEARTBEAT": self._on_heartbeat,
@@ -115,6 +118,7 @@ class MockAutopilot:
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_set_position_target_local_ned,
         }
         for name in ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST",
                      "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK", "MISSION_CLEAR_ALL"):
@@ -477,6 +481,43 @@ class MockAutopilot:
             return
         log.info("parameter %s set to %g", name, value)
         self.send(self._param_value(name))
+
+    def _on_set_position_target_local_ned(self, msg, now: float) -> None:
+        """MavlinkReceiver::handle_message_set_position_target_local_ned: the type_mask's ignored
+        fields become NaN (not controlled); LOCAL_NED, or BODY_NED for velocity and
+        acceleration (rotated by the heading); FORCE_SET is refused.  Every accepted message is
+        proof of life for OFFBOARD; it is flown only in OFFBOARD."""
+        c = mavlink
+        mask = int(msg.type_mask)
+        frame = int(msg.coordinate_frame)
+        if mask & c.POSITION_TARGET_TYPEMASK_FORCE_SET:
+            log.info("SET_POSITION_TARGET_LOCAL_NED: force set-points are not supported")
+            return
+        if frame not in (c.MAV_FRAME_LOCAL_NED, c.MAV_FRAME_BODY_NED):
+            log.info("SET_POSITION_TARGET_LOCAL_NED: frame %d not supported", frame)
+            return
+        nan = float("nan")
+
+        def field(bit, value):
+            return nan if mask & bit else float(value)
+
+        t = c
+        ned_p = (field(t.POSITION_TARGET_TYPEMASK_X_IGNORE, msg.x), field(t.POSITION_TARGET_TYPEMASK_Y_IGNORE, msg.y),
+                 field(t.POSITION_TARGET_TYPEMASK_Z_IGNORE, msg.z))
+        ned_v = (field(t.POSITION_TARGET_TYPEMASK_VX_IGNORE, msg.vx), field(t.POSITION_TARGET_TYPEMASK_VY_IGNORE, msg.vy),
+                 field(t.POSITION_TARGET_TYPEMASK_VZ_IGNORE, msg.vz))
+        ned_a = (field(t.POSITION_TARGET_TYPEMASK_AX_IGNORE, msg.afx), field(t.POSITION_TARGET_TYPEMASK_AY_IGNORE, msg.afy),
+                 field(t.POSITION_TARGET_TYPEMASK_AZ_IGNORE, msg.afz))
+        if frame == c.MAV_FRAME_BODY_NED:
+            ned_p = (nan, nan, nan)
+            ned_v, ned_a = self._body_to_ned(ned_v), self._body_to_ned(ned_a)
+        enu = lambda v: (v[1], v[0], -v[2])  # noqa: E731
+        self.vehicle.offboard_setpoint(enu(ned_p), enu(ned_v), enu(ned_a))
+
+    def _body_to_ned(self, v: tuple) -> tuple:
+        yaw = self.vehicle.yaw  # heading from north, clockwise
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        return (cy * v[0] - sy * v[1], sy * v[0] + cy * v[1], v[2])
 
     def _on_ping(self, msg, now: float) -> None:
         if msg.target_system == 0 and msg.target_component == 0:  # a request, not a response

@@ -154,3 +154,15 @@ def autopilot_version():
 
 def statustext(severity: int, text: str):
     return mavlink.MAVLink_statustext_message(severity, text.encode("utf-8", "replace")[:50], 0, 0)
+
+
+#: DEBUG_VECT name of the mock's true position (the telemetry reports the estimate).
+TRUE_POSITION_NAME = "TRUE_NED"
+
+
+def true_position(v: Vehicle):
+    """Mock-only ground truth: DEBUG_VECT ``TRUE_NED`` = the true local position (x north, y east,
+    z down, m, relative to home) at simulated ``time_usec``; every position message reports
+    the estimate, which differs from it by the GPS error."""
+    n_, e_, u_ = v.true_pos[1], v.true_pos[0], v.true_pos[2]
+    return mavlink.MAVLink_debug_vect_message(TRUE_POSITION_NAME.encode("ascii"), _us(v.t), n_, e_, -u_)

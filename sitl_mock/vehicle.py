@@ -56,6 +56,8 @@ from typing import Callable
 
 from . import px4
 from ._mavlink import mavlink
+from .control import HorizontalControl
+from .disturbance import Disturbances
 from .geo import LocalFrame
 from .items import AMSL_FRAMES, MissionItem
 from .params import Params
@@ -83,6 +85,10 @@ NAV_LAST = 95
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
+TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+OFFBOARD = (px4.MAIN_OFFBOARD, 0)
+#: COM_OBL_RC_ACT values and the mode (or action) each one ends in.
+OBL_ACTIONS = {0: "POSCTL", 1: "ALTCTL", 2: "POSCTL", 3: "RTL", 4: "LAND", 5: "HOLD", 6: "TERMINATE", 7: "DISARM"}
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
 NO_MISSION = mavlink.MISSION_STATE_NO_MISSION
@@ -157,12 +163,18 @@ class _Work:
 class Vehicle:
     """PX4-like multicopter: navigator at 20 Hz, FlightTaskAuto trajectory at every step."""
 
-    def __init__(self, frame: LocalFrame, params: Params | None = None):
+    def __init__(self, frame: LocalFrame, params: Params | None = None, seed: int | None = None):
         self.frame = frame
         self.params = params if params is not None else Params()
         self.t = 0.0
+        self.true_pos = [0.0, 0.0, 0.0]  # the truth (ENU, m); ``pos`` is the estimate PX4 flies by
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
+        self.dist = Disturbances(self.params, seed)
+        self.ctrl = HorizontalControl()
+        self._exact = True  # the vehicle is on its auto-mode set-point (still air, no error)
+        self._ob_sp: tuple | None = None  # (t, pos, vel, acc) of the last offboard set-point, ENU
+        self._failsafe: tuple | None = None  # (time of the action, COM_OBL_RC_ACT) while holding
         self.acc = [0.0, 0.0, 0.0]
         self.roll = self.pitch = self.yaw = 0.0
         self.armed = False
@@ -250,8 +262,13 @@ class Vehicle:
         mode = (int(mode[0]), int(mode[1]) if int(mode[0]) == px4.MAIN_AUTO else 0)
         if not px4.is_known(mode) or mode == (px4.MAIN_AUTO, px4.SUB_AUTO_READY):
             return DENIED, f"unknown mode {mode}"
-        if mode == (px4.MAIN_OFFBOARD, 0):
-            return DENIED, "offboard not supported"
+        if mode == OFFBOARD:
+            if not self.offboard_signal_ok():
+                return TEMPORARILY_REJECTED, "offboard refused: no recent setpoint stream"
+            self._failsafe = None
+            self._change_mode(OFFBOARD, build=False)
+            return ACCEPTED, "OFFBOARD"
+        self._failsafe = None
         if mode == px4.MISSION:
             return self.start_mission()
         if mode == px4.TAKEOFF:
@@ -261,6 +278,42 @@ class Vehicle:
                 return DENIED, f"{px4.name(mode)} refused: not flying"
         self._change_mode(mode)
         return ACCEPTED, px4.name(mode)
+
+    # ------------------------------------------------------------------ offboard
+    def offboard_setpoint(self, pos, vel, acc) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED, in ENU (NaN = not controlled): PX4 publishes
+        offboard_control_mode (the proof of life) for every one, and the set-point is flown
+        only while in OFFBOARD."""
+        self._ob_sp = (self.t, tuple(pos), tuple(vel), tuple(acc))
+
+    def offboard_signal_ok(self) -> bool:
+        """OffboardChecks: a set-point controlling position or velocity no older than COM_OF_LOSS_T."""
+        sp = self._ob_sp
+        if sp is None or self.t - sp[0] > self.params["COM_OF_LOSS_T"] + 1e-9:
+            return False
+        return any(finite(x) for x in sp[1] + sp[2])
+
+    def _offboard_lost(self) -> None:
+        """Failsafe: hold for COM_FAIL_ACT_T, then COM_OBL_RC_ACT."""
+        act = int(self.params["COM_OBL_RC_ACT"])
+        self._emit("warning", text=f"Offboard signal lost: hold, then {OBL_ACTIONS.get(act, act)}")
+        self._change_mode(px4.LOITER)
+        self._failsafe = (self.t + self.params["COM_FAIL_ACT_T"], act)
+
+    def _failsafe_action(self) -> None:
+        act = self._failsafe[1]
+        self._failsafe = None
+        name = OBL_ACTIONS.get(act, "HOLD")
+        if name == "POSCTL":
+            self._change_mode((px4.MAIN_POSCTL, 0))
+        elif name == "ALTCTL":
+            self._change_mode((px4.MAIN_ALTCTL, 0))
+        elif name == "RTL":
+            self.rtl()
+        elif name == "LAND":
+            self.land()
+        elif name in ("TERMINATE", "DISARM"):
+            self.disarm(force=True)
 
     def start_mission(self, first: int | None = None, last: int | None = None) -> tuple[int, str]:
         """Start (or resume) the mission in AUTO.MISSION; ``first`` (optional) becomes current."""
@@ -425,7 +478,7 @@ class Vehicle:
         if self.mode == px4.MISSION and self._state == ACTIVE:
             self._state = PAUSED
         if not self.on_ground:
-            self.pos[2] = 0.0
+            self.true_pos[2] = self.pos[2] = 0.0
             self.on_ground = True
             self._emit("landed", text="Vehicle dropped to the ground")
         self.vel = [0.0, 0.0, 0.0]
@@ -651,8 +704,21 @@ class Vehicle:
             self._disarm_at = None
             if self.armed and self.on_ground:
                 self._set_disarmed("Disarmed after landing")
+        d = self.dist
+        d.step(dt, self.true_pos[2], (self.vel[0], self.vel[1]))
+        self._update_estimate()
         if not self.armed:
             return
+        if self._failsafe is not None and self.t >= self._failsafe[0] - 1e-9:
+            self._failsafe_action()
+            if not self.armed:
+                return
+        if self.mode == OFFBOARD:
+            if not self.offboard_signal_ok():
+                self._offboard_lost()
+            else:
+                self._fly_offboard(dt)
+                return
         if self.t >= self._nav_t - 1e-9:
             self._nav_t = max(self._nav_t + NAV_DT, self.t)
             self._navigate()
@@ -734,31 +800,76 @@ class Vehicle:
         self.traj.update(wps, lim, dt, self.pos, vz_ff=vz_ff, takeoff_ramp=ramp)
         self._integrate(dt)
 
-    def _integrate(self, dt: float) -> None:
-        """The vehicle tracks the trajectory set-point exactly (no tracking error)."""
-        e, n, u = self.traj.pos
-        ve, vn, vu = self.traj.vel
-        ae, an, au = self.traj.acc
+    def _update_estimate(self) -> None:
+        """The position estimate PX4 flies by: the truth plus the GPS error (horizontal)."""
+        err = self.dist.gps_err_en
+        self.pos = [self.true_pos[0] + err[0], self.true_pos[1] + err[1], self.true_pos[2]]
+
+    def _fly_offboard(self, dt: float) -> None:
+        """OFFBOARD: the set-point goes straight to PositionControl (no smoothing, no
+        acceptance radius); vertically vz = vz_ff + MPC_Z_P (z_sp - z) within the climb and
+        descent limits (the vertical loop is taken as ideal)."""
+        p = self.params
+        _, psp, vsp, asp = self._ob_sp
+        vz = (vsp[2] if finite(vsp[2]) else 0.0) + (p["MPC_Z_P"] * (psp[2] - self.pos[2]) if finite(psp[2]) else 0.0)
+        vz = min(max(vz, -p["MPC_Z_VEL_MAX_DN"]), p["MPC_Z_VEL_MAX_UP"])
+        u = self.true_pos[2] + vz * dt
+        self._move(dt, u, vz, 0.0, psp, vsp, asp)
+        self._exact = False
+        self.traj.reset(self.pos, self.vel, self.acc)  # a later auto mode starts from here
+
+    def _move(self, dt: float, u: float, vu: float, au: float, psp, vsp, asp) -> None:
+        """Vertical state from the set-point (ground contact handled here), horizontal state
+        from :class:`~sitl_mock.control.HorizontalControl` in the wind."""
         if u <= 0.0:
             u = 0.0
             if not self.on_ground and vu <= 0.0:
-                ve = vn = vu = ae = an = au = 0.0
+                vu = au = 0.0
                 self.on_ground = True
-                self.traj.reset((e, n, 0.0))
+                self.traj.reset((self.pos[0], self.pos[1], 0.0))
                 self._emit("landed", text="Landing detected")
                 if self.armed and self.params["COM_DISARM_LAND"] > 0:
                     self._disarm_at = self.t + self.params["COM_DISARM_LAND"]
             elif self.on_ground and vu < 0.0:
-                ve = vn = vu = ae = an = au = 0.0
+                vu = au = 0.0
                 self.traj.reset((self.pos[0], self.pos[1], 0.0))
-                e, n = self.pos[0], self.pos[1]
         elif self.on_ground and u > 0.05:
             self.on_ground = False
             self._disarm_at = None
             self._emit("airborne", text="Takeoff detected")
-        self.pos = [e, n, u]
+        if self.on_ground:
+            ae = an = ve = vn = 0.0
+            self.ctrl.reset()
+        else:
+            (ae, an), (ve, vn), (de, dn) = self.ctrl.step(
+                dt, self.params, self.pos, self.vel, self.acc, psp, vsp, asp, self.dist.wind_enu)
+            self.true_pos[0] += de
+            self.true_pos[1] += dn
+        self.true_pos[2] = u
         self.vel = [ve, vn, vu]
         self.acc = [ae, an, au]
+        self._update_estimate()
+
+    def _integrate(self, dt: float) -> None:
+        """The vehicle flies the trajectory set-point through PositionControl: exactly in
+        still air, with tracking error in wind."""
+        tp, tv, ta = self.traj.pos, self.traj.vel, self.traj.acc
+        if not self.dist.active and self._exact:
+            # nothing to correct and nothing disturbing: the loop's output is its feed-forward,
+            # so the vehicle is the set-point (bit-exact, as PX4 timing tests expect)
+            self.ctrl.reset()
+            self._move(dt, tp[2], tv[2], ta[2], tp, tv, ta)
+            if not self.on_ground:
+                self.true_pos = [tp[0], tp[1], self.true_pos[2]]
+                self.vel = [tv[0], tv[1], self.vel[2]]
+                self.acc = [ta[0], ta[1], self.acc[2]]
+                self._update_estimate()
+        else:
+            self._move(dt, tp[2], tv[2], ta[2], tp, tv, ta)
+            self._exact = (math.hypot(tp[0] - self.true_pos[0], tp[1] - self.true_pos[1]) < 1e-3
+                           and math.hypot(tv[0] - self.vel[0], tv[1] - self.vel[1]) < 1e-3)
+        ve, vn, _ = self.vel
+        ae, an, _ = self.acc
         # attitude: heading along the horizontal velocity, tilt from the horizontal acceleration
         if math.hypot(ve, vn) > 0.5:
             self.yaw = math.atan2(ve, vn)
