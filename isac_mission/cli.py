@@ -286,7 +286,8 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
             on_item_reached=recorder.log_item_reached if recorder else None,
             timeout_s=timeout_s, retries=retries, item_timeout_s=item_timeout_s,
             heartbeat_timeout_s=heartbeat_timeout_s, console=err, on_interrupt=on_interrupt,
-            source_system=source_system, source_component=source_component, on_phase=phase)
+            source_system=source_system, source_component=source_component, on_phase=phase,
+            tlog=record.with_suffix(".tlog") if record is not None else None)
 
 
 _SOURCE_SYSTEM = typer.Option(255, help="our MAVLink system id (255 as QGroundControl; give a second "
@@ -324,7 +325,8 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
                   f"{res.flight_time_s or 0:.1f} s (autopilot time), {res.samples} telemetry samples",
                   highlight=False)
     if record is not None:
-        err.print(f"flight recorded to {record}", markup=False, highlight=False)
+        err.print(f"flight recorded to {record} (raw MAVLink: {record.with_suffix('.tlog')})",
+                  markup=False, highlight=False)
 
 
 @app.command()

@@ -125,7 +125,7 @@ def test_steady_wind_step_matches_the_linear_closed_loop():
         acc = (kv * e + integ + k * (w - vel)) / (1.0 + kd)  # D on the error: -kd * acc
         return [vel, acc, ki * e]
 
-    sol = solve_ivp(rhs, (0.0, 60.0), [0.0, 0.0, 0.0], t_eval=track[:, 0] - track[0, 0] + DT, rtol=1e-9, atol=1e-12)
+    sol = solve_ivp(rhs, (0.0, 61.0), [0.0, 0.0, 0.0], t_eval=track[:, 0] - track[0, 0] + DT, rtol=1e-9, atol=1e-12)
     peak = err_n.min()
     assert peak < -0.5, "the wind shows up as tracking error"
     assert_allclose(peak, sol.y[0].min(), rtol=0.03)

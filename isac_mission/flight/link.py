@@ -45,6 +45,7 @@ import contextlib
 import dataclasses
 import os
 import signal
+import struct
 import threading
 import time
 from pathlib import Path
@@ -277,6 +278,8 @@ class MavlinkClient:
         self._stop = threading.Event()
         self._hb_thread: threading.Thread | None = None
         self._closed = False
+        self._tlog = None
+        self._tlog_lock = threading.Lock()
         hooks = getattr(conn, "message_hooks", None)
         if hooks is not None:
             hooks.append(self._observe)
@@ -305,6 +308,27 @@ class MavlinkClient:
             self.conn.close()
         except Exception:  # noqa: BLE001 - closing a broken link must not raise
             pass
+        with self._tlog_lock:
+            if self._tlog is not None:
+                self._tlog.close()
+                self._tlog = None
+
+    def start_tlog(self, path: str | Path) -> None:
+        """Log every message received and sent to ``path`` in pymavlink's timestamped log format
+        (the record mavutil's ``setup_logfile`` writes: 8-byte big-endian microseconds since
+        the epoch, then the raw message), which mavlogdump.py and MAVExplorer read.  Done here
+        because pymavlink's UDP connection (``mavudp.recv_msg``) never writes ``setup_logfile``'s
+        file, and it would not log what we send."""
+        self._tlog = open(path, "wb")
+        self.conn.message_hooks.append(lambda conn, msg: self._tlog_write(msg))
+
+    def _tlog_write(self, msg: Any) -> None:
+        if msg.get_type() == "BAD_DATA":
+            return
+        with self._tlog_lock:
+            if self._tlog is not None:
+                usec = int(time.time() * 1.0e6) & ~3  # as mavutil.recv_msg stamps it
+                self._tlog.write(struct.pack(">Q", usec) + msg.get_msgbuf())
 
     def _start_heartbeat(self) -> None:
         self.send_heartbeat()
@@ -327,6 +351,8 @@ class MavlinkClient:
                 self.conn.mav.send(msg)
             except OSError:
                 pass  # UDP: a failed send is a lost packet; the protocol retries
+            if self._tlog is not None:
+                self._tlog_write(msg)
 
     # ---- receiving
     def _observe(self, conn: Any, msg: Any) -> None:
@@ -929,8 +955,10 @@ class _FlightState:
 def connect(conn_str: str, *, heartbeat_timeout_s: float = DEFAULT_HEARTBEAT_TIMEOUT_S,
             item_timeout_s: float = DEFAULT_ITEM_TIMEOUT_S, retries: int = DEFAULT_RETRIES,
             console: Console | None = None, source_system: int = GCS_SYSTEM_ID,
-            source_component: int = GCS_COMPONENT_ID) -> MavlinkClient:
+            source_component: int = GCS_COMPONENT_ID, tlog: str | Path | None = None) -> MavlinkClient:
     """Open ``conn_str`` (any pymavlink connection string) and wait for the autopilot's heartbeat.
+
+    ``tlog``: log every message received and sent to this file (:meth:`MavlinkClient.start_tlog`).
 
     GCS heartbeats (MAV_TYPE_GCS or MAV_AUTOPILOT_INVALID) are ignored. Our own GCS heartbeat
     goes out at once (so ``udpout`` peers learn our address) and then at 1 Hz, from
@@ -945,6 +973,8 @@ def connect(conn_str: str, *, heartbeat_timeout_s: float = DEFAULT_HEARTBEAT_TIM
     except Exception as exc:  # noqa: BLE001 - pymavlink raises anything from OSError to ValueError
         raise LinkError(f"cannot open {conn_str}: {exc}") from None
     client = MavlinkClient(conn, conn_str, item_timeout_s=item_timeout_s, retries=retries, console=console)
+    if tlog is not None:
+        client.start_tlog(tlog)
     try:
         client._start_heartbeat()
         client._wait_heartbeat(heartbeat_timeout_s)
@@ -991,7 +1021,8 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
                    heartbeat_timeout_s: float = DEFAULT_HEARTBEAT_TIMEOUT_S,
                    on_interrupt: str = "rtl", console: Console | None = None,
                    source_system: int = GCS_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID,
-                   on_phase: Callable[[str], None] | None = None) -> FlightResult:
+                   on_phase: Callable[[str], None] | None = None,
+                   tlog: str | Path | None = None) -> FlightResult:
     """Upload a mission file (``.plan`` / ``.waypoints``, or a list of items), verify it and,
     with ``start=True``, arm, start and follow the flight until landing.
 
@@ -1013,7 +1044,7 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
         say(f"connecting to {conn_str}")
         client = connect(conn_str, heartbeat_timeout_s=heartbeat_timeout_s,
                          item_timeout_s=item_timeout_s, retries=retries, console=console,
-                         source_system=source_system, source_component=source_component)
+                         source_system=source_system, source_component=source_component, tlog=tlog)
     except KeyboardInterrupt:
         raise FlightInterrupted("interrupted while connecting: nothing was sent") from None
     with client, _Bars(console) as bars:
