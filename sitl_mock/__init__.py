@@ -4,7 +4,9 @@
 system id 1, component id 1, behind any pymavlink connection string.
 
 Modules
-    ``vehicle``        PX4-like navigator, mission executor and vehicle (pure, no sockets)
+    ``vehicle``        PX4-like navigator, mission executor, OFFBOARD and vehicle (pure, no sockets)
+    ``control``        PX4's horizontal position/velocity loops (PositionControl)
+    ``disturbance``    seeded wind, gusts and GPS error
     ``trajectory``     PX4's jerk-limited auto-mode trajectory (look-ahead, corner and braking laws)
     ``params``         PX4 parameter names, defaults, ranges and types
     ``mission_store``  vehicle side of the MAVLink mission protocol (pure state machine)
@@ -52,7 +54,16 @@ Commands (COMMAND_LONG and COMMAND_INT, each answered with COMMAND_ACK)
     DO_CHANGE_SPEED, DO_SET_MISSION_CURRENT; anything else is MAV_RESULT_UNSUPPORTED.
     Starting a mission (DO_SET_MODE AUTO.MISSION or MISSION_START) is DENIED when disarmed or
     when there is no mission; while the mission runs it is ACCEPTED without restarting.
-    Also served: SET_MODE, MISSION_SET_CURRENT, PING, TIMESYNC.
+    Also served: SET_MODE, MISSION_SET_CURRENT, PING, TIMESYNC, SET_POSITION_TARGET_LOCAL_NED
+    (OFFBOARD; LOCAL_NED, or BODY_NED for velocity/acceleration; the type_mask's ignored fields
+    are not controlled; FORCE_SET is ignored).  DO_SET_MODE OFFBOARD without a recent stream is
+    TEMPORARILY_REJECTED, as PX4's commander answers.
+
+Disturbances and ground truth
+    Steady wind (PX4 SIH's SIH_WIND_N/E), gusts, GPS error of the estimate: see
+    :mod:`sitl_mock.disturbance`.  Every position message reports the estimate; the truth is
+    the mock-only DEBUG_VECT ``TRUE_NED`` (x north, y east, z down, m from home, simulated
+    time_usec), streamed with the fast streams.
 
 Parameters
     PX4's parameter protocol over :mod:`sitl_mock.params` (PX4 names, defaults, ranges, types):

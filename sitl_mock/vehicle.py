@@ -31,10 +31,20 @@ Trajectory (every step; :mod:`sitl_mock.trajectory`)
     MPC_LAND_SPEED below MPC_LAND_ALT2, linear in between.
 
 Vehicle
-    Tracks the trajectory set-point exactly (so the MPC_XY_ERR_MAX time stretch, implemented,
-    never engages).  Touchdown is detected when the trajectory reaches the ground while
+    Flies the set-point through PX4's PositionControl (:mod:`sitl_mock.control`) in the wind of
+    :mod:`sitl_mock.disturbance`; in still air it is exactly on the trajectory set-point, in
+    wind or gusts it lags (and the MPC_XY_ERR_MAX time stretch engages).  ``pos`` is the
+    estimate (truth + GPS error) that the navigator, the controller and the telemetry use;
+    ``true_pos`` is the truth.  The vertical axis follows its set-point exactly.  Touchdown is detected when the trajectory reaches the ground while
     descending; the vehicle disarms COM_DISARM_LAND seconds later.  Heading follows the
     horizontal velocity; roll and pitch follow the horizontal acceleration.
+
+OFFBOARD (PX4 commander + mc_pos_control)
+    Refused (TEMPORARILY_REJECTED) unless a set-point controlling position or velocity arrived
+    within COM_OF_LOSS_T; flown straight by PositionControl (no smoothing, no acceptance
+    radius).  A stream older than COM_OF_LOSS_T switches to AUTO.LOITER (hold) and, after
+    COM_FAIL_ACT_T, to COM_OBL_RC_ACT's action (0/2 POSCTL, 1 ALTCTL, 3 RTL, 4 LAND, 5 stay in
+    hold, 6/7 disarm); another mode change in between cancels it.
 
 Takeoff, RTL, modes (PX4)
     NAV_TAKEOFF climbs at the current position to its altitude (MIS_TAKEOFF_ALT if none), then
