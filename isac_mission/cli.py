@@ -331,6 +331,57 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
 
 @app.command()
 @user_errors
+def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.plan, solution.npz)"),
+        connect: str = typer.Option("udpout:127.0.0.1:14550", help="pymavlink connection string"),
+        offboard: bool = typer.Option(False, help="stream the time-parameterised plan in PX4 OFFBOARD "
+                                                  "(default: upload and fly the mission, as upload --start)"),
+        record: Optional[Path] = typer.Option(None, help="write the flight to this .rrd (and a .tlog beside it)"),
+        rate_hz: float = typer.Option(25.0, help="OFFBOARD set-point rate [Hz, wall clock], >= 20"),
+        timeout: Optional[float] = typer.Option(None, help="bound on each wait [s]"),
+        heartbeat_timeout: float = typer.Option(10.0, help="wait this long for a heartbeat [s]"),
+        source_system: int = _SOURCE_SYSTEM, source_component: int = _SOURCE_COMPONENT,
+        verbose: bool = typer.Option(False, "--verbose", "-v", help="print each step")) -> None:
+    """Fly a plan: mission mode (upload, verify, start) or, with --offboard, PX4 OFFBOARD on the plan's clock."""
+    _check_link_options(retries=5, source_system=source_system, source_component=source_component,
+                        timeout=timeout, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout)
+    if not offboard:
+        upload(plan_dir / "mission.plan", connect=connect, start=True, record=record, timeout=timeout,
+               retries=5, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout, on_interrupt=OnInterrupt.rtl,
+               source_system=source_system, source_component=source_component, verbose=verbose)
+        return
+    if not (math.isfinite(rate_hz) and 20.0 <= rate_hz <= 200.0):
+        raise ScenarioError(f"--rate-hz: must be in [20, 200] Hz, got {rate_hz:g}")
+    from .flight.link import connect as link_connect, sigterm_as_interrupt
+    from .flight.offboard import fly_offboard
+    from .solution import Solution
+    if not (plan_dir / "solution.npz").exists():
+        raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
+    sol = Solution.load(plan_dir)
+    recorder = None
+    if record is not None:
+        from .flight.recording import FlightRecorder
+        recorder = FlightRecorder(record, sol)
+
+    def phase(text: str) -> None:
+        if verbose:
+            err.print(text, markup=False, highlight=False, soft_wrap=True)
+
+    with sigterm_as_interrupt(), recorder if recorder is not None else contextlib.nullcontext():
+        with link_connect(connect, heartbeat_timeout_s=heartbeat_timeout, console=err,
+                          source_system=source_system, source_component=source_component,
+                          tlog=record.with_suffix(".tlog") if record is not None else None) as client:
+            res = fly_offboard(client, sol, rate_hz=rate_hz, timeout_s=timeout, on_phase=phase,
+                               on_sample=recorder.log_sample if recorder else None,
+                               on_plan_start=recorder.mark_mission_start if recorder else None)
+    err.print(f"offboard flight completed in {res.flight_time_s or 0:.1f} s (autopilot time), "
+              f"{res.samples} telemetry samples", highlight=False)
+    if record is not None:
+        err.print(f"flight recorded to {record} (raw MAVLink: {record.with_suffix('.tlog')})",
+                  markup=False, highlight=False)
+
+
+@app.command()
+@user_errors
 def clear(connect: str = typer.Option("udpout:127.0.0.1:14550", help="pymavlink connection string"),
           retries: int = typer.Option(5, help="retries per mission message"),
           item_timeout: float = typer.Option(1.5, help="timeout per mission message [s]"),
