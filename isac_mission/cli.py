@@ -280,7 +280,7 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
             err.print(text, markup=False, highlight=False, soft_wrap=True)
 
     with sigterm_as_interrupt(), recorder if recorder is not None else contextlib.nullcontext():
-        return upload_and_fly(
+        res = upload_and_fly(
             plan_path, connect, start=start,
             on_sample=recorder.log_sample if recorder else None,
             on_item_reached=recorder.log_item_reached if recorder else None,
@@ -288,6 +288,9 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
             heartbeat_timeout_s=heartbeat_timeout_s, console=err, on_interrupt=on_interrupt,
             source_system=source_system, source_component=source_component, on_phase=phase,
             tlog=record.with_suffix(".tlog") if record is not None else None)
+        if recorder is not None:  # a simulator's ground truth, if the vehicle sent any
+            recorder.log_truth_from_tlog(record.with_suffix(".tlog"))
+        return res
 
 
 _SOURCE_SYSTEM = typer.Option(255, help="our MAVLink system id (255 as QGroundControl; give a second "
@@ -373,6 +376,8 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
             res = fly_offboard(client, sol, rate_hz=rate_hz, timeout_s=timeout, on_phase=phase,
                                on_sample=recorder.log_sample if recorder else None,
                                on_plan_start=recorder.mark_mission_start if recorder else None)
+        if recorder is not None:
+            recorder.log_truth_from_tlog(record.with_suffix(".tlog"))
     err.print(f"offboard flight completed in {res.flight_time_s or 0:.1f} s (autopilot time), "
               f"{res.samples} telemetry samples", highlight=False)
     if record is not None:

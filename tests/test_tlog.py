@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from pymavlink import mavutil
 
 from conftest import run_isac_mission
@@ -50,6 +51,13 @@ def test_upload_record_writes_a_tlog_pymavlink_reads_back(sitl, quick_plan_dir, 
     # the timestamps are the wall clock of reception, in order, within the run
     assert stamps == sorted(stamps)
     assert t0 - 1.0 <= stamps[0] and stamps[-1] <= t1 + 1.0
+    # the recorder took the truth from it, labelled as such
+    from isac_mission.flight.recording import read_rrd
+    data = read_rrd(rec)
+    assert "/world/uav/true_position" in data.entities or "world/uav/true_position" in data.entities
+    true_err = data.scalars("tracking/true_error_m")
+    assert len(true_err.values) > 10
+    assert np.nanmax(true_err.values) < 1e3
     # mavlogdump.py reads it too
     out = subprocess.run([sys.executable, str(MAVLOGDUMP), "--types", "MISSION_ITEM_REACHED", str(tlog)],
                          capture_output=True, text=True, timeout=120)

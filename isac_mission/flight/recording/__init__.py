@@ -44,7 +44,10 @@ child ``body`` = static FLU axes arrows), ``world/uav/planned`` (the planned pos
 ``mission/current_item``, ``mission/slot``, ``tracking/error_m``, ``telemetry/ground_speed_mps``,
 ``rates/user_{k}``, ``rates/sum``, ``beampattern/point_{j}/gain_db``, ``threshold_db``;
 ``world/beampattern`` colours + ``gain_db`` whenever the slot changes; ``mission/item_reached``
-(Scalars, the seq) and ``mission/events`` (TextLog) from :meth:`FlightRecorder.log_item_reached`.
+(Scalars, the seq) and ``mission/events`` (TextLog) from :meth:`FlightRecorder.log_item_reached`;
+after the flight, a simulator's ground truth from the flight's ``.tlog`` (sitl-mock's DEBUG_VECT
+``TRUE_NED``): ``world/uav/true_position`` and ``tracking/true_error_m``
+(:meth:`FlightRecorder.log_truth_from_tlog`); every other entity is the vehicle's estimate.
 
 Flight evaluation: the *plan clock* starts at the mission start: the first sample within
 ``start_radius_m`` (horizontal) of q[0] and within ``max(2 m, 0.05 H)`` of the altitude H, unless

@@ -210,6 +210,44 @@ class FlightRecorder:
             self._rec.log("mission/item_reached", rr.Scalars(float(seq)))
             self._rec.log("mission/events", rr.TextLog(f"mission item {int(seq)} reached"))
 
+    def log_truth_from_tlog(self, tlog: str | Path) -> int:
+        """Log the simulator's ground truth found in a ``.tlog`` of this flight: sitl-mock's
+        mock-only DEBUG_VECT ``TRUE_NED`` (north, east, down from home [m], autopilot time
+        ``time_usec``), placed with the log's HOME_POSITION, as ``world/uav/true_position`` and
+        ``tracking/true_error_m`` (true horizontal distance to the plan at the plan clock;
+        ``tracking/error_m`` uses the vehicle's *estimate*).  Returns the number of points (0
+        for a real vehicle, which sends no truth)."""
+        import pymap3d
+        from pymavlink import mavutil
+
+        log = mavutil.mavlink_connection(str(tlog))
+        home, truth = None, []
+        try:
+            while (m := log.recv_match(type=["HOME_POSITION", "DEBUG_VECT"])) is not None:
+                if m.get_type() == "HOME_POSITION" and home is None:
+                    home = (m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0)
+                elif m.get_type() == "DEBUG_VECT" and m.name == "TRUE_NED":
+                    truth.append((m.time_usec / 1e6, m.x, m.y, m.z))
+        finally:
+            log.close()
+        if home is None or not truth:
+            return 0
+        arr = np.array(truth, dtype=float)
+        lat, lon, _ = pymap3d.ned2geodetic(arr[:, 1], arr[:, 2], np.zeros(len(arr)), *home)
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("FlightRecorder is closed")
+            for (t, _, _, d), la, lo in zip(arr, np.atleast_1d(lat), np.atleast_1d(lon)):
+                pos = self.to_local(float(la), float(lo), -float(d))
+                self._rec.set_time(FLIGHT_TIMELINE, duration=float(t))
+                self._rec.log("world/uav/true_position", rr.Points3D([pos], colors=(255, 255, 255), radii=3.0,
+                                                                     labels=["true (simulator)"]))
+                if self._t0 is not None:
+                    _, planned = self._slot_and_planned(float(t) - self._t0)
+                    self._rec.log("tracking/true_error_m",
+                                  rr.Scalars(float(math.hypot(pos[0] - planned[0], pos[1] - planned[1]))))
+        return len(arr)
+
     def close(self) -> None:
         """Flush and finalize the file (idempotent)."""
         with self._lock:
