@@ -71,7 +71,8 @@ _DEFS = (
     ParamDef("COM_OBL_RC_ACT", 0, 0, 7, "", INT32, "offboard loss action after COM_FAIL_ACT_T of hold: "
              "0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold, 6 Terminate, 7 Disarm"),
     ParamDef("COM_FAIL_ACT_T", 5.0, 0.0, 25.0, "s", REAL32, "hold this long after a failsafe before its action"),
-    # PX4 SIH's wind (simulator_sih): the wind blows FROM this direction (N, E components)
+    # PX4 SIH's wind (simulator_sih): the wind blows FROM this direction (N, E components);
+    # the +-30 m/s range is the mock's (PX4's SIH @min/@max were not checked)
     ParamDef("SIH_WIND_N", 0.0, -30.0, 30.0, "m/s", REAL32, "steady wind, north component of where it blows from"),
     ParamDef("SIH_WIND_E", 0.0, -30.0, 30.0, "m/s", REAL32, "steady wind, east component of where it blows from"),
     # mock-only (no PX4 counterpart): gusts, GPS error of the estimate, drag
