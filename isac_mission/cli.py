@@ -129,18 +129,22 @@ def _mid_slots(n: int) -> list[int]:
 
 
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
-                       gamma_map=None) -> list[Path]:
-    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution."""
+                       gamma_map=None, report: list | None = None) -> list[Path]:
+    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution.
+
+    ``report`` (a list) receives the compiler's lines on flying a dynamics-aware plan in PX4's
+    mission mode (flight/compiler.py)."""
     from .analysis import plots
-    from .beams.schedule import mission_solution
-    from .flight import recording
-    from .flight.mission import write_mission_files
+    from .flight import compiler, recording
 
     out_dir.mkdir(parents=True, exist_ok=True)
     sol.save(out_dir)
     written = [out_dir / "solution.npz", out_dir / "summary.json"]
-    # a beam schedule's waypoints are the optimiser's slots (plan_q), not every beam point
-    written += list(write_mission_files(mission_solution(sol), out_dir))
+    # kinematic: one waypoint per optimiser slot (plan_q); dynamics-aware: compiled for PX4
+    paths, compiled = compiler.write_mission(sol, out_dir)
+    written += paths
+    if compiled is not None and report is not None:
+        report += compiler.report_lines(compiled)
     written.append(recording.record_plan(sol, out_dir / "plan.rrd", scenario_text=scenario_text))
     if sol.mode == "hover":
         kw = {}
@@ -177,6 +181,9 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     """Plan beams and a hover point or trajectory; write solution, mission files, plan.rrd, figures."""
     sc = _load(scenario)
     out_dir = out_dir or Path("out") / sc.name
+    if mode is Mode.mobile:
+        from .flight.compiler import check_scenario as check_px4
+        check_px4(sc)           # a limit PX4 cannot be set to: refused before minutes of planning
     t0 = time.perf_counter()
     gamma_map = None
     if mode is Mode.hover:
@@ -193,7 +200,9 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
-    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
+    flight_report: list[str] = []
+    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map,
+                               report=flight_report)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
               f"{sol.iterations} iterations, {time.perf_counter() - t0:.1f} s", highlight=False)
@@ -206,8 +215,8 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                   f"{sol.diagnostics['plan_avg_weighted_sum_rate']:.4f} bps/Hz", highlight=False,
                   soft_wrap=True)
     from .analysis.delivered import report_lines
-    for line in report_lines(sol):
-        err.print(line, highlight=False, soft_wrap=True)
+    for line in report_lines(sol) + flight_report:
+        err.print(line, highlight=False, soft_wrap=True, markup=False)
     err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False, markup=False, emoji=False)
 
 
@@ -263,7 +272,10 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
     SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
     from .flight.link import sigterm_as_interrupt, upload_and_fly
     from .flight.mission import read_mission
+    from .flight.params import params_path_for, read_params
     read_mission(plan_path)  # bad files fail here, before anything else (exit 2)
+    params_file = params_path_for(plan_path)
+    params = read_params(params_file) if params_file.is_file() else None
     recorder = None
     if record is not None:
         from .flight.recording import FlightRecorder
@@ -286,7 +298,8 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
             on_item_reached=recorder.log_item_reached if recorder else None,
             timeout_s=timeout_s, retries=retries, item_timeout_s=item_timeout_s,
             heartbeat_timeout_s=heartbeat_timeout_s, console=err, on_interrupt=on_interrupt,
-            source_system=source_system, source_component=source_component, on_phase=phase)
+            source_system=source_system, source_component=source_component, on_phase=phase,
+            params=params)
 
 
 _SOURCE_SYSTEM = typer.Option(255, help="our MAVLink system id (255 as QGroundControl; give a second "
@@ -318,6 +331,10 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
                       retries=retries, item_timeout_s=item_timeout,
                       heartbeat_timeout_s=heartbeat_timeout, on_interrupt=on_interrupt.value,
                       source_system=source_system, source_component=source_component, verbose=verbose)
+    from .flight.params import params_path_for
+    if params_path_for(plan_file).is_file():
+        err.print(f"set and verified the parameters of {params_path_for(plan_file)}", markup=False,
+                  highlight=False)
     err.print(f"uploaded and verified {res.items_uploaded} items on {connect}", markup=False, highlight=False)
     if start:
         err.print(f"flight {'completed' if res.flight_completed else 'ended'} in "
@@ -361,7 +378,16 @@ def review(rrd: Path = typer.Argument(..., help="plan.rrd or flight.rrd"),
     if (sol_dir / "solution.npz").is_file() and (sol_dir / "summary.json").is_file():
         from .analysis.delivered import report_lines
         from .solution import Solution
-        for line in report_lines(Solution.load(sol_dir)):
+        sol = Solution.load(sol_dir)
+        if recording.summarize(rrd)["kind"] == "flight" and sol.mode == "mobile":
+            from .analysis.flown import review_flight
+            try:
+                lines = review_flight(sol, rrd).lines()
+            except ValueError as exc:
+                lines = [f"delivered vs planned: n/a ({exc})"]
+            for line in lines:
+                out.print(f"  {line}", highlight=False, soft_wrap=True, markup=False)
+        for line in report_lines(sol):
             out.print(f"  {line}", highlight=False, soft_wrap=True)
 
 

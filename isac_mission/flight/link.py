@@ -991,13 +991,16 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
                    heartbeat_timeout_s: float = DEFAULT_HEARTBEAT_TIMEOUT_S,
                    on_interrupt: str = "rtl", console: Console | None = None,
                    source_system: int = GCS_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID,
-                   on_phase: Callable[[str], None] | None = None) -> FlightResult:
+                   on_phase: Callable[[str], None] | None = None,
+                   params: dict | None = None) -> FlightResult:
     """Upload a mission file (``.plan`` / ``.waypoints``, or a list of items), verify it and,
     with ``start=True``, arm, start and follow the flight until landing.
 
     ``timeout_s`` bounds the flight (default: 3 x the planned duration + 120 s, real time).
     ``on_phase(text)`` is told each step ("connecting to ...", "uploading N items", "verified",
     "arming", "armed", "mission started (...)").
+    ``params`` ``{NAME: (value, MAV_PARAM_TYPE)}`` (a ``mission.params``, :mod:`params`) are set
+    and verified before the upload; a refused or unconfirmed one raises LinkError naming it.
     Raises LinkError (CLI exit code 3) and MissionFileError for an unreadable file (exit 2);
     an interrupt raises :class:`FlightInterrupted`: before arming the transfer is cancelled,
     from the arm command on the vehicle is made safe first (:meth:`MavlinkClient.make_safe`).
@@ -1017,6 +1020,15 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
     except KeyboardInterrupt:
         raise FlightInterrupted("interrupted while connecting: nothing was sent") from None
     with client, _Bars(console) as bars:
+        if params:
+            from .params import set_and_verify
+            try:
+                say(f"setting {len(params)} parameters: {', '.join(params)}")
+                set_and_verify(client, params)
+                say("parameters set and read back")
+            except KeyboardInterrupt:
+                raise FlightInterrupted("interrupted while setting parameters: the mission was "
+                                        "not sent") from None
         try:
             say(f"connected to system {client.target_system}; uploading {len(items)} items")
             client.upload(items, progress=bars.callback("upload", len(items)))

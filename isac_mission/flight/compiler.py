@@ -1,0 +1,528 @@
+"""Mission compiler for dynamics-aware plans: items a PX4 multicopter flies on schedule (issue 14).
+
+A plan with ``[uav] max_accel_mps2`` is flyable (its smooth realisation s(t),
+:func:`dynamics.smooth_positions`, meets the speed and acceleration limits), but one waypoint per
+slot is not how PX4 flies it: PX4's 3-point look-ahead assumes a stop at the next waypoint, so
+a short leg caps the speed through the waypoint before it (30 m: 9.7 m/s at the defaults).
+This module turns the plan into a mission PX4 flies on the plan's clock:
+
+1. **Path.** s(t) sampled every :data:`PATH_STEP_S` on the schedule clock (0 = the motion
+   leaves q[0]; for a beam schedule, plan time + plan_slot_s / 2).
+2. **Stops.** Where the plan's speed falls below :data:`STOP_SPEED_MPS` (its start, its end and
+   the pauses of a hover point) the mission has a *stop* waypoint; PX4 brakes to it.
+3. **Straight runs merged.** Between stops the path is simplified (Douglas-Peucker) to the
+   fewest vertices within a tolerance of it: long legs, so the look-ahead cap (the braking law
+   to the next waypoint) does not limit the speed. Each tolerance of :data:`STRAIGHT_TOLS_M`
+   is compiled and predicted (steps 4-5); the mission is the one with the highest predicted
+   delivered rate among those keeping the sensing margin >= :data:`MARGIN_GOAL_DB` (else the
+   highest overall).
+4. **Acceptance radii.** At a pass-through vertex with interior angle alpha flown at v, PX4's
+   corner law sqrt(MPC_XY_TRAJ_P MPC_ACC_HOR R tan(alpha/2)) >= v needs
+   R >= v^2 / (P a tan(alpha/2)); R is that (x :data:`RADIUS_MARGIN`) within
+   [:data:`MIN_RADIUS_M`, :data:`RADIUS_LEG_FRACTION` x the shorter adjacent leg] (a next
+   waypoint closer than R forces a stop). Stops get :data:`STOP_RADIUS_M`.
+5. **Speeds and holds from a PX4 timing model.** :func:`simulate` flies the items as PX4 does
+   (along the path, 1-D): the navigator at 20 Hz, acceptance within R, holds counted from
+   radius entry, a DO_CHANGE_SPEED applied one navigator cycle after the waypoint before it,
+   the speed set-point min(cruise, braking law to the target with the corner/exit speed there),
+   tracked with |jerk| <= MPC_JERK_AUTO and per-axis |acceleration| <= MPC_ACC_HOR. The cruise
+   speed of each leg (its DO_CHANGE_SPEED) is iterated until the predicted arrival times match
+   the plan's, and the hold of each stop ends at the plan's departure time (a late arrival is
+   absorbed by a shorter hold).
+6. **Parameters** the items assume (:func:`required_params`): MPC_XY_VEL_MAX >= the fastest
+   leg, MPC_ACC_HOR = the plan's limit, MPC_JERK_AUTO and MPC_XY_TRAJ_P as modelled. Values
+   outside PX4's ranges are refused (:class:`~isac_mission.errors.ScenarioError`, exit 2).
+   They are written to ``mission.params`` (QGroundControl's parameter file format) and set and
+   read back by ``isac-mission upload`` (:mod:`params`).
+
+The prediction (:class:`Prediction`) is the plan's beams along the simulated flight
+(:func:`analysis.delivered.along_path`): ``isac-mission plan`` reports it against the plan.
+Kinematic plans (no ``max_accel_mps2``) and hover plans keep the one-waypoint-per-slot mapping
+of :mod:`mission`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..model import dynamics
+from .mission import (MAV, SPEED_RTOL, SPEED_TYPE_GROUND, Home, Mission, MissionItem, _geodetic,
+                      _local, e7_to_deg, write_plan, write_waypoints)
+
+#: PX4's ranges (@min/@max of the parameter definitions, v1.14-v1.16) of what we set.
+PX4_RANGES = {
+    "MPC_XY_VEL_MAX": (0.0, 20.0),
+    "MPC_ACC_HOR": (2.0, 15.0),
+    "MPC_JERK_AUTO": (1.0, 80.0),
+    "MPC_XY_TRAJ_P": (0.1, 1.0),
+}
+#: PX4 defaults the compiler models (and sets, so that the vehicle flies as modelled).
+PX4_JERK_AUTO = 4.0
+PX4_XY_TRAJ_P = 0.5
+#: PX4's navigator loop period [s] (orb_set_interval 50 ms in Navigator::run).
+NAV_CYCLE_S = 0.05
+#: Sample step of the plan's path and of the timing model [s].
+PATH_STEP_S = 0.02
+#: The plan is at rest (a stop waypoint) where its speed is below this [m/s].
+STOP_SPEED_MPS = 0.3
+#: Tolerances [m] tried for merging straight runs (largest distance of a leg from the plan's
+#: path): fewer, longer legs fly faster through PX4's look-ahead but further from the path; the
+#: compiler keeps the one whose predicted flight delivers most (sensing margin >= -1 dB first).
+STRAIGHT_TOLS_M = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0)
+#: Sensing margin [dB] a candidate must keep to be preferred.
+MARGIN_GOAL_DB = -1.0
+#: Acceptance radii [m].
+MIN_RADIUS_M = 1.0
+STOP_RADIUS_M = 1.0
+RADIUS_LEG_FRACTION = 0.4
+RADIUS_MARGIN = 1.2
+#: Cruise-speed iterations of the timing fit.
+FIT_ITERATIONS = 12
+#: Lowest commanded cruise [m/s] (DO_CHANGE_SPEED param2 must be > 0).
+MIN_CRUISE_MPS = 0.5
+
+
+@dataclasses.dataclass
+class Waypoint:
+    """One waypoint of the compiled mission (local metres, schedule clock)."""
+
+    east_m: float
+    north_m: float
+    plan_time_s: float      # when the plan passes here
+    stop: bool              # the plan is at rest here (PX4 must stop: hold > 0 or last)
+    radius_m: float
+    cruise_mps: float       # cruise of the leg arriving here (unused for the first)
+    hold_s: float = 0.0
+    depart_s: float = 0.0   # plan departure (stops)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Flight:
+    """A simulated flight: times on the schedule clock, positions, speeds; per waypoint the
+    predicted radius entry and pass times."""
+
+    times_s: np.ndarray
+    positions_m: np.ndarray
+    speeds_mps: np.ndarray
+    entry_s: np.ndarray
+    pass_s: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Prediction:
+    """What the compiled mission is predicted to deliver against the plan."""
+
+    planned: float             # the plan's reported average (bps/Hz)
+    delivered: float           # plan's beams along the predicted flight
+    worst_margin_db: float
+    max_slot_error_m: float    # predicted position error at the schedule instants
+    flight: Flight
+
+    @property
+    def ratio(self) -> float:
+        return self.delivered / self.planned
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Compiled:
+    mission: Mission
+    params: dict
+    waypoints: list
+    prediction: Prediction
+    tolerance_m: float
+
+
+# --------------------------------------------------------------------------- PX4 laws
+def braking_speed(distance_m: float, end_speed_mps: float, accel: float, jerk: float) -> float:
+    """PX4 ``computeMaxSpeedFromDistance``: the v with v^2 + (4 a^2 / j) v = 2 a d + v_end^2."""
+    b = 4.0 * accel * accel / jerk
+    c = 2.0 * accel * max(distance_m, 0.0) + end_speed_mps * end_speed_mps
+    return 0.5 * (-b + math.sqrt(b * b + 4.0 * c))
+
+
+def corner_speed(radius_m: float, interior_rad: float, accel: float, traj_p: float) -> float:
+    """PX4 corner law sqrt(P a R tan(alpha / 2)) (alpha clamped below pi: no limit straight on)."""
+    alpha = min(max(interior_rad, 0.0), math.pi - 1e-4)
+    return math.sqrt(traj_p * accel * radius_m * math.tan(alpha / 2.0))
+
+
+def _interior(prev: np.ndarray, here: np.ndarray, nxt: np.ndarray) -> float:
+    a, b = prev - here, nxt - here
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na < 1e-9 or nb < 1e-9:
+        return math.pi
+    return float(math.acos(np.clip(a @ b / (na * nb), -1.0, 1.0)))
+
+
+# --------------------------------------------------------------------------- path
+def plan_path(sol: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The plan's flyable path s(t): times on the schedule clock (0 = leaves q[0]) and (L, 2)."""
+    d = sol.diagnostics
+    if "plan_q" in d:
+        pq, dt = np.asarray(d["plan_q"], dtype=float), float(d["plan_slot_s"])
+    else:
+        pq, dt = np.asarray(sol.q, dtype=float), float(sol.slot_s)
+    N = pq.shape[0]
+    steps = int(math.ceil(N * dt / PATH_STEP_S))
+    t_plan = -0.5 * dt + np.linspace(0.0, N * dt, steps + 1)
+    q = dynamics.smooth_positions(pq, dt, t_plan)
+    q[0], q[-1] = pq[0], pq[-1]
+    return t_plan + 0.5 * dt, q
+
+
+def _douglas_peucker(q: np.ndarray, tol: float) -> list[int]:
+    """Indices of the simplified polyline of ``q`` (first and last kept), max deviation <= tol."""
+    keep = {0, len(q) - 1}
+    stack = [(0, len(q) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        a, b = q[i], q[j]
+        ab = b - a
+        L = float(np.linalg.norm(ab))
+        pts = q[i + 1:j] - a
+        if L < 1e-9:
+            dist = np.linalg.norm(pts, axis=1)
+        else:
+            dist = np.abs(pts[:, 0] * ab[1] - pts[:, 1] * ab[0]) / L
+        k = int(np.argmax(dist))
+        if dist[k] > tol:
+            m = i + 1 + k
+            keep.add(m)
+            stack += [(i, m), (m, j)]
+    return sorted(keep)
+
+
+def waypoints_from_path(t: np.ndarray, q: np.ndarray, accel: float, *,
+                        tol_m: float) -> list[Waypoint]:
+    """Stops, merged straight runs and acceptance radii (module docstring, steps 2-4)."""
+    v = np.linalg.norm(np.gradient(q, t, axis=0), axis=1)
+    slow = v < STOP_SPEED_MPS
+    stops: list[tuple[int, int]] = []       # (first, last) index of each slow run
+    i = 0
+    while i < len(t):
+        if slow[i]:
+            j = i
+            while j + 1 < len(t) and slow[j + 1]:
+                j += 1
+            stops.append((i, j))
+            i = j + 1
+        else:
+            i += 1
+    if not stops or stops[0][0] != 0:
+        stops.insert(0, (0, 0))
+    if stops[-1][1] != len(t) - 1:
+        stops.append((len(t) - 1, len(t) - 1))
+    last = len(t) - 1
+    centres = []
+    for k, (a0, a1) in enumerate(stops):
+        c = 0 if k == 0 else last if k == len(stops) - 1 else a0 + int(np.argmin(v[a0:a1 + 1]))
+        centres.append((c, float(t[a0]) if k else 0.0, float(t[a1]) if k < len(stops) - 1 else float(t[last])))
+    idx: list[int] = []
+    stop_at: dict[int, tuple[float, float]] = {}
+    for (c0, arr, dep), (c1, _, _) in zip(centres[:-1], centres[1:]):
+        stop_at[c0] = (arr, dep)
+        run = _douglas_peucker(q[c0:c1 + 1], tol_m)
+        idx += [c0 + r for r in run[:-1]]
+    idx.append(last)
+    stop_at[last] = (centres[-1][1], float(t[last]))
+    wps: list[Waypoint] = []
+    for k, n in enumerate(idx):
+        stop = n in stop_at
+        arr, dep = stop_at.get(n, (float(t[n]), float(t[n])))
+        wps.append(Waypoint(float(q[n, 0]), float(q[n, 1]), arr, stop, STOP_RADIUS_M, 0.0,
+                            depart_s=dep))
+    P = np.array([[w.east_m, w.north_m] for w in wps])
+    for k in range(1, len(wps)):
+        seg = slice(idx[k - 1], idx[k] + 1)
+        wps[k].cruise_mps = max(float(v[seg].max()), MIN_CRUISE_MPS)
+    for k in range(1, len(wps) - 1):
+        if wps[k].stop:
+            continue
+        lin, lout = np.linalg.norm(P[k] - P[k - 1]), np.linalg.norm(P[k + 1] - P[k])
+        alpha = _interior(P[k - 1], P[k], P[k + 1])
+        tan_half = math.tan(min(alpha, math.pi - 1e-4) / 2.0)
+        need = RADIUS_MARGIN * float(v[idx[k]]) ** 2 / (PX4_XY_TRAJ_P * accel * tan_half)
+        wps[k].radius_m = float(np.clip(need, MIN_RADIUS_M,
+                                        max(MIN_RADIUS_M, RADIUS_LEG_FRACTION * min(lin, lout))))
+    return wps
+
+
+# --------------------------------------------------------------------------- timing model
+def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
+             traj_p: float = PX4_XY_TRAJ_P, vel_max: float = 20.0, speed_items: list[bool] | None = None,
+             step_s: float = PATH_STEP_S) -> Flight:
+    """Fly ``wps`` as PX4 does (module docstring, step 5). Time 0 = the first waypoint reached
+    (the recorder's plan clock: MISSION_ITEM_REACHED of the waypoint at q[0])."""
+    P = np.array([[w.east_m, w.north_m] for w in wps])
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    S = np.concatenate([[0.0], np.cumsum(seg)])
+    n = len(wps)
+    if speed_items is None:
+        speed_items = [True] * n
+    # per-axis limits: along a leg of direction u the vehicle can reach a / max(|ux|, |uy|)
+    axis = np.ones(n)
+    for k in range(1, n):
+        if seg[k - 1] > 1e-9:
+            u = (P[k] - P[k - 1]) / seg[k - 1]
+            axis[k] = 1.0 / max(abs(u[0]), abs(u[1]))
+    v_wp = np.zeros(n)          # allowed speed at each waypoint (corner law, exit cap)
+    for k in range(1, n - 1):
+        if wps[k].stop:
+            continue
+        nxt_len = seg[k]
+        if nxt_len < wps[k].radius_m:
+            continue
+        v_exit = braking_speed(nxt_len, 0.0, accel, jerk)
+        v_wp[k] = min(corner_speed(wps[k].radius_m, _interior(P[k - 1], P[k], P[k + 1]), accel,
+                                   traj_p), v_exit)
+    entry = np.full(n, np.nan)
+    passed = np.full(n, np.nan)
+    entry[0] = passed[0] = 0.0
+    pk = 1
+    s = v = a = 0.0
+    k = 1
+    cruise = min(wps[1].cruise_mps, vel_max) if n > 1 else 0.0
+    # WP0 reached at 0; the speed item after it takes one more cycle
+    switch_at = NAV_CYCLE_S * (2 if speed_items[1] else 1) if n > 1 else 0.0
+    active = False
+    ts, ss, vs = [0.0], [0.0], [0.0]
+    t = 0.0
+    next_nav = 0.0
+    limit_t = wps[-1].depart_s * 3.0 + 120.0
+    while t < limit_t:
+        if not active and t + 1e-9 >= switch_at and k < n:
+            active = True
+            cruise = min(wps[k].cruise_mps, vel_max)
+        if active:
+            d = S[k] - s
+            v_end = 0.0 if wps[k].stop else min(v_wp[k], cruise)
+            v_des = min(cruise, braking_speed(d, v_end, accel, jerk))
+        else:
+            v_des = 0.0 if (k >= n or wps[k - 1].stop) else v
+        amax, jmax = accel * axis[min(k, n - 1)], jerk * axis[min(k, n - 1)]
+        dv = v_des - v
+        a_t = math.copysign(min(amax, math.sqrt(2.0 * jmax * abs(dv))), dv)
+        a += float(np.clip(a_t - a, -jmax * step_s, jmax * step_s))
+        v_new = v + a * step_s
+        if (dv >= 0 and v_new > v_des) or (dv < 0 and v_new < v_des):
+            v_new, a = v_des, 0.0
+        v_new = max(v_new, 0.0)
+        s += 0.5 * (v + v_new) * step_s
+        v = v_new
+        if k < n:
+            s = min(s, S[k]) if wps[k].stop else s
+        t += step_s
+        ts.append(t)
+        ss.append(s)
+        vs.append(v)
+        while pk < n and s >= S[pk] - 1e-6:
+            passed[pk] = t
+            pk += 1
+        if t + 1e-9 >= next_nav:          # the navigator: acceptance and switching at 20 Hz
+            next_nav += NAV_CYCLE_S
+            if active and k < n and S[k] - s <= wps[k].radius_m:
+                if np.isnan(entry[k]):
+                    entry[k] = t
+                if t - entry[k] >= wps[k].hold_s - 1e-9:
+                    k += 1
+                    active = False
+                    if k >= n:
+                        if v <= 1e-3:
+                            break
+                        switch_at = math.inf
+                    else:
+                        switch_at = t + NAV_CYCLE_S * (1 if speed_items[k] else 0)
+        if k >= n and v <= 1e-3:
+            break
+    ts_a, ss_a = np.array(ts), np.array(ss)
+    pos = np.column_stack([np.interp(ss_a, S, P[:, 0]), np.interp(ss_a, S, P[:, 1])])
+    return Flight(ts_a, pos, np.array(vs), entry, passed)
+
+
+def _speed_items(wps: list[Waypoint]) -> list[bool]:
+    out = [False]
+    speed = None
+    for w in wps[1:]:
+        change = speed is None or abs(w.cruise_mps - speed) > SPEED_RTOL * max(speed, w.cruise_mps)
+        out.append(change)
+        if change:
+            speed = w.cruise_mps
+    return out
+
+
+def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
+               jerk: float = PX4_JERK_AUTO, iterations: int = FIT_ITERATIONS) -> Flight:
+    """Cruise speeds and holds so that the predicted arrivals match the plan (in place)."""
+    for _ in range(iterations):
+        flight = simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max,
+                          speed_items=_speed_items(wps))
+        for k in range(1, len(wps)):
+            w, p = wps[k], wps[k - 1]
+            planned = w.plan_time_s - p.depart_s
+            got = flight.pass_s[k] - flight.pass_s[k - 1] - (p.hold_s if p.stop else 0.0)
+            if np.isfinite(got) and planned > 0 and got > 0:
+                w.cruise_mps = float(np.clip(w.cruise_mps * (got / planned) ** 0.8,
+                                             MIN_CRUISE_MPS, vel_max))
+        for k, w in enumerate(wps):
+            if w.stop and k > 0 and np.isfinite(flight.entry_s[k]):
+                w.hold_s = max(0.0, w.depart_s - flight.entry_s[k])
+    return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, speed_items=_speed_items(wps))
+
+
+# --------------------------------------------------------------------------- parameters
+def required_params(sol: Any, wps: list[Waypoint]) -> dict:
+    """The onboard parameters the compiled mission assumes; refuses values outside PX4's range."""
+    A = float(sol.max_accel_mps2)
+    lo, hi = PX4_RANGES["MPC_ACC_HOR"]
+    if not lo <= A <= hi:
+        raise ScenarioError(f"uav.max_accel_mps2: {A:g} m/s^2 is outside PX4's MPC_ACC_HOR range "
+                            f"[{lo:g}, {hi:g}]; a PX4 vehicle cannot be set to fly this plan")
+    top = max(w.cruise_mps for w in wps[1:]) if len(wps) > 1 else MIN_CRUISE_MPS
+    vel = math.ceil(top * 100.0) / 100.0
+    lo, hi = PX4_RANGES["MPC_XY_VEL_MAX"]
+    if vel > hi:
+        raise ScenarioError(f"uav.max_speed_mps: the mission needs a cruise of {top:.2f} m/s, more "
+                            f"than PX4's MPC_XY_VEL_MAX maximum {hi:g} m/s; set max_speed_mps <= {hi:g}")
+    return {"MPC_XY_VEL_MAX": vel, "MPC_ACC_HOR": A, "MPC_JERK_AUTO": PX4_JERK_AUTO,
+            "MPC_XY_TRAJ_P": PX4_XY_TRAJ_P}
+
+
+def check_scenario(sc: Any) -> None:
+    """Before planning: a dynamics-aware scenario PX4 cannot be set to fly (exit 2, one line)."""
+    if getattr(sc, "max_accel_mps2", None) is None:
+        return
+    lo, hi = PX4_RANGES["MPC_ACC_HOR"]
+    if not lo <= sc.max_accel_mps2 <= hi:
+        raise ScenarioError(f"uav.max_accel_mps2: {sc.max_accel_mps2:g} m/s^2 is outside PX4's "
+                            f"MPC_ACC_HOR range [{lo:g}, {hi:g}]")
+    if sc.max_speed_mps > PX4_RANGES["MPC_XY_VEL_MAX"][1]:
+        raise ScenarioError(f"uav.max_speed_mps: {sc.max_speed_mps:g} m/s is more than PX4's "
+                            f"MPC_XY_VEL_MAX maximum {PX4_RANGES['MPC_XY_VEL_MAX'][1]:g} m/s")
+
+
+PARAM_FILE_HEADER = ("# Onboard parameters the mission assumes (isac-mission); QGroundControl format\n"
+                     "# Vehicle-Id\tComponent-Id\tName\tValue\tType\n")
+
+
+def params_text(params: dict, system: int = 1, component: int = 1) -> str:
+    """QGroundControl ``.params`` text (type 9 = MAV_PARAM_TYPE_REAL32)."""
+    lines = [f"{system}\t{component}\t{name}\t{value:.9g}\t{MAV.MAV_PARAM_TYPE_REAL32}"
+             for name, value in params.items()]
+    return PARAM_FILE_HEADER + "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- compile
+def is_dynamics_aware(sol: Any) -> bool:
+    return sol.mode == "mobile" and getattr(sol, "max_accel_mps2", None) is not None
+
+
+def compile_mission(sol: Any, *, end: str = "land",
+                    tolerances_m: tuple = STRAIGHT_TOLS_M) -> Compiled:
+    """The mission, its parameters and the predicted flight of a dynamics-aware plan: the best
+    tolerance of ``tolerances_m`` (module docstring, step 3)."""
+    if not is_dynamics_aware(sol):
+        raise ValueError("compile_mission needs a mobile plan with max_accel_mps2")
+    check_scenario(sol)
+    best = None
+    for tol in tolerances_m:
+        c = compile_with(sol, float(tol), end=end)
+        p = c.prediction
+        key = (p.worst_margin_db >= MARGIN_GOAL_DB, p.delivered)
+        if best is None or key > best[0]:
+            best = (key, c)
+    return best[1]
+
+
+def compile_with(sol: Any, tol_m: float, *, end: str = "land") -> Compiled:
+    """Compile with one merge tolerance ``tol_m`` [m] and predict the flight."""
+    from ..analysis.delivered import along_path
+
+    A = float(sol.max_accel_mps2)
+    t, q = plan_path(sol)
+    wps = waypoints_from_path(t, q, A, tol_m=tol_m)
+    vel_max = min(PX4_RANGES["MPC_XY_VEL_MAX"][1], max(float(sol.max_speed_mps), 1.0))
+    flight = fit_timing(wps, accel=A, vel_max=vel_max)
+    params = required_params(sol, wps)
+    mission = _items(sol, wps, end)
+    d = along_path(sol, flight.times_s, flight.positions_m)
+    ts = np.arange(sol.N) * sol.slot_s
+    fq = np.column_stack([np.interp(ts, flight.times_s, flight.positions_m[:, 0]),
+                          np.interp(ts, flight.times_s, flight.positions_m[:, 1])])
+    err = float(np.linalg.norm(fq - sol.q, axis=1).max())
+    pred = Prediction(float(sol.avg_weighted_sum_rate), d.avg_weighted_sum_rate,
+                      d.worst_margin_db, err, flight)
+    return Compiled(mission, params, wps, pred, tol_m)
+
+
+def _items(sol: Any, wps: list[Waypoint], end: str) -> Mission:
+    origin = [float(v) for v in np.asarray(sol.origin, dtype=float).ravel()]
+    if len(origin) == 2:
+        origin.append(0.0)
+    H = float(sol.altitude_m)
+    rel = MAV.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    nan = math.nan
+    items: list[MissionItem] = []
+
+    def add(**kw: Any) -> None:
+        items.append(MissionItem(seq=len(items), **kw))
+
+    wire = [_geodetic(origin, w.east_m, w.north_m) for w in wps]
+    add(frame=rel, command=MAV.MAV_CMD_NAV_TAKEOFF, param4=nan, x=wire[0][0], y=wire[0][1], z=H)
+    for w, (x, y), change in zip(wps, wire, _speed_items(wps)):
+        if change:
+            add(frame=MAV.MAV_FRAME_MISSION, command=MAV.MAV_CMD_DO_CHANGE_SPEED,
+                param1=float(SPEED_TYPE_GROUND), param2=round(w.cruise_mps, 3), param3=-1.0,
+                param4=0.0)
+        add(frame=rel, command=MAV.MAV_CMD_NAV_WAYPOINT, param1=round(w.hold_s, 2),
+            param2=round(w.radius_m, 2), param3=0.0, param4=nan, x=x, y=y, z=H)
+    if end == "land":
+        add(frame=rel, command=MAV.MAV_CMD_NAV_LAND, param4=nan, x=wire[-1][0], y=wire[-1][1], z=0.0)
+    else:
+        add(frame=MAV.MAV_FRAME_MISSION, command=MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+    home = Home(e7_to_deg(wire[0][0]), e7_to_deg(wire[0][1]), origin[2])
+    top = max(w.cruise_mps for w in wps[1:])
+    return Mission(items=tuple(items), home=home, cruise_speed_mps=round(top, 3),
+                   hover_speed_mps=round(top, 3))
+
+
+def report_lines(compiled: Compiled) -> list[str]:
+    """What ``plan`` prints about flying the mission in PX4's mission mode."""
+    p = compiled.prediction
+    n_wp = len(compiled.waypoints)
+    lines = [f"mission: {n_wp} waypoints (straight runs merged within {compiled.tolerance_m:g} m), "
+             f"parameters {', '.join(f'{k}={v:g}' for k, v in compiled.params.items())} "
+             f"(mission.params; set and verified by `isac-mission upload`)",
+             f"PX4 mission mode (timing model): predicted delivered {p.delivered:.3f} bps/Hz = "
+             f"{100 * p.ratio:.1f} % of the planned {p.planned:.3f}; worst sensing margin "
+             f"{p.worst_margin_db:+.2f} dB; slot-time position error up to {p.max_slot_error_m:.1f} m"]
+    if p.ratio < 0.97 or p.worst_margin_db < -1.0:
+        lines.append(f"warning: PX4's mission mode cannot fly this plan on schedule: expected loss "
+                     f"{100 * (1 - p.ratio):.1f} % of the rate"
+                     + (f", sensing margin down to {p.worst_margin_db:+.2f} dB"
+                        if p.worst_margin_db < -1.0 else ""))
+    return lines
+
+
+def write_mission(sol: Any, directory: str | Path, *, end: str = "land") -> tuple[list[Path], Compiled | None]:
+    """Write mission.plan, mission.waypoints (and mission.params for a dynamics-aware plan)."""
+    from ..beams.schedule import mission_solution
+    from .mission import write_mission_files
+
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    params_path = d / "mission.params"
+    if not is_dynamics_aware(sol):
+        params_path.unlink(missing_ok=True)       # a stale file would be set by upload
+        return list(write_mission_files(mission_solution(sol), d, end=end)), None
+    c = compile_mission(sol, end=end)
+    paths = [write_plan(c.mission, d / "mission.plan"), write_waypoints(c.mission, d / "mission.waypoints")]
+    params_path.write_text(params_text(c.params), encoding="utf-8")
+    return paths + [params_path], c
