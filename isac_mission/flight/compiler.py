@@ -18,13 +18,18 @@ This module turns the plan into a mission PX4 flies on the plan's clock:
    highest overall).
 4. **Acceptance radii.** At a pass-through vertex with interior angle alpha flown at v, PX4's
    corner law sqrt(MPC_XY_TRAJ_P MPC_ACC_HOR R tan(alpha/2)) >= v needs
-   R >= v^2 / (P a tan(alpha/2)); R is that (x :data:`RADIUS_MARGIN`) within
-   [:data:`MIN_RADIUS_M`, :data:`RADIUS_LEG_FRACTION` x the shorter adjacent leg] (a next
-   waypoint closer than R forces a stop). Stops get :data:`STOP_RADIUS_M`.
+   R >= v^2 / (P a tan(alpha/2)). A vertex accepted R early is still in front of the vehicle,
+   which then flies to it first with the *next* waypoint's radius in the corner law
+   (FlightTaskAuto "previous_infront"), so R_k covers the need of vertex k and of vertex k - 1
+   (x :data:`RADIUS_MARGIN`), within [:data:`MIN_RADIUS_M`, :data:`RADIUS_LEG_FRACTION` x the
+   shorter adjacent leg] (a next waypoint closer than R forces a stop). The first stop gets
+   :data:`STOP_RADIUS_M`.
 5. **Speeds and holds from a PX4 timing model.** :func:`simulate` flies the items as PX4 does
    (along the path, 1-D): the navigator at 20 Hz, acceptance within R, holds counted from
    radius entry, a DO_CHANGE_SPEED applied one navigator cycle after the waypoint before it,
-   the speed set-point min(cruise, braking law to the target with the corner/exit speed there),
+   the speed set-point min(cruise, braking law to the target with the corner/exit speed there,
+   and to the previous waypoint while it is still in front: an early acceptance does not skip
+   its corner, FlightTaskAuto's "previous_infront" state),
    tracked with |jerk| <= MPC_JERK_AUTO and per-axis |acceleration| <= MPC_ACC_HOR. The cruise
    speed of each leg (its DO_CHANGE_SPEED) is iterated until the predicted arrival times match
    the plan's, and the hold of each stop ends at the plan's departure time (a late arrival is
@@ -243,15 +248,20 @@ def waypoints_from_path(t: np.ndarray, q: np.ndarray, accel: float, *,
     for k in range(1, len(wps)):
         seg = slice(idx[k - 1], idx[k] + 1)
         wps[k].cruise_mps = max(float(v[seg].max()), MIN_CRUISE_MPS)
+    need = np.zeros(len(wps))
     for k in range(1, len(wps) - 1):
         if wps[k].stop:
             continue
-        lin, lout = np.linalg.norm(P[k] - P[k - 1]), np.linalg.norm(P[k + 1] - P[k])
         alpha = _interior(P[k - 1], P[k], P[k + 1])
         tan_half = math.tan(min(alpha, math.pi - 1e-4) / 2.0)
-        need = RADIUS_MARGIN * float(v[idx[k]]) ** 2 / (PX4_XY_TRAJ_P * accel * tan_half)
-        wps[k].radius_m = float(np.clip(need, MIN_RADIUS_M,
-                                        max(MIN_RADIUS_M, RADIUS_LEG_FRACTION * min(lin, lout))))
+        need[k] = RADIUS_MARGIN * float(v[idx[k]]) ** 2 / (PX4_XY_TRAJ_P * accel * tan_half)
+    for k in range(1, len(wps)):
+        legs = [np.linalg.norm(P[k] - P[k - 1])]
+        if k + 1 < len(wps):
+            legs.append(np.linalg.norm(P[k + 1] - P[k]))
+        # R_k also sets the corner speed at k - 1 when k - 1 is accepted early (previous_infront)
+        wps[k].radius_m = float(np.clip(max(need[k], need[k - 1]), MIN_RADIUS_M,
+                                        max(MIN_RADIUS_M, RADIUS_LEG_FRACTION * min(legs))))
     return wps
 
 
@@ -283,6 +293,13 @@ def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
         v_exit = braking_speed(nxt_len, 0.0, accel, jerk)
         v_wp[k] = min(corner_speed(wps[k].radius_m, _interior(P[k - 1], P[k], P[k + 1]), accel,
                                    traj_p), v_exit)
+    # previous_infront: target = the accepted waypoint k - 1, next = k, radius = R_k
+    v_inf = np.zeros(n)
+    for k in range(2, n):
+        if wps[k - 1].stop or seg[k - 1] < wps[k].radius_m:
+            continue
+        v_inf[k] = min(corner_speed(wps[k].radius_m, _interior(P[k - 2], P[k - 1], P[k]), accel,
+                                    traj_p), braking_speed(seg[k - 1], 0.0, accel, jerk))
     entry = np.full(n, np.nan)
     passed = np.full(n, np.nan)
     entry[0] = passed[0] = 0.0
@@ -305,6 +322,10 @@ def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
             d = S[k] - s
             v_end = 0.0 if wps[k].stop else min(v_wp[k], cruise)
             v_des = min(cruise, braking_speed(d, v_end, accel, jerk))
+            if k >= 2 and s < S[k - 1]:
+                # accepted R early, the previous waypoint is still in front: PX4 flies to it
+                # first ("previous_infront"), through its corner speed
+                v_des = min(v_des, braking_speed(S[k - 1] - s, v_inf[k], accel, jerk))
         else:
             v_des = 0.0 if (k >= n or wps[k - 1].stop) else v
         amax, jmax = accel * axis[min(k, n - 1)], jerk * axis[min(k, n - 1)]
@@ -373,7 +394,7 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
                                              MIN_CRUISE_MPS, vel_max))
         for k, w in enumerate(wps):
             if w.stop and k > 0 and np.isfinite(flight.entry_s[k]):
-                w.hold_s = max(0.0, w.depart_s - flight.entry_s[k])
+                w.hold_s = float(max(0.0, w.depart_s - flight.entry_s[k]))
     return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, speed_items=_speed_items(wps))
 
 
