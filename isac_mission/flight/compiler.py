@@ -326,8 +326,10 @@ def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
                 # accepted R early, the previous waypoint is still in front: PX4 flies to it
                 # first ("previous_infront"), through its corner speed
                 v_des = min(v_des, braking_speed(S[k - 1] - s, v_inf[k], accel, jerk))
+        elif wps[k - 1].stop:      # between items: the set-point stays on the reached stop
+            v_des = min(v, braking_speed(S[k - 1] - s, 0.0, accel, jerk))
         else:
-            v_des = 0.0 if (k >= n or wps[k - 1].stop) else v
+            v_des = v
         amax, jmax = accel * axis[min(k, n - 1)], jerk * axis[min(k, n - 1)]
         dv = v_des - v
         a_t = math.copysign(min(amax, math.sqrt(2.0 * jmax * abs(dv))), dv)
@@ -338,13 +340,13 @@ def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
         v_new = max(v_new, 0.0)
         s += 0.5 * (v + v_new) * step_s
         v = v_new
-        if k < n:
-            s = min(s, S[k]) if wps[k].stop else s
+        stop_at = S[k] if k < n and wps[k].stop and active else S[k - 1] if wps[k - 1].stop and not active else math.inf
+        s = min(s, stop_at)
         t += step_s
         ts.append(t)
         ss.append(s)
         vs.append(v)
-        while pk < n and s >= S[pk] - 1e-6:
+        while pk < n and s >= S[pk] - 0.01:
             passed[pk] = t
             pk += 1
         if t + 1e-9 >= next_nav:          # the navigator: acceptance and switching at 20 Hz
@@ -356,12 +358,10 @@ def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
                     k += 1
                     active = False
                     if k >= n:
-                        if v <= 1e-3:
-                            break
                         switch_at = math.inf
                     else:
                         switch_at = t + NAV_CYCLE_S * (1 if speed_items[k] else 0)
-        if k >= n and v <= 1e-3:
+        if k >= n and v <= 1e-3 and S[-1] - s <= 0.01:
             break
     ts_a, ss_a = np.array(ts), np.array(ss)
     pos = np.column_stack([np.interp(ss_a, S, P[:, 0]), np.interp(ss_a, S, P[:, 1])])

@@ -1,0 +1,140 @@
+"""Flights on the PX4-like mock (issue 14): planned vs delivered for kinematic and dynamics-aware plans.
+
+For each scenario row: plan once with ``isac-mission plan`` into ``--plans DIR/<row>`` (reused when
+``solution.npz`` is there; the mission files are rewritten from it with the current mapping), start
+``python -m sitl_mock`` with PX4 default parameters at ``--speedup``, fly with the real console
+script ``isac-mission upload --start --record`` (which sets and verifies ``mission.params`` for a
+dynamics-aware plan) and review the recording with ``analysis.flown.review_flight``: delivered =
+time average over the plan window of the weighted sum rate at the flown position with the beams in
+force. Writes ``benchmarks/results/bench_flight.json``.
+
+    python benchmarks/bench_flight.py [--rows quick_kin,quick_dyn,...] [--plans out/bench] [--speedup 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+BIN = Path(sys.executable).parent
+
+#: row -> (scenario file, description); the kinematic variant of paper_px4 is generated.
+ROWS = {
+    "quick_kin": ("missions/quick.toml", "quick.toml, kinematic (V 30 m/s)"),
+    "quick_dyn": ("missions/quick_px4.toml", "quick_px4.toml (V 20, A 3), dynamics-aware"),
+    "paper_kin": ("missions/paper.toml", "paper.toml, kinematic (V 30 m/s)"),
+    "paper_px4_kin": ("paper_px4_kinematic.toml", "paper_px4.toml without max_accel_mps2, kinematic"),
+    "paper_px4_dyn": ("missions/paper_px4.toml", "paper_px4.toml (V 20, A 3), dynamics-aware"),
+}
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def scenario_path(row: str, plans: Path) -> Path:
+    src = ROWS[row][0]
+    if src == "paper_px4_kinematic.toml":
+        p = plans / src
+        text = (ROOT / "missions/paper_px4.toml").read_text()
+        text = "\n".join(ln for ln in text.splitlines() if not ln.startswith("max_accel_mps2"))
+        p.write_text(text.replace('name = "paper_px4"', 'name = "paper_px4_kinematic"') + "\n")
+        return p
+    return ROOT / src
+
+
+def ensure_plan(row: str, plans: Path, workers: int | None) -> tuple[Path, float | None]:
+    """The plan folder of ``row``; plans it if needed. Returns (folder, planning wall time)."""
+    from isac_mission.flight.compiler import write_mission
+    from isac_mission.solution import Solution
+    d = plans / row
+    if (d / "solution.npz").is_file():
+        write_mission(Solution.load(d), d)        # the current mapping / compiler
+        return d, None
+    cmd = [str(BIN / "isac-mission"), "plan", str(scenario_path(row, plans)), "--out", str(d)]
+    if workers:
+        cmd += ["--workers", str(workers)]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    return d, time.perf_counter() - t0
+
+
+def fly(d: Path, speedup: float) -> dict:
+    """Fly ``d/mission.plan`` on a fresh sitl-mock (PX4 defaults) and review the recording."""
+    from isac_mission.analysis.flown import review_flight
+    from isac_mission.solution import Solution
+    plan = json.loads((d / "mission.plan").read_text())
+    lat, lon, alt = plan["mission"]["plannedHomePosition"]
+    port = _free_port()
+    rrd = d / "flight.rrd"
+    rrd.unlink(missing_ok=True)
+    with open(d / "sitl-mock.log", "w") as log:
+        mock = subprocess.Popen([sys.executable, "-m", "sitl_mock", "--connect",
+                                 f"udpin:127.0.0.1:{port}", f"--home={lat},{lon},{alt}",
+                                 "--speedup", str(speedup)], stdout=log, stderr=subprocess.STDOUT)
+        try:
+            t0 = time.perf_counter()
+            up = subprocess.run([str(BIN / "isac-mission"), "upload", str(d / "mission.plan"),
+                                 "--connect", f"udpout:127.0.0.1:{port}", "--start", "--record",
+                                 str(rrd)], capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+        finally:
+            mock.terminate()
+            mock.wait(10)
+    if up.returncode != 0:
+        raise RuntimeError(f"upload of {d} failed ({up.returncode}): {up.stderr[-2000:]}")
+    sol = Solution.load(d)
+    r = review_flight(sol, rrd)
+    out = {"planned": r.planned, "delivered": r.delivered, "ratio": r.ratio,
+           "worst_margin_db": r.worst_margin_db, "max_slot_error_m": r.max_slot_error_m,
+           "median_slot_error_m": r.median_slot_error_m, "flight_wall_s": wall,
+           "params_set": (d / "mission.params").is_file(),
+           "max_accel_mps2": sol.max_accel_mps2}
+    if sol.max_accel_mps2 is not None:
+        from isac_mission.flight.compiler import compile_mission
+        c = compile_mission(sol)
+        out.update(predicted=c.prediction.delivered, predicted_ratio=c.prediction.ratio,
+                   predicted_margin_db=c.prediction.worst_margin_db, waypoints=len(c.waypoints),
+                   tolerance_m=c.tolerance_m, params=c.params)
+    return out
+
+
+def main() -> None:
+    from benchmarks.common import load, provenance
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default=",".join(ROWS))
+    ap.add_argument("--plans", type=Path, default=ROOT / "out" / "bench")
+    ap.add_argument("--speedup", type=float, default=10.0)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/bench_flight.json")
+    args = ap.parse_args()
+    args.plans.mkdir(parents=True, exist_ok=True)
+    results = json.loads(args.out.read_text()) if args.out.is_file() else {}
+    for row in args.rows.split(","):
+        d, plan_s = ensure_plan(row, args.plans, args.workers)
+        r = fly(d, args.speedup)
+        r.update(row=row, scenario=ROWS[row][1], planning_wall_s=plan_s, speedup=args.speedup,
+                 load=load(), provenance=provenance())
+        results[row] = r
+        print(f"{row:14s} planned {r['planned']:.3f}  delivered {r['delivered']:.3f} "
+              f"({100 * r['ratio']:.1f} %)  worst margin {r['worst_margin_db']:+.2f} dB  "
+              f"slot error max {r['max_slot_error_m']:.1f} m"
+              + (f"  [predicted {100 * r['predicted_ratio']:.1f} %]" if "predicted_ratio" in r else ""),
+              flush=True)
+        args.out.write_text(json.dumps(results, indent=2, default=float) + "\n")
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("MAVLINK20", "1")
+    main()

@@ -1,0 +1,149 @@
+"""The mission compiler for dynamics-aware plans (flight/compiler.py, issue 14): PX4's laws,
+straight runs merged, stops, speed items and acceptance radii on hand cases."""
+
+from __future__ import annotations
+
+import math
+import types
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from pymavlink import mavutil
+
+from isac_mission.flight import compiler as C
+
+MAV = mavutil.mavlink
+A, J = 3.0, 4.0
+
+
+def test_braking_speed_reproduces_px4_look_ahead_caps():
+    # the fact sheet's table (PX4 computeMaxSpeedFromDistance, a = 3, j = 4, stop at next)
+    caps = [C.braking_speed(d, 0.0, A, J) for d in (10, 20, 30, 45, 60, 100)]
+    assert_allclose(caps, [4.5, 7.3, 9.7, 12.5, 15.0, 20.4], atol=0.06)
+    # and it solves d = (v^2 - v_end^2) / 2a + 2 a v / j
+    v = C.braking_speed(37.0, 4.0, A, J)
+    assert_allclose((v * v - 16.0) / (2 * A) + 2 * A * v / J, 37.0, rtol=1e-12)
+
+
+def test_corner_speed_follows_px4_law():
+    # 90 degree turn, R = 10: sqrt(0.5 * 3 * 10 * tan 45) = 3.87 (fact sheet worked example)
+    assert_allclose(C.corner_speed(10.0, math.pi / 2, A, 0.5), 3.873, atol=1e-3)
+    assert C.corner_speed(2.0, 0.0, A, 0.5) == 0.0                    # U-turn
+    assert C.corner_speed(2.0, math.pi, A, 0.5) > 100.0                # straight on: no limit
+
+
+def acb_path(points, speed=10.0, accel=A, step=0.02):
+    """Rest-to-rest accelerate-cruise-brake along each straight leg of ``points`` (a stop at
+    every vertex), sampled every ``step`` s: times and positions."""
+    ts, qs, t0 = [], [], 0.0
+    for a, b in zip(points[:-1], points[1:]):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        L = np.linalg.norm(b - a)
+        tr = speed / accel
+        T = L / speed + tr
+        t = np.arange(0.0, T, step)
+        s = np.where(t < tr, 0.5 * accel * t**2,
+                     np.where(t < T - tr, 0.5 * accel * tr**2 + speed * (t - tr),
+                              L - 0.5 * accel * (T - t) ** 2))
+        ts.append(t0 + t)
+        qs.append(a + s[:, None] * (b - a) / L)
+        t0 += T
+    ts.append([t0])
+    qs.append([points[-1]])
+    return np.concatenate(ts), np.vstack(qs)
+
+
+def test_straight_run_is_one_leg_and_rests_are_stops():
+    t, q = acb_path([(0.0, 0.0), (200.0, 0.0)])
+    wps = C.waypoints_from_path(t, q, A, tol_m=1.0)
+    assert [(round(w.east_m, 6), round(w.north_m, 6), w.stop) for w in wps] == \
+        [(0.0, 0.0, True), (200.0, 0.0, True)]
+    assert_allclose(wps[1].cruise_mps, 10.0, rtol=1e-3)      # the leg's top speed to start from
+
+
+def test_a_pause_between_legs_becomes_a_stop_waypoint():
+    t, q = acb_path([(0.0, 0.0), (150.0, 0.0), (150.0, 150.0)])
+    wps = C.waypoints_from_path(t, q, A, tol_m=1.0)
+    assert [w.stop for w in wps] == [True, True, True]
+    assert_allclose([[w.east_m, w.north_m] for w in wps], [[0, 0], [150, 0], [150, 150]], atol=0.3)
+    assert_allclose(wps[1].plan_time_s, 150 / 10 + 10 / 3, atol=0.1)
+
+
+def test_a_curve_gets_vertices_within_the_tolerance_and_radii_for_its_corners():
+    # quarter circle of radius 100 m flown at 10 m/s
+    rho, v = 100.0, 10.0
+    t = np.arange(0.0, rho * math.pi / 2 / v, 0.02)
+    ang = v * t / rho
+    q = np.column_stack([rho * np.sin(ang), rho * (1 - np.cos(ang))])
+    q = np.vstack([np.repeat(q[:1], 20, axis=0), q, np.repeat(q[-1:], 20, axis=0)])
+    t = np.arange(len(q)) * 0.02
+    for tol in (0.5, 2.0, 8.0):
+        wps = C.waypoints_from_path(t, q, A, tol_m=tol)
+        P = np.array([[w.east_m, w.north_m] for w in wps])
+        # every path point within tol of the polyline; sagitta law: chord ~ sqrt(8 rho tol)
+        seg_len = np.linalg.norm(np.diff(P, axis=0), axis=1)
+        assert seg_len.max() <= math.sqrt(8 * rho * tol) * 1.05
+        mid = np.linalg.norm(0.5 * (P[1:] + P[:-1]) - [0.0, rho], axis=1)
+        assert np.all(rho - mid <= tol * 1.001)
+        for k in range(1, len(wps) - 1):
+            alpha = C._interior(P[k - 1], P[k], P[k + 1])
+            cap = C.RADIUS_LEG_FRACTION * min(seg_len[k - 1], seg_len[k])
+            if wps[k].radius_m < cap - 1e-9:       # not capped by the legs: the law is met
+                assert C.corner_speed(wps[k].radius_m, alpha, A, C.PX4_XY_TRAJ_P) >= v * 0.999
+            assert wps[k].radius_m <= max(C.MIN_RADIUS_M, cap) + 1e-9
+
+
+def _fake_plan():
+    return types.SimpleNamespace(origin=(22.596, 113.993, 0.0), altitude_m=100.0)
+
+
+def test_items_place_speed_changes_before_the_leg_they_apply_to():
+    W = C.Waypoint
+    wps = [W(0, 0, 0, True, 1.0, 0.0), W(100, 0, 8, False, 12.0, 10.0),
+           W(200, 0, 16, False, 12.0, 10.0), W(200, 100, 26, True, 1.0, 8.0, hold_s=2.5)]
+    m = C._items(_fake_plan(), wps, "land")
+    names = [it.name for it in m.items]
+    assert names == ["NAV_TAKEOFF", "NAV_WAYPOINT", "DO_CHANGE_SPEED", "NAV_WAYPOINT",
+                     "NAV_WAYPOINT", "DO_CHANGE_SPEED", "NAV_WAYPOINT", "NAV_LAND"]
+    speeds = [it.param2 for it in m.items if it.command == MAV.MAV_CMD_DO_CHANGE_SPEED]
+    assert speeds == [10.0, 8.0]                          # none where the speed is unchanged
+    wp = [it for it in m.items if it.command == MAV.MAV_CMD_NAV_WAYPOINT]
+    assert [it.param2 for it in wp] == [1.0, 12.0, 12.0, 1.0]    # acceptance radii
+    assert [it.param1 for it in wp] == [0.0, 0.0, 0.0, 2.5]      # holds
+    assert all(math.isnan(it.param4) for it in wp)                # no yaw gate
+
+
+def test_timing_model_flies_a_straight_leg_like_px4_and_holds_from_radius_entry():
+    W = C.Waypoint
+    wps = [W(0, 0, 0, True, 1.0, 0.0), W(300, 0, 30, True, 2.0, 12.0, hold_s=3.0)]
+    f = C.simulate(wps, accel=A, jerk=J, vel_max=12.0, speed_items=[False, True])
+    assert_allclose(f.speeds_mps.max(), 12.0, rtol=1e-6)             # cruise, never above
+    assert_allclose(f.positions_m[-1], [300.0, 0.0], atol=0.05)      # stops on the waypoint
+    # slower than the ideal accelerate-cruise-brake (jerk ramps, PX4's early braking)
+    assert f.pass_s[1] > 300 / 12 + 12 / 3
+    # PX4 starts braking from 12 m/s about 42 m out (fact sheet §4)
+    i = int(np.argmax(f.speeds_mps))
+    brake_start = np.flatnonzero(f.speeds_mps[i:] < 12.0 - 1e-6)[0] + i
+    assert_allclose(300.0 - f.positions_m[brake_start, 0], 42.0, atol=2.0)
+    # the hold counts from radius entry: the flight ends hold_s after it (to the nav cycle)
+    assert f.entry_s[1] < f.pass_s[1]
+    assert f.times_s[-1] - f.entry_s[1] >= 3.0 - 1e-9
+
+
+def test_limits_px4_cannot_be_set_to_are_refused():
+    from isac_mission.errors import ScenarioError
+    sc = types.SimpleNamespace(max_accel_mps2=1.0, max_speed_mps=15.0)
+    with pytest.raises(ScenarioError, match="MPC_ACC_HOR"):
+        C.check_scenario(sc)
+    sc = types.SimpleNamespace(max_accel_mps2=3.0, max_speed_mps=30.0)
+    with pytest.raises(ScenarioError, match="MPC_XY_VEL_MAX"):
+        C.check_scenario(sc)
+    C.check_scenario(types.SimpleNamespace(max_accel_mps2=None, max_speed_mps=30.0))   # kinematic
+
+
+def test_params_file_round_trips(tmp_path):
+    from isac_mission.flight.params import read_params
+    p = tmp_path / "mission.params"
+    p.write_text(C.params_text({"MPC_XY_VEL_MAX": 17.07, "MPC_ACC_HOR": 3.0}))
+    assert read_params(p) == {"MPC_XY_VEL_MAX": (17.07, 9), "MPC_ACC_HOR": (3.0, 9)}
