@@ -420,12 +420,14 @@ def _free_udp_port() -> int:
 
 @app.command()
 @user_errors
-def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenario to plan"),
+def demo(scenario: Path = typer.Option(Path("missions/quick_px4.toml"),
+                                       help="scenario to plan (default: quick.toml with PX4 dynamics)"),
          out_dir: Path = typer.Option(Path("out/demo"), "--out", help="output folder"),
          mode: Mode = typer.Option(Mode.mobile),
          speedup: float = typer.Option(10.0, help="sitl-mock time speed-up"),
-         accel: float = typer.Option(5.0, help="sitl-mock acceleration limit [m/s^2]; the paper's "
-                                                "model has none, so sharp turns at full speed lag"),
+         accel: Optional[float] = typer.Option(
+             None, help="sitl-mock MPC_ACC_HOR [m/s^2] (default: PX4's 3; a dynamics-aware "
+                        "plan's mission.params sets it to the plan's limit on upload)"),
          workers: Optional[int] = typer.Option(None)) -> None:
     """Plan a scenario, start sitl-mock, upload, verify, fly with a speed-up, record, stop the mock."""
     import pymap3d
@@ -442,9 +444,13 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
     else:
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, "isac", workers=workers)
-    write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
+    flight_report: list[str] = []
+    write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map,
+                       report=flight_report)
     err.print(f"      average weighted sum rate {sol.avg_weighted_sum_rate:.3f} bps/Hz "
               f"({time.perf_counter() - t0:.1f} s)", highlight=False)
+    for line in flight_report:
+        err.print(f"      {line}", highlight=False, soft_wrap=True, markup=False)
 
     start = sol.start_m if sol.mode == "hover" else sol.q[0]
     lat, lon, alt = pymap3d.enu2geodetic(float(start[0]), float(start[1]), 0.0, *sc.origin)
@@ -455,7 +461,8 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
     with open(log_path, "w") as log, subprocess.Popen(
             [sys.executable, "-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{port}",
              f"--home={lat:.7f},{lon:.7f},{alt:.2f}", "--speedup", str(speedup),
-             "--max-speed-mps", str(sc.max_speed_mps), "--max-accel-mps2", str(accel)],
+             *(() if sc.max_accel_mps2 is not None else ("--max-speed-mps", str(sc.max_speed_mps))),
+             *(() if accel is None else ("--max-accel-mps2", str(accel)))],
             stdout=log, stderr=subprocess.STDOUT) as mock:
         try:
             time.sleep(0.3)
@@ -474,6 +481,10 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
               f"simulated ({res.samples} samples); sitl-mock stopped", highlight=False)
     from .flight.recording import review_text
     out.print(review_text(out_dir / "flight.rrd"), highlight=False, soft_wrap=True)
+    if sol.mode == "mobile":
+        from .analysis.flown import review_flight
+        for line in review_flight(sol, out_dir / "flight.rrd").lines():
+            out.print(f"  {line}", highlight=False, soft_wrap=True, markup=False)
     out.print(f"\nEverything is in {out_dir}/:\n"
               f"  solution.npz, summary.json      the plan (numbers)\n"
               f"  mission.plan, mission.waypoints load into QGroundControl / MAVProxy\n"
