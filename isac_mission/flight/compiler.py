@@ -35,7 +35,8 @@ This module turns the plan into a mission PX4 flies on the plan's clock:
    the plan's, and the hold of each stop ends at the plan's departure time (a late arrival is
    absorbed by a shorter hold).
 6. **Parameters** the items assume (:func:`required_params`): MPC_XY_VEL_MAX >= the fastest
-   leg, MPC_ACC_HOR = the plan's limit, MPC_JERK_AUTO and MPC_XY_TRAJ_P as modelled. Values
+   leg, MPC_ACC_HOR = the plan's limit, MPC_JERK_AUTO (the default 4 or a higher one of
+   :data:`JERKS` when its predicted flight is clearly better) and MPC_XY_TRAJ_P as modelled. Values
    outside PX4's ranges are refused (:class:`~isac_mission.errors.ScenarioError`, exit 2).
    They are written to ``mission.params`` (QGroundControl's parameter file format) and set and
    read back by ``isac-mission upload`` (:mod:`params`).
@@ -74,12 +75,18 @@ PX4_XY_TRAJ_P = 0.5
 NAV_CYCLE_S = 0.05
 #: Sample step of the plan's path and of the timing model [s].
 PATH_STEP_S = 0.02
-#: The plan is at rest (a stop waypoint) where its speed is below this [m/s].
+#: The plan stops where its speed is below this [m/s]: a stop waypoint at the slowest
+#: point of each such run (PX4 brakes to it and re-accelerates, as the plan does; passing it
+#: instead would need a corner radius the legs do not allow).
 STOP_SPEED_MPS = 0.3
 #: Tolerances [m] tried for merging straight runs (largest distance of a leg from the plan's
 #: path): fewer, longer legs fly faster through PX4's look-ahead but further from the path; the
 #: compiler keeps the one whose predicted flight delivers most (sensing margin >= -1 dB first).
-STRAIGHT_TOLS_M = (0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 12.0, 20.0)
+STRAIGHT_TOLS_M = (1.0, 2.0, 5.0, 12.0)
+#: MPC_JERK_AUTO values tried [m/s^3] (PX4 default 4, range 1-80): PX4's braking law starts
+#: 2 a v / j earlier than an ideal profile (30 m at 20 m/s with the default), which a plan at
+#: its speed limit cannot make up; a higher jerk is a (documented) tuning change set by upload.
+JERKS = (4.0, 10.0, 20.0)
 #: Sensing margin [dB] a candidate must keep to be preferred.
 MARGIN_GOAL_DB = -1.0
 #: Acceptance radii [m].
@@ -229,7 +236,10 @@ def waypoints_from_path(t: np.ndarray, q: np.ndarray, accel: float, *,
     centres = []
     for k, (a0, a1) in enumerate(stops):
         c = 0 if k == 0 else last if k == len(stops) - 1 else a0 + int(np.argmin(v[a0:a1 + 1]))
-        centres.append((c, float(t[a0]) if k else 0.0, float(t[a1]) if k < len(stops) - 1 else float(t[last])))
+        if 0 < k < len(stops) - 1:      # a pause or a near-stop turn: passed at t[c]
+            centres.append((c, float(t[c]), float(t[c])))
+        else:
+            centres.append((c, float(t[a0]) if k else 0.0, float(t[a1]) if k else 0.0))
     idx: list[int] = []
     stop_at: dict[int, tuple[float, float]] = {}
     for (c0, arr, dep), (c1, _, _) in zip(centres[:-1], centres[1:]):
@@ -296,7 +306,7 @@ def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
     # previous_infront: target = the accepted waypoint k - 1, next = k, radius = R_k
     v_inf = np.zeros(n)
     for k in range(2, n):
-        if wps[k - 1].stop or seg[k - 1] < wps[k].radius_m:
+        if seg[k - 1] < wps[k].radius_m:
             continue
         v_inf[k] = min(corner_speed(wps[k].radius_m, _interior(P[k - 2], P[k - 1], P[k]), accel,
                                     traj_p), braking_speed(seg[k - 1], 0.0, accel, jerk))
@@ -399,7 +409,7 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
 
 
 # --------------------------------------------------------------------------- parameters
-def required_params(sol: Any, wps: list[Waypoint]) -> dict:
+def required_params(sol: Any, wps: list[Waypoint], jerk: float = PX4_JERK_AUTO) -> dict:
     """The onboard parameters the compiled mission assumes; refuses values outside PX4's range."""
     A = float(sol.max_accel_mps2)
     lo, hi = PX4_RANGES["MPC_ACC_HOR"]
@@ -412,7 +422,7 @@ def required_params(sol: Any, wps: list[Waypoint]) -> dict:
     if vel > hi:
         raise ScenarioError(f"uav.max_speed_mps: the mission needs a cruise of {top:.2f} m/s, more "
                             f"than PX4's MPC_XY_VEL_MAX maximum {hi:g} m/s; set max_speed_mps <= {hi:g}")
-    return {"MPC_XY_VEL_MAX": vel, "MPC_ACC_HOR": A, "MPC_JERK_AUTO": PX4_JERK_AUTO,
+    return {"MPC_XY_VEL_MAX": vel, "MPC_ACC_HOR": A, "MPC_JERK_AUTO": float(jerk),
             "MPC_XY_TRAJ_P": PX4_XY_TRAJ_P}
 
 
@@ -446,23 +456,25 @@ def is_dynamics_aware(sol: Any) -> bool:
 
 
 def compile_mission(sol: Any, *, end: str = "land",
-                    tolerances_m: tuple = STRAIGHT_TOLS_M) -> Compiled:
+                    tolerances_m: tuple = STRAIGHT_TOLS_M, jerks: tuple = JERKS) -> Compiled:
     """The mission, its parameters and the predicted flight of a dynamics-aware plan: the best
     tolerance of ``tolerances_m`` (module docstring, step 3)."""
     if not is_dynamics_aware(sol):
         raise ValueError("compile_mission needs a mobile plan with max_accel_mps2")
     check_scenario(sol)
     best = None
-    for tol in tolerances_m:
-        c = compile_with(sol, float(tol), end=end)
-        p = c.prediction
-        key = (p.worst_margin_db >= MARGIN_GOAL_DB, p.delivered)
-        if best is None or key > best[0]:
-            best = (key, c)
+    for jerk in jerks:
+        for tol in tolerances_m:
+            c = compile_with(sol, float(tol), end=end, jerk=float(jerk))
+            p = c.prediction
+            # the default jerk unless another is clearly better (0.5 % of the rate)
+            key = (p.worst_margin_db >= MARGIN_GOAL_DB, p.delivered * (1.005 if jerk == PX4_JERK_AUTO else 1.0))
+            if best is None or key > best[0]:
+                best = (key, c)
     return best[1]
 
 
-def compile_with(sol: Any, tol_m: float, *, end: str = "land") -> Compiled:
+def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4_JERK_AUTO) -> Compiled:
     """Compile with one merge tolerance ``tol_m`` [m] and predict the flight."""
     from ..analysis.delivered import along_path
 
@@ -470,8 +482,8 @@ def compile_with(sol: Any, tol_m: float, *, end: str = "land") -> Compiled:
     t, q = plan_path(sol)
     wps = waypoints_from_path(t, q, A, tol_m=tol_m)
     vel_max = min(PX4_RANGES["MPC_XY_VEL_MAX"][1], max(float(sol.max_speed_mps), 1.0))
-    flight = fit_timing(wps, accel=A, vel_max=vel_max)
-    params = required_params(sol, wps)
+    flight = fit_timing(wps, accel=A, vel_max=vel_max, jerk=jerk)
+    params = required_params(sol, wps, jerk)
     mission = _items(sol, wps, end)
     d = along_path(sol, flight.times_s, flight.positions_m)
     ts = np.arange(sol.N) * sol.slot_s
