@@ -181,9 +181,6 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     """Plan beams and a hover point or trajectory; write solution, mission files, plan.rrd, figures."""
     sc = _load(scenario)
     out_dir = out_dir or Path("out") / sc.name
-    if mode is Mode.mobile:
-        from .flight.compiler import check_scenario as check_px4
-        check_px4(sc)           # a limit PX4 cannot be set to: refused before minutes of planning
     t0 = time.perf_counter()
     gamma_map = None
     if mode is Mode.hover:
