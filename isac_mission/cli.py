@@ -138,18 +138,22 @@ def _mid_slots(n: int) -> list[int]:
 
 
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
-                       gamma_map=None) -> list[Path]:
-    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution."""
+                       gamma_map=None, report: list | None = None) -> list[Path]:
+    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution.
+
+    ``report`` (a list) receives the compiler's lines on flying a dynamics-aware plan in PX4's
+    mission mode (flight/compiler.py)."""
     from .analysis import plots
-    from .beams.schedule import mission_solution
-    from .flight import recording
-    from .flight.mission import write_mission_files
+    from .flight import compiler, recording
 
     out_dir.mkdir(parents=True, exist_ok=True)
     sol.save(out_dir)
     written = [out_dir / "solution.npz", out_dir / "summary.json"]
-    # a beam schedule's waypoints are the optimiser's slots (plan_q), not every beam point
-    written += list(write_mission_files(mission_solution(sol), out_dir))
+    # kinematic: one waypoint per optimiser slot (plan_q); dynamics-aware: compiled for PX4
+    paths, compiled = compiler.write_mission(sol, out_dir)
+    written += paths
+    if compiled is not None and report is not None:
+        report += compiler.report_lines(compiled)
     written.append(recording.record_plan(sol, out_dir / "plan.rrd", scenario_text=scenario_text))
     if sol.mode == "hover":
         kw = {}
@@ -202,7 +206,9 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
-    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
+    flight_report: list[str] = []
+    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map,
+                               report=flight_report)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
               f"{sol.iterations} iterations, {time.perf_counter() - t0:.1f} s", highlight=False)
@@ -215,8 +221,8 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                   f"{sol.diagnostics['plan_avg_weighted_sum_rate']:.4f} bps/Hz", highlight=False,
                   soft_wrap=True)
     from .analysis.delivered import report_lines
-    for line in report_lines(sol):
-        err.print(line, highlight=False, soft_wrap=True)
+    for line in report_lines(sol) + flight_report:
+        err.print(line, highlight=False, soft_wrap=True, markup=False)
     err.print(f"wrote {len(files)} files to {out_dir}/", highlight=False, markup=False, emoji=False)
 
 
@@ -272,7 +278,10 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
     SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
     from .flight.link import sigterm_as_interrupt, upload_and_fly
     from .flight.mission import read_mission
+    from .flight.params import params_path_for, read_params
     read_mission(plan_path)  # bad files fail here, before anything else (exit 2)
+    params_file = params_path_for(plan_path)
+    params = read_params(params_file) if params_file.is_file() else None
     recorder = None
     if record is not None:
         from .flight.recording import FlightRecorder
@@ -296,7 +305,8 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
             timeout_s=timeout_s, retries=retries, item_timeout_s=item_timeout_s,
             heartbeat_timeout_s=heartbeat_timeout_s, console=err, on_interrupt=on_interrupt,
             source_system=source_system, source_component=source_component, on_phase=phase,
-            tlog=record.with_suffix(".tlog") if record is not None else None)
+            tlog=record.with_suffix(".tlog") if record is not None else None,
+            params=params)
         if recorder is not None:  # a simulator's ground truth, if the vehicle sent any
             recorder.log_truth_from_tlog(record.with_suffix(".tlog"))
         return res
@@ -331,6 +341,10 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
                       retries=retries, item_timeout_s=item_timeout,
                       heartbeat_timeout_s=heartbeat_timeout, on_interrupt=on_interrupt.value,
                       source_system=source_system, source_component=source_component, verbose=verbose)
+    from .flight.params import params_path_for
+    if params_path_for(plan_file).is_file():
+        err.print(f"set and verified the parameters of {params_path_for(plan_file)}", markup=False,
+                  highlight=False)
     err.print(f"uploaded and verified {res.items_uploaded} items on {connect}", markup=False, highlight=False)
     if start:
         err.print(f"flight {'completed' if res.flight_completed else 'ended'} in "
@@ -428,7 +442,16 @@ def review(rrd: Path = typer.Argument(..., help="plan.rrd or flight.rrd"),
     if (sol_dir / "solution.npz").is_file() and (sol_dir / "summary.json").is_file():
         from .analysis.delivered import report_lines
         from .solution import Solution
-        for line in report_lines(Solution.load(sol_dir)):
+        sol = Solution.load(sol_dir)
+        if recording.summarize(rrd)["kind"] == "flight" and sol.mode == "mobile":
+            from .analysis.flown import review_flight
+            try:
+                lines = review_flight(sol, rrd).lines()
+            except ValueError as exc:
+                lines = [f"delivered vs planned: n/a ({exc})"]
+            for line in lines:
+                out.print(f"  {line}", highlight=False, soft_wrap=True, markup=False)
+        for line in report_lines(sol):
             out.print(f"  {line}", highlight=False, soft_wrap=True)
 
 
@@ -461,12 +484,14 @@ def _free_udp_port() -> int:
 
 @app.command()
 @user_errors
-def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenario to plan"),
+def demo(scenario: Path = typer.Option(Path("missions/quick_px4.toml"),
+                                       help="scenario to plan (default: quick.toml with PX4 dynamics)"),
          out_dir: Path = typer.Option(Path("out/demo"), "--out", help="output folder"),
          mode: Mode = typer.Option(Mode.mobile),
          speedup: float = typer.Option(10.0, help="sitl-mock time speed-up"),
-         accel: float = typer.Option(5.0, help="sitl-mock acceleration limit [m/s^2]; the paper's "
-                                                "model has none, so sharp turns at full speed lag"),
+         accel: Optional[float] = typer.Option(
+             None, help="sitl-mock MPC_ACC_HOR [m/s^2] (default: PX4's 3; a dynamics-aware "
+                        "plan's mission.params sets it to the plan's limit on upload)"),
          workers: Optional[int] = typer.Option(None)) -> None:
     """Plan a scenario, start sitl-mock, upload, verify, fly with a speed-up, record, stop the mock."""
     import pymap3d
@@ -483,9 +508,13 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
     else:
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, "isac", workers=workers)
-    write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
+    flight_report: list[str] = []
+    write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map,
+                       report=flight_report)
     err.print(f"      average weighted sum rate {sol.avg_weighted_sum_rate:.3f} bps/Hz "
               f"({time.perf_counter() - t0:.1f} s)", highlight=False)
+    for line in flight_report:
+        err.print(f"      {line}", highlight=False, soft_wrap=True, markup=False)
 
     start = sol.start_m if sol.mode == "hover" else sol.q[0]
     lat, lon, alt = pymap3d.enu2geodetic(float(start[0]), float(start[1]), 0.0, *sc.origin)
@@ -496,7 +525,8 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
     with open(log_path, "w") as log, subprocess.Popen(
             [sys.executable, "-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{port}",
              f"--home={lat:.7f},{lon:.7f},{alt:.2f}", "--speedup", str(speedup),
-             "--max-speed-mps", str(sc.max_speed_mps), "--max-accel-mps2", str(accel)],
+             *(() if sc.max_accel_mps2 is not None else ("--max-speed-mps", str(sc.max_speed_mps))),
+             *(() if accel is None else ("--max-accel-mps2", str(accel)))],
             stdout=log, stderr=subprocess.STDOUT) as mock:
         try:
             time.sleep(0.3)
@@ -515,6 +545,10 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
               f"simulated ({res.samples} samples); sitl-mock stopped", highlight=False)
     from .flight.recording import review_text
     out.print(review_text(out_dir / "flight.rrd"), highlight=False, soft_wrap=True)
+    if sol.mode == "mobile":
+        from .analysis.flown import review_flight
+        for line in review_flight(sol, out_dir / "flight.rrd").lines():
+            out.print(f"  {line}", highlight=False, soft_wrap=True, markup=False)
     out.print(f"\nEverything is in {out_dir}/:\n"
               f"  solution.npz, summary.json      the plan (numbers)\n"
               f"  mission.plan, mission.waypoints load into QGroundControl / MAVProxy\n"
