@@ -130,13 +130,22 @@ def _mid_slots(n: int) -> list[int]:
 
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
                        gamma_map=None) -> list[Path]:
-    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution."""
+    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution,
+    written as one set with manifest.json last (isac_mission.outputs): a failure or an interrupt
+    part way leaves the folder's previous set as it was."""
+    from .outputs import OutputSet
+
+    with OutputSet(out_dir) as staged:
+        _write_plan_files(sol, sc, staged.staging, scenario_text=scenario_text, gamma_map=gamma_map)
+    return staged.committed
+
+
+def _write_plan_files(sol, sc, out_dir: Path, *, scenario_text: str | None, gamma_map) -> None:
     from .analysis import plots
     from .beams.schedule import mission_solution
     from .flight import recording
     from .flight.mission import write_mission_files
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     sol.save(out_dir)
     written = [out_dir / "solution.npz", out_dir / "summary.json"]
     # a beam schedule's waypoints are the optimiser's slots (plan_q), not every beam point
@@ -154,7 +163,6 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
         written.append(plots.plot_convergence(sol, out_dir / "convergence.png"))
         for n in _mid_slots(sol.N):
             written.append(plots.plot_beampattern_slot(sol, n, out_dir / f"beampattern_slot_{n + 1}.png"))
-    return written
 
 
 @app.command()
@@ -176,7 +184,10 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          ) -> None:
     """Plan beams and a hover point or trajectory; write solution, mission files, plan.rrd, figures."""
     sc = _load(scenario)
-    out_dir = out_dir or Path("out") / sc.name
+    scenario_text = scenario.read_text()
+    from .outputs import prepare_out_dir, safe_component
+    # the scenario name is one path component: no write outside out/ (README "Output folder")
+    out_dir = prepare_out_dir(out_dir or Path("out") / safe_component(sc.name))
     t0 = time.perf_counter()
     gamma_map = None
     if mode is Mode.hover:
@@ -193,7 +204,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, design.value, method=method.value, workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
-    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map)
+    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario_text, gamma_map=gamma_map)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
               f"{sol.iterations} iterations, {time.perf_counter() - t0:.1f} s", highlight=False)
@@ -263,6 +274,10 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
     SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
     from .flight.link import sigterm_as_interrupt, upload_and_fly
     from .flight.mission import read_mission
+    from .outputs import verify_set
+    # beside a manifest the mission is part of a plan's set: a stale or changed file is refused
+    # (a lone file, e.g. from QGroundControl, has no manifest and is not checked)
+    verify_set(plan_path.parent)
     read_mission(plan_path)  # bad files fail here, before anything else (exit 2)
     recorder = None
     if record is not None:
@@ -351,8 +366,11 @@ def review(rrd: Path = typer.Argument(..., help="plan.rrd or flight.rrd"),
            text: bool = typer.Option(False, "--text", help="print the summary, never open a viewer")) -> None:
     """Open a recording in the rerun viewer where a display exists, else print a text summary."""
     from .flight import recording
+    from .outputs import verify_set
     if not rrd.exists():
         raise ScenarioError(f"{rrd}: no such recording")
+    verify_set(rrd.parent)        # a plan folder's set must match its manifest
+    recording.check_rrd(rrd)      # a truncated or corrupt file: exit 2, before a viewer starts
     if not text and recording.open_viewer(rrd):
         err.print(f"opened {rrd} in the rerun viewer", highlight=False)
         return
@@ -379,7 +397,9 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
     from .analysis import sweep as sw
     sc = _load(scenario)
     vals = sw.parse_values(kind.value, values)
-    out_dir = out_dir or Path("out") / f"{sc.name}-sweep-{kind.value}-{mode.value}"
+    from .outputs import prepare_out_dir, safe_component
+    out_dir = prepare_out_dir(out_dir or Path("out") / safe_component(
+        f"{sc.name}-sweep-{kind.value}-{mode.value}"))
     res = sw.run_sweep(sc, kind.value, vals, mode=mode.value, out_dir=out_dir,
                        method=method.value, workers=workers, dask_address=dask)
     for line in res.lines():
@@ -405,6 +425,8 @@ def demo(scenario: Path = typer.Option(Path("missions/quick.toml"), help="scenar
     import pymap3d
 
     sc = _load(scenario)
+    from .outputs import prepare_out_dir
+    prepare_out_dir(out_dir)
     t0 = time.perf_counter()
     err.print(f"[1/4] planning {scenario} ({mode.value}, isac)", highlight=False)
     gamma_map = None

@@ -12,6 +12,7 @@ from __future__ import annotations
 import atexit
 import multiprocessing as mp
 import os
+import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -68,10 +69,31 @@ def _pool(workers: int) -> ProcessPoolExecutor:
     entry = _POOLS.get(workers)
     if entry is None or entry[0] != os.getpid():      # a forked child must not reuse it
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-        pool.submit(int).result()        # start the workers now, before any progress thread
-        entry = _POOLS[workers] = (os.getpid(), pool)
+        # SIGINT is held while the workers are forked: a Ctrl-C that lands inside os.fork's
+        # after-fork hooks is otherwise swallowed ("Exception ignored in _releaseLock") and the
+        # plan runs on. Held, it is delivered as KeyboardInterrupt right after the pool is up
+        # and registered (so it is shut down). The workers (and the executor's manager thread)
+        # inherit the held mask: a terminal Ctrl-C reaches the parent only, which stops them.
+        old = _hold_sigint()
+        try:
+            pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+            entry = _POOLS[workers] = (os.getpid(), pool)
+            pool.submit(int).result()    # start the workers now, before any progress thread
+        finally:
+            _release_sigint(old)
     return entry[1]
+
+
+def _hold_sigint():
+    try:
+        return signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    except (AttributeError, ValueError):     # pragma: no cover - not POSIX / not main thread
+        return None
+
+
+def _release_sigint(old) -> None:
+    if old is not None:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def worker_pids() -> list[int]:

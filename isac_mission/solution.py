@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import outputs
 from .model import channel, vehicle
 from .model.scenario import Scenario, from_jsonable, parse_scenario, to_jsonable
 
@@ -239,8 +240,11 @@ class Solution:
         # NaN = the paper's kinematic model (no acceleration limit)
         arrays["max_accel_mps2"] = np.asarray(np.nan if self.max_accel_mps2 is None
                                               else self.max_accel_mps2)
-        np.savez(d / "solution.npz", **arrays)
-        (d / "summary.json").write_text(json.dumps(self.summary(), indent=2, sort_keys=True) + "\n")
+        # each file atomically (temporary name, fsync, rename: isac_mission.outputs)
+        with outputs.atomic_path(d / "solution.npz") as tmp:
+            np.savez(tmp, **arrays)
+        outputs.write_text(d / "summary.json",
+                           json.dumps(self.summary(), indent=2, sort_keys=True) + "\n")
         return d
 
     @classmethod

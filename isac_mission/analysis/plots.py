@@ -132,9 +132,10 @@ def _figure(ncols: int = 1, *, width: float = 6.0, height: float = 5.0):
 
 
 def _save(fig, path: str | Path) -> Path:
+    from ..outputs import atomic_path
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, format="png")
+    with atomic_path(p) as tmp:
+        fig.savefig(tmp, format="png")
     return p
 
 

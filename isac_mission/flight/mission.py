@@ -553,15 +553,13 @@ def waypoints_text(mission: Mission) -> str:
 
 
 def write_plan(mission: Mission, path: str | Path) -> Path:
-    p = Path(path)
-    p.write_text(plan_text(mission), encoding="utf-8")
-    return p
+    from ..outputs import write_text      # atomic: a symlink at ``path`` is replaced, not followed
+    return write_text(path, plan_text(mission))
 
 
 def write_waypoints(mission: Mission, path: str | Path) -> Path:
-    p = Path(path)
-    p.write_text(waypoints_text(mission), encoding="utf-8")
-    return p
+    from ..outputs import write_text
+    return write_text(path, waypoints_text(mission))
 
 
 def write_mission_files(solution: Any, directory: str | Path, *, end: str = "land"

@@ -71,4 +71,4 @@ from .common import (APPLICATION_ID, FLIGHT_TIMELINE, ITERATION_TIMELINE, PLAN_T
                      TelemetryLike, evaluate_at)
 from .flight import FlightPoint, FlightRecorder, attitude_quaternion_xyzw
 from .plan import record_plan
-from .read import RecordingData, Series, open_viewer, read_rrd, review_text, summarize
+from .read import RecordingData, Series, check_rrd, open_viewer, read_rrd, review_text, summarize

@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
+from ...outputs import atomic_path
 from ...solution import Solution
 from .common import (BODY_AXES_M, FLIGHT_TIMELINE, TelemetryLike, _FLOWN_RGB, _Heatmap, _UAV_RGB,
                      _blueprint, _close_stream, _db, _log_scene, _new_stream,
@@ -74,11 +75,19 @@ class FlightRecorder:
         self._closed = False
         self.samples = 0
         self._origin = tuple(float(v) for v in np.asarray(solution.origin, dtype=float)[:3])
-        self._rec = _new_stream(self.path, _blueprint("flight") if blueprint else None)
+        # written under a temporary name beside ``path``, renamed there by close()
+        self._file = atomic_path(self.path)
+        tmp = self._file.__enter__()
+        try:
+            self._rec = _new_stream(tmp, _blueprint("flight") if blueprint else None)
+        except BaseException as exc:
+            self._file.__exit__(type(exc), exc, exc.__traceback__)
+            raise
         try:
             self._log_static(heatmap_extent_m, heatmap_step_m)
-        except BaseException:
+        except BaseException as exc:
             _close_stream(self._rec)
+            self._file.__exit__(type(exc), exc, exc.__traceback__)
             raise
 
     # -------------------------------------------------------------- setup
@@ -211,11 +220,17 @@ class FlightRecorder:
             self._rec.log("mission/events", rr.TextLog(f"mission item {int(seq)} reached"))
 
     def close(self) -> None:
-        """Flush and finalize the file (idempotent)."""
+        """Flush and finalize the file, then rename it to ``path`` (idempotent). An interrupted
+        flight is still renamed: what was flown up to the interrupt is a complete recording."""
         with self._lock:
             if not self._closed:
                 self._closed = True
-                _close_stream(self._rec)
+                try:
+                    _close_stream(self._rec)
+                except BaseException as exc:
+                    self._file.__exit__(type(exc), exc, exc.__traceback__)
+                    raise
+                self._file.__exit__(None, None, None)
 
     def __enter__(self) -> "FlightRecorder":
         return self

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
+from ...outputs import atomic_path
 from ...solution import Solution
 from .common import (ITERATION_TIMELINE, PLAN_TIMELINE, _Heatmap, _UAV_RGB, _USER_RGB, _blueprint,
                      _close_stream, _db, _log_scene, _new_stream, _summary_doc)
@@ -18,6 +19,9 @@ def record_plan(solution: Solution, path: str | Path, *, scenario_text: str | No
                 heatmap_extent_m: Any = None, heatmap_step_m: float | None = None,
                 blueprint: bool = True) -> Path:
     """Write ``solution`` as a rerun recording at ``path`` (e.g. ``DIR/plan.rrd``).
+
+    The file is written under a temporary name beside ``path`` and renamed once rerun has
+    finalized it (isac_mission.outputs): ``path`` is never a half-written recording.
 
     Parameters
     ----------
@@ -30,7 +34,13 @@ def record_plan(solution: Solution, path: str | Path, *, scenario_text: str | No
 
     Returns the path. See the module docstring for the entities.
     """
-    sol = solution
+    with atomic_path(path) as tmp:
+        _write_plan(solution, tmp, scenario_text, heatmap_extent_m, heatmap_step_m, blueprint)
+    return Path(path)
+
+
+def _write_plan(sol: Solution, path: Path, scenario_text: str | None, heatmap_extent_m: Any,
+                heatmap_step_m: float | None, blueprint: bool) -> None:
     rec = _new_stream(path, _blueprint("plan") if blueprint else None)
     try:
         _log_scene(rec, sol)
@@ -87,4 +97,3 @@ def record_plan(solution: Solution, path: str | Path, *, scenario_text: str | No
             heat.log_frame(rec, n, sol.q[n], H)
     finally:
         _close_stream(rec)
-    return Path(path)

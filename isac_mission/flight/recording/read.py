@@ -243,6 +243,35 @@ def review_text(path: str | Path) -> str:
     return "\n".join(lines)
 
 
+def check_rrd(path: str | Path) -> None:
+    """Raise ScenarioError (one line, exit 2) unless ``path`` is a complete, readable recording.
+
+    Every chunk is decoded, and the footer rerun writes when it finalizes a file must be there:
+    a file cut at a frame boundary decodes but has none (rerun only warns about that).
+    """
+    import warnings
+
+    from rerun.chunk import RrdReader
+
+    from ...errors import ScenarioError
+    hint = "write it again (isac-mission plan, or upload --record)"
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            reader = RrdReader(Path(path))
+            recs = reader.recordings()
+            for _ in reader.stream():
+                pass
+        except Exception as exc:  # noqa: BLE001 - rerun raises RuntimeError/OSError/ValueError
+            why = (str(exc).strip().splitlines() or [type(exc).__name__])[-1]
+            why = why.split(": ", 1)[-1] if why.startswith("Failed to read RRD") else why
+            raise ScenarioError(f"{path}: not a complete rerun recording ({why}); {hint}") from None
+    if any("no footer" in str(w.message) for w in caught):
+        raise ScenarioError(f"{path}: truncated rerun recording (no footer); {hint}")
+    if not recs:
+        raise ScenarioError(f"{path}: no recording in this file; {hint}")
+
+
 def open_viewer(path: str | Path) -> bool:
     """Open ``path`` in the rerun viewer if a display exists; False (nothing started) if not."""
     if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
