@@ -135,8 +135,13 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
     part way leaves the folder's previous set as it was."""
     from .outputs import OutputSet
 
-    with OutputSet(out_dir) as staged:
-        _write_plan_files(sol, sc, staged.staging, scenario_text=scenario_text, gamma_map=gamma_map)
+    try:
+        with OutputSet(out_dir) as staged:
+            _write_plan_files(sol, sc, staged.staging, scenario_text=scenario_text,
+                              gamma_map=gamma_map)
+    except OSError as exc:      # disk full, quota, read-only: the place given, not our bug
+        raise ScenarioError(f"{out_dir}: cannot write the outputs ({exc.strerror or exc}); "
+                            f"the folder's previous files are unchanged") from None
     return staged.committed
 
 

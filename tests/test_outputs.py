@@ -20,6 +20,7 @@ from conftest import ISAC_MISSION, MISSIONS, run_isac_mission
 from conftest_sitl import sitl  # noqa: F401
 from isac_mission import outputs
 from isac_mission.cli import write_plan_outputs
+from isac_mission.errors import ScenarioError
 from isac_mission.flight.mission import read_mission, write_mission_files, write_waypoints
 from isac_mission.solution import Solution
 
@@ -42,6 +43,21 @@ def snapshot(d: Path) -> dict[str, bytes]:
 @pytest.fixture(scope="module")
 def quick_solution(quick_plan_dir) -> Solution:
     return Solution.load(quick_plan_dir)
+
+
+@pytest.fixture(scope="module")
+def written_set(tmp_path_factory, quick_solution) -> Path:
+    """The quick plan's set as write_plan_outputs writes it (once per module; copy it)."""
+    d = tmp_path_factory.mktemp("written") / "out"
+    write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text=None)
+    return d
+
+
+@pytest.fixture
+def old_set(tmp_path, written_set) -> Path:
+    d = tmp_path / "out"
+    shutil.copytree(written_set, d)
+    return d
 
 
 @pytest.fixture
@@ -78,9 +94,8 @@ def test_files_get_the_umask_mode_not_mkstemps_0600(quick_plan_dir):
         assert p.stat().st_mode & 0o777 == 0o666 & ~umask, p
 
 
-def test_a_new_set_replaces_the_old_and_drops_the_old_sets_extra_files(tmp_path, quick_solution):
-    d = tmp_path / "out"
-    write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text=None)
+def test_a_new_set_replaces_the_old_and_drops_the_old_sets_extra_files(old_set, quick_solution):
+    d = old_set
     (d / "flight.rrd").write_bytes(b"not part of the set")
     old = json.loads((d / outputs.MANIFEST).read_text())
     old["files"]["beampattern_slot_99.png"] = {"sha256": "0" * 64, "bytes": 1}
@@ -95,13 +110,12 @@ def test_a_new_set_replaces_the_old_and_drops_the_old_sets_extra_files(tmp_path,
 
 @pytest.mark.parametrize("fail_at", ["first file", "a middle file", "last file", "first sync",
                                      "last sync", "manifest"])
-def test_a_full_disk_during_plan_keeps_the_previous_set(tmp_path, quick_solution, monkeypatch,
+def test_a_full_disk_during_plan_keeps_the_previous_set(old_set, quick_solution, monkeypatch,
                                                         fail_at):
     """ENOSPC while a file is being written into the staging folder, while the staged set is
     synced before the renames, or while the manifest is written: the error is raised and the
     folder is byte for byte the previous complete set."""
-    d = tmp_path / "out"
-    write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text=None)
+    d = old_set
     before = snapshot(d)
     n = len(before) - 1                 # files of the set besides the manifest
     # each file is synced once when written, once more before the renames
@@ -125,19 +139,19 @@ def test_a_full_disk_during_plan_keeps_the_previous_set(tmp_path, quick_solution
     monkeypatch.setattr(outputs, "_fsync_file", fsync_or_full)
     if at is None:
         monkeypatch.setattr(outputs.os, "fsync", os_fsync_full)
-    with pytest.raises(OSError) as exc:
+    with pytest.raises(ScenarioError, match="No space left on device") as exc:
         write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text="changed")
     monkeypatch.undo()
-    assert exc.value.errno == errno.ENOSPC
+    assert str(exc.value) == (f"{d}: cannot write the outputs (No space left on device); the "
+                              f"folder's previous files are unchanged")
     assert at is None or len(calls) == at + 1
     assert snapshot(d) == before
     assert outputs.verify_set(d)
 
 
-def test_numpy_running_out_of_space_mid_write_keeps_the_previous_set(tmp_path, quick_solution,
+def test_numpy_running_out_of_space_mid_write_keeps_the_previous_set(old_set, quick_solution,
                                                                       monkeypatch):
-    d = tmp_path / "out"
-    write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text=None)
+    d = old_set
     before = snapshot(d)
 
     def savez_full(file, **arrays):
@@ -146,15 +160,14 @@ def test_numpy_running_out_of_space_mid_write_keeps_the_previous_set(tmp_path, q
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(np, "savez", savez_full)
-    with pytest.raises(OSError):
+    with pytest.raises(ScenarioError, match="No space left on device"):
         write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text="new")
     assert snapshot(d) == before
 
 
-def test_interrupt_while_the_set_is_staged_leaves_the_previous_set(tmp_path, quick_solution,
+def test_interrupt_while_the_set_is_staged_leaves_the_previous_set(old_set, quick_solution,
                                                                    monkeypatch):
-    d = tmp_path / "out"
-    write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text=None)
+    d = old_set
     before = snapshot(d)
     from isac_mission.flight import recording
 
@@ -211,18 +224,31 @@ def test_a_lone_mission_file_without_manifest_uploads(sitl, quick_plan_dir, tmp_
 
 
 # --------------------------------------------------------------------------------- recordings
-@pytest.mark.parametrize("keep", ["half", "all but 7 bytes", "3 bytes", "junk"])
-def test_review_of_a_truncated_or_corrupt_rrd_exits_2_with_one_line(plan_set, tmp_path, keep):
-    data = (plan_set / "plan.rrd").read_bytes()
-    cut = {"half": data[: len(data) // 2], "all but 7 bytes": data[:-7], "3 bytes": data[:3],
-           "junk": b"not a recording at all\n" * 100}[keep]
+def _cut(data: bytes, keep: str) -> bytes:
+    return {"half": data[: len(data) // 2], "all but 7 bytes": data[:-7], "3 bytes": data[:3],
+            "empty": b"", "junk": b"not a recording at all\n" * 100}[keep]
+
+
+@pytest.mark.parametrize("keep", ["half", "all but 7 bytes", "3 bytes", "empty", "junk"])
+def test_a_truncated_or_corrupt_rrd_is_refused_in_one_line(quick_plan_dir, tmp_path, keep):
+    from isac_mission.flight.recording import check_rrd
+    bad = tmp_path / "plan.rrd"
+    bad.write_bytes(_cut((quick_plan_dir / "plan.rrd").read_bytes(), keep))
+    with pytest.raises(ScenarioError) as exc:
+        check_rrd(bad)
+    msg = str(exc.value)
+    assert msg.startswith(f"{bad}: ") and "recording" in msg and "\n" not in msg, msg
+
+
+def test_review_of_a_truncated_plan_rrd_exits_2_with_one_line(plan_set, tmp_path):
+    cut = _cut((plan_set / "plan.rrd").read_bytes(), "half")
     lone = tmp_path / "lone" / "plan.rrd"               # no manifest: the file itself is read
     lone.parent.mkdir()
     lone.write_bytes(cut)
     r = run_isac_mission("review", "--text", lone, timeout=120)
     assert r.returncode == 2, r.stderr
     line = one_error_line(r)
-    assert line.startswith(f"error: {lone}: ") and "recording" in line, line
+    assert line.startswith(f"error: {lone}: not a complete rerun recording ("), line
     assert "RerunWarning" not in r.stderr
     (plan_set / "plan.rrd").write_bytes(cut)            # in a set: the manifest says so first
     r = run_isac_mission("review", "--text", plan_set / "plan.rrd", timeout=120)
@@ -292,7 +318,8 @@ def test_a_symlinked_mission_file_is_replaced_not_followed(tmp_path, quick_solut
 
 
 # --------------------------------------------------------------------------------- Ctrl-C
-@pytest.mark.parametrize("delay_s", [0.0, 0.002, 0.01, 0.05])
+@pytest.mark.parametrize("delay_s", [0.0, pytest.param(0.002, marks=pytest.mark.slow), 0.01,
+                                     pytest.param(0.05, marks=pytest.mark.slow)])
 def test_ctrl_c_right_at_worker_start_exits_130_without_outputs(tmp_path, delay_s):
     """SIGINT delay_s after the first worker process exists, i.e. while the pool forks (the
     window where it was swallowed by the after-fork hooks): exit 130, no output set."""
