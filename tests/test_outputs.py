@@ -349,3 +349,4 @@ def test_ctrl_c_right_at_worker_start_exits_130_without_outputs(tmp_path, delay_
     assert rc == 130, err
     assert [ln for ln in err.splitlines() if ln.strip()] == ["interrupted"], err
     assert not out.exists() or not any(out.iterdir()), sorted(out.iterdir())
+
