@@ -21,8 +21,9 @@ def record_plan(solution: Solution, path: str | Path, *, scenario_text: str | No
                 blueprint: bool = True) -> Path:
     """Write ``solution`` as a rerun recording at ``path`` (e.g. ``DIR/plan.rrd``).
 
-    The file is written under a temporary name beside ``path`` and renamed once rerun has
-    finalized it (isac_mission.outputs): ``path`` is never a half-written recording.
+    The recording is built in memory, then written under a temporary name beside ``path`` and
+    renamed (isac_mission.outputs): ``path`` is never a half-written recording, and a full disk
+    raises OSError.
 
     Parameters
     ----------
