@@ -139,14 +139,29 @@ def _mid_slots(n: int) -> list[int]:
 
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
                        gamma_map=None, report: list | None = None) -> list[Path]:
-    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution.
+    """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution,
+    written as one set with manifest.json last (isac_mission.outputs): a failure or an interrupt
+    part way leaves the folder's previous set as it was.
 
     ``report`` (a list) receives the compiler's lines on flying a dynamics-aware plan in PX4's
     mission mode (flight/compiler.py)."""
+    from .outputs import OutputSet
+
+    try:
+        with OutputSet(out_dir) as staged:
+            _write_plan_files(sol, sc, staged.staging, scenario_text=scenario_text,
+                              gamma_map=gamma_map, report=report)
+    except OSError as exc:      # disk full, quota, read-only: the place given, not our bug
+        raise ScenarioError(f"{out_dir}: cannot write the outputs ({exc.strerror or exc}); "
+                            f"the folder's previous files are unchanged") from None
+    return staged.committed
+
+
+def _write_plan_files(sol, sc, out_dir: Path, *, scenario_text: str | None, gamma_map,
+                      report: list | None = None) -> None:
     from .analysis import plots
     from .flight import compiler, recording
 
-    out_dir.mkdir(parents=True, exist_ok=True)
     sol.save(out_dir)
     written = [out_dir / "solution.npz", out_dir / "summary.json"]
     # kinematic: one waypoint per optimiser slot (plan_q); dynamics-aware: compiled for PX4
@@ -167,7 +182,6 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
         written.append(plots.plot_convergence(sol, out_dir / "convergence.png"))
         for n in _mid_slots(sol.N):
             written.append(plots.plot_beampattern_slot(sol, n, out_dir / f"beampattern_slot_{n + 1}.png"))
-    return written
 
 
 @app.command()
@@ -189,7 +203,10 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          ) -> None:
     """Plan beams and a hover point or trajectory; write solution, mission files, plan.rrd, figures."""
     sc = _load(scenario)
-    out_dir = out_dir or Path("out") / sc.name
+    scenario_text = scenario.read_text()
+    from .outputs import prepare_out_dir, safe_component
+    # the scenario name is one path component: no write outside out/ (README "Output folder")
+    out_dir = prepare_out_dir(out_dir or Path("out") / safe_component(sc.name))
     t0 = time.perf_counter()
     gamma_map = None
     if mode is Mode.hover:
@@ -207,7 +224,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
     flight_report: list[str] = []
-    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map,
+    files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario_text, gamma_map=gamma_map,
                                report=flight_report)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
@@ -278,6 +295,10 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
     SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
     from .flight.link import sigterm_as_interrupt, upload_and_fly
     from .flight.mission import read_mission
+    from .outputs import verify_set
+    # beside a manifest the mission is part of a plan's set: a stale or changed file is refused
+    # (a lone file, e.g. from QGroundControl, has no manifest and is not checked)
+    verify_set(plan_path.parent)
     from .flight.params import params_path_for, read_params
     read_mission(plan_path)  # bad files fail here, before anything else (exit 2)
     params_file = params_path_for(plan_path)
@@ -432,8 +453,11 @@ def review(rrd: Path = typer.Argument(..., help="plan.rrd or flight.rrd"),
            text: bool = typer.Option(False, "--text", help="print the summary, never open a viewer")) -> None:
     """Open a recording in the rerun viewer where a display exists, else print a text summary."""
     from .flight import recording
+    from .outputs import verify_set
     if not rrd.exists():
         raise ScenarioError(f"{rrd}: no such recording")
+    verify_set(rrd.parent)        # a plan folder's set must match its manifest
+    recording.check_rrd(rrd)      # a truncated or corrupt file: exit 2, before a viewer starts
     if not text and recording.open_viewer(rrd):
         err.print(f"opened {rrd} in the rerun viewer", highlight=False)
         return
@@ -469,7 +493,9 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
     from .analysis import sweep as sw
     sc = _load(scenario)
     vals = sw.parse_values(kind.value, values)
-    out_dir = out_dir or Path("out") / f"{sc.name}-sweep-{kind.value}-{mode.value}"
+    from .outputs import prepare_out_dir, safe_component
+    out_dir = prepare_out_dir(out_dir or Path("out") / safe_component(
+        f"{sc.name}-sweep-{kind.value}-{mode.value}"))
     res = sw.run_sweep(sc, kind.value, vals, mode=mode.value, out_dir=out_dir,
                        method=method.value, workers=workers, dask_address=dask)
     for line in res.lines():
@@ -497,6 +523,8 @@ def demo(scenario: Path = typer.Option(Path("missions/quick_px4.toml"),
     import pymap3d
 
     sc = _load(scenario)
+    from .outputs import prepare_out_dir
+    prepare_out_dir(out_dir)
     t0 = time.perf_counter()
     err.print(f"[1/4] planning {scenario} ({mode.value}, isac)", highlight=False)
     gamma_map = None
