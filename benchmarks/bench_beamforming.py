@@ -69,15 +69,15 @@ def draw_locations(sc, n: int, seed: int = SEED) -> tuple[np.ndarray, int]:
     return np.array(out), draws
 
 
-def neighbour(sc, q: np.ndarray, rng) -> np.ndarray:
-    """A feasible location WARM_DISTANCE_M from q inside the search area."""
+def neighbour(sc, q: np.ndarray, rng, method: str = "fast") -> np.ndarray:
+    """A feasible location WARM_DISTANCE_M from q inside the search area (Gamma_max by ``method``)."""
     lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
     hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
     for _ in range(50):
         phi = rng.uniform(0, 2 * np.pi)
         p = q + WARM_DISTANCE_M * np.array([math.cos(phi), math.sin(phi)])
         if np.all(p >= lo) and np.all(p <= hi) and \
-                bf.min_sensing_power(sc, p, "fast").gamma_max >= sc.gamma:
+                bf.min_sensing_power(sc, p, method).gamma_max >= sc.gamma:
             return p
     raise RuntimeError(f"no feasible neighbour of {q}")
 
@@ -405,7 +405,7 @@ def run_large(sc0, antennas: list[int], users: list[int], n: int, fast_max_m: in
             t, c, r = timed(lambda: bf.optimize_beams(sc, q, method="columns"), 1)
             row.update(cols_s=t, cols_cpu=c, cols_obj=r.objective, cols_iter=r.iterations,
                        cols_status=r.status)
-            p = neighbour_columns(sc, q, rng)
+            p = neighbour(sc, q, rng, "columns")
             nb = bf.optimize_beams(sc, p, method="columns")
             t, c, r = timed(lambda: bf.optimize_beams(sc, q, method="columns",
                                                       warm=(nb.w, nb.R)), 1)
@@ -426,18 +426,6 @@ def run_large(sc0, antennas: list[int], users: list[int], n: int, fast_max_m: in
     return {"scenario": sc0.name, "seed": seed, "ref_s": ref_s, "ref_q": q_ref.tolist(),
             "ref_iter": ref.iterations, "load_start": load0, "load_end": load(),
             "wall_s": time.perf_counter() - t_all, "rows": rows}
-
-
-def neighbour_columns(sc, q: np.ndarray, rng) -> np.ndarray:
-    lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
-    hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
-    for _ in range(50):
-        phi = rng.uniform(0, 2 * np.pi)
-        p = q + WARM_DISTANCE_M * np.array([math.cos(phi), math.sin(phi)])
-        if np.all(p >= lo) and np.all(p <= hi) and \
-                bf.min_sensing_power(sc, p, "columns").gamma_max >= sc.gamma:
-            return p
-    raise RuntimeError(f"no feasible neighbour of {q}")
 
 
 def summary_large(res: dict) -> str:

@@ -45,6 +45,15 @@ def quick_toml() -> dict:
 ISAC_MISSION = Path(sys.executable).with_name("isac-mission")
 
 
+def one_error_line(r: subprocess.CompletedProcess) -> str:
+    """The single ``error: ...`` line of a failed run (and no traceback anywhere)."""
+    assert "Traceback" not in r.stderr + r.stdout, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("error: "), r.stderr
+    return lines[0]
+
+
 def run_isac_mission(*args, timeout: float = 600, cwd: Path = ROOT, **kw) -> subprocess.CompletedProcess:
     """``isac-mission ARGS`` in a subprocess (progress bars off), output captured as text."""
     env = dict(os.environ, ISAC_NO_PROGRESS="1")

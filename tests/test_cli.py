@@ -14,7 +14,7 @@ from numpy.testing import assert_allclose
 
 from isac_mission.solution import Solution
 
-from conftest import run_isac_mission
+from conftest import one_error_line, run_isac_mission
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "missions" / "quick.toml"
@@ -29,13 +29,6 @@ def run_cli(*args, timeout=600, cwd=ROOT):
     """The installed ``isac-mission`` console script, as a user runs it."""
     return run_isac_mission(*args, timeout=timeout, cwd=cwd)
 
-
-def one_error_line(r) -> str:
-    """A user error is one line on stderr, ``error: ...``, and never a traceback."""
-    assert "Traceback" not in r.stderr + r.stdout, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr
-    return lines[0]
 
 
 def _edited_quick(tmp_path, old, new):

@@ -19,20 +19,12 @@ import psutil  # noqa: E402
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from conftest import ISAC_MISSION, MISSIONS, run_isac_mission  # noqa: E402
+from conftest import ISAC_MISSION, MISSIONS, one_error_line, run_isac_mission  # noqa: E402
 from conftest_sitl import free_udp_port, sitl  # noqa: E402,F401
 
 MAV = mavutil.mavlink
 QUICK = MISSIONS / "quick.toml"
 
-
-def one_error_line(r: subprocess.CompletedProcess) -> str:
-    """The single ``error: ...`` line of a failed run (and no traceback anywhere)."""
-    assert "Traceback" not in r.stderr + r.stdout, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, r.stderr
-    assert lines[0].startswith("error: "), r.stderr
-    return lines[0]
 
 
 def wait_until(cond, timeout_s: float, what: str) -> None:

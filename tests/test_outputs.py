@@ -16,7 +16,7 @@ import numpy as np
 import psutil
 import pytest
 
-from conftest import ISAC_MISSION, MISSIONS, run_isac_mission
+from conftest import ISAC_MISSION, MISSIONS, one_error_line, run_isac_mission
 from conftest_sitl import sitl  # noqa: F401
 from isac_mission import outputs
 from isac_mission.cli import write_plan_outputs
@@ -26,13 +26,6 @@ from isac_mission.solution import Solution
 
 QUICK = MISSIONS / "quick.toml"
 
-
-def one_error_line(r: subprocess.CompletedProcess) -> str:
-    assert "Traceback" not in r.stderr + r.stdout, r.stderr
-    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-    assert len(lines) == 1, r.stderr
-    assert lines[0].startswith("error: "), r.stderr
-    return lines[0]
 
 
 def snapshot(d: Path) -> dict[str, bytes]:

@@ -707,8 +707,7 @@ def run_sweep(sc: Scenario, kind: str, values: Sequence[Any], *, mode: str = "mo
         backend = _run_local(todo, payloads, nworkers, on_done)
 
     if continuation:
-        _continue_sweep(sc, kind, values, mode, method, designs, pdir, existing, fp, nworkers,
-                        notes)
+        _continue_sweep(sc, kind, values, mode, method, designs, pdir, existing, nworkers, notes)
 
     # -- CSV and figures from all matching point files (+ points whose worker was lost)
     rows = sort_rows([d["row"] for d in existing.values()] + lost)
@@ -749,7 +748,7 @@ def _read_npz(path: Path) -> dict | None:
 
 
 def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: str,
-                    designs: Sequence[str], pdir: Path, existing: dict, fp: str, workers: int,
+                    designs: Sequence[str], pdir: Path, existing: dict, workers: int,
                     notes: list[str]) -> None:
     """The continuation pass (:mod:`continuation`): for each optimised design, in continuation
     order, plan every point again from its neighbour's final solution and keep the better.
