@@ -122,6 +122,15 @@ def mission(tmp_path):
     return items, write_plan(tmp_path / "mission.plan", items)
 
 
+def _mock_holding(sitl, items):
+    """A fresh sitl-mock that already holds ``items`` (uploaded by a raw pymavlink GCS)."""
+    mock = sitl()
+    with Gcs(mock.port) as gcs:
+        gcs.connect()
+        assert gcs.upload(items) == mavlink.MAV_MISSION_ACCEPTED
+    return mock
+
+
 def _flying_client(sitl, plan: Path, *extra: str):
     mock = sitl("--speedup", "5")
     return mock, Client(str(plan), "--connect", f"udpout:127.0.0.1:{mock.port}", "--start",
@@ -131,10 +140,7 @@ def _flying_client(sitl, plan: Path, *extra: str):
 # ----------------------------------------------------------------------------- before moving
 def test_sigint_before_upload_sends_nothing(sitl, mission):
     items, plan = mission
-    mock = sitl()
-    with Gcs(mock.port) as gcs:
-        gcs.connect()
-        assert gcs.upload(items) == mavlink.MAV_MISSION_ACCEPTED
+    mock = _mock_holding(sitl, items)
     # the client listens on a port nobody sends to: it is still waiting for a heartbeat
     c = Client(str(plan), "--connect", f"udpin:127.0.0.1:{free_udp_port()}", "--start")
     c.wait_line("connecting to")
@@ -147,10 +153,7 @@ def test_sigint_before_upload_sends_nothing(sitl, mission):
 
 def test_sigint_during_upload_cancels_and_keeps_the_previous_mission(sitl, mission, tmp_path):
     items, _ = mission
-    mock = sitl()
-    with Gcs(mock.port) as gcs:
-        gcs.connect()
-        assert gcs.upload(items) == mavlink.MAV_MISSION_ACCEPTED
+    mock = _mock_holding(sitl, items)
     big = sample_mission(alt=ALT_M, legs=[(float(k % 50), float(k // 50), 5.0, 0.0) for k in range(1, 990)])
     assert len(big) == 992                                   # under the mock's 1000-item store
     c = Client(str(write_plan(tmp_path / "big.plan", big)), "--connect", f"udpout:127.0.0.1:{mock.port}")
@@ -225,10 +228,7 @@ def test_second_writer_is_reported_and_the_mission_is_unchanged(sitl, mission, t
 
 def test_clear_is_explicit_and_an_empty_file_is_refused(sitl, mission, tmp_path):
     items, _ = mission
-    mock = sitl()
-    with Gcs(mock.port) as gcs:
-        gcs.connect()
-        assert gcs.upload(items) == mavlink.MAV_MISSION_ACCEPTED
+    mock = _mock_holding(sitl, items)
     empty = write_plan(tmp_path / "empty.plan", [])
     r = subprocess.run([*_cli(), "upload", str(empty), "--connect", f"udpout:127.0.0.1:{mock.port}"],
                        capture_output=True, text=True, timeout=CLIENT_TIMEOUT_S)
@@ -280,11 +280,8 @@ def test_two_uploads_with_the_same_id_never_both_claim_success(sitl, tmp_path):
     vehicle cannot tell them apart, so each ends with exit 0 and a verified mission only if it
     did not overlap the other; otherwise exit 3 naming a competing writer (or a mismatch). The
     vehicle ends with one of the two missions or its previous one: never a mix."""
-    mock = sitl()
     prev = sample_mission(alt=ALT_M)
-    with Gcs(mock.port) as gcs:
-        gcs.connect()
-        assert gcs.upload(prev) == mavlink.MAV_MISSION_ACCEPTED
+    mock = _mock_holding(sitl, prev)
     missions = [sample_mission(alt=ALT_M + 10 * (k + 1), legs=[(float(j), float(k), 5.0, 0.0) for j in range(1, 900)])
                 for k in range(2)]
     procs = [subprocess.Popen([*_cli(), "upload", str(write_plan(tmp_path / f"m{k}.plan", m)), "--connect",
