@@ -16,8 +16,10 @@ demo: $(STAMP)
 	$(BIN)/isac-mission demo
 
 # pytest exits 5 when no test ran; that is a failure here, as any non-zero code is.
+# Two pytest-xdist workers, one test file each at a time (module fixtures are built once): most of
+# the suite waits on real-time flights of sitl-mock, so two files overlap well on 2 cores.
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -m ''

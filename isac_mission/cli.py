@@ -32,8 +32,9 @@ from .errors import InfeasibleProblem, LinkError, ScenarioError, SolverFailed
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   help="Plan UAV trajectories and ISAC beams (Lyu, Zhu, Xu), emit MAVLink missions, "
                        "fly them on an autopilot and record everything in rerun.")
-err = Console(stderr=True)
-out = Console()
+# soft_wrap: paths and URLs in messages stay on one line, whatever the terminal width.
+err = Console(stderr=True, soft_wrap=True)
+out = Console(soft_wrap=True)
 
 
 class Mode(str, enum.Enum):

@@ -261,7 +261,7 @@ class MavlinkClient:
         self.conn_str = conn_str
         self.item_timeout_s = float(item_timeout_s)
         self.retries = int(retries)
-        self.console = console if console is not None else Console(stderr=True)
+        self.console = console if console is not None else Console(stderr=True, soft_wrap=True)
         self.target_system = 0
         self.target_component = 0
         self.autopilot = MAV.MAV_AUTOPILOT_INVALID
@@ -1039,7 +1039,7 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
         raise ValueError(f"on_interrupt must be one of {SAFE_ACTIONS}, got {on_interrupt!r}")
     say = on_phase or (lambda text: None)
     items = list(read_mission(plan_path).items) if isinstance(plan_path, (str, Path)) else list(plan_path)
-    console = console if console is not None else Console(stderr=True)
+    console = console if console is not None else Console(stderr=True, soft_wrap=True)
     if timeout_s is None:
         timeout_s = 3.0 * estimated_duration_s(items) + 120.0
     try:

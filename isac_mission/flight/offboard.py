@@ -112,6 +112,9 @@ class _Stream:
 
     def _run(self) -> None:
         c = self.client
+        # Absolute deadlines: a fixed wait after each send would stretch the period by the send
+        # time and the scheduling delay, and PX4 judges the stream by its rate.
+        next_s = time.monotonic()
         while not self._stop.is_set():
             with self.lock:
                 sp = self.sp
@@ -121,7 +124,9 @@ class _Stream:
                     0, c.target_system, c.target_component, MAV.MAV_FRAME_LOCAL_NED, mask,
                     *p, *v, *a, 0.0, 0.0))
                 self.sent += 1
-            self._stop.wait(self.period)
+            now_s = time.monotonic()
+            next_s = max(next_s + self.period, now_s - self.period)  # late: catch up, no burst
+            self._stop.wait(max(0.0, next_s - now_s))
 
 
 class _Telemetry:
