@@ -33,6 +33,9 @@ ACTIVE_FLOOR = 1e-4
 def _gram_problem(M: int, K: int, J: int, sensing: bool, alpha: tuple, beams: int):
     """SDR5.l in autocorrelation coordinates (see :mod:`trigpoly`), with ``beams`` of the K beams.
 
+    ``K`` is the number of rate terms (rows of Bu, weights ``alpha``): the K users in P3, K L
+    in the segment problem (:mod:`segment`); the beams are always the scenario's.
+
     theta_i = T vec(Q_i) with Q_i real PSD (M x M) describes the beams W_i and R_s (last row);
     S = sum theta_i is the total covariance G (eq. 9). K + 1 real M x M cones replace K + 1 real
     2M x 2M embeddings of complex M x M matrices: ~4x fewer cone entries, ~50x cheaper dense KKT
@@ -93,6 +96,10 @@ class GramProgram:
         om_t = trigpoly.phase(channel.cos_aod(ld.q, sc.targets_m, sc.altitude_m), spacing)
         kappa = np.sum(np.abs(ld.g) ** 2, axis=1) / M          # g_k^H X g_k = kappa_k P_X(w_k)
         self.Bu = kappa[:, None] * trigpoly.basis(om_u, M)
+        # Rate terms: row r of Bu is a receiver served by beam owner[r], weighted weight[r]
+        # (P3: one row per user, weight alpha_k; :mod:`segment` has K L rows).
+        self.owner = np.arange(K)
+        self.weight = ld.alpha
         self.Bt = trigpoly.basis(om_t, M)
         self.theta_full = None if R_full is None else trigpoly.autocorrelation(R_full)
 
@@ -107,9 +114,9 @@ class GramProgram:
     def objective(self, Th: np.ndarray) -> float:
         """sum_k alpha_k r_k [bps/Hz] (eqs 7, 8) from the polynomials: P[k, i] = g_k^H X_i g_k."""
         P = self.Bu @ Th.T
-        signal = np.diag(P[:, :self.K])
+        signal = P[np.arange(P.shape[0]), self.owner]
         sinr = signal / (1.0 + P.sum(axis=1) - signal)
-        return float(self.ld.alpha @ np.log2(1.0 + sinr))
+        return float(self.weight @ np.log2(1.0 + sinr))
 
     def repair(self, Th: np.ndarray) -> np.ndarray | None:
         """:func:`_repair` on polynomials: power <= 1 by scaling, gains >= t by mixing with the
@@ -143,10 +150,12 @@ class GramProgram:
         """
         K, M = self.K, self.M
         P = self.Bu @ Th0.T
-        y = 1.0 + P.sum(axis=1) - np.diag(P[:, :K])            # interference + noise (eq. 20)
-        b = self.ld.alpha * channel.LOG2E / y                  # B_k = b_k h_k h_k^H (eq. 21)
+        y = 1.0 + P.sum(axis=1) - P[np.arange(P.shape[0]), self.owner]   # interference + noise (eq. 20)
+        b = self.weight * channel.LOG2E / y                    # B_k = b_k h_k h_k^H (eq. 21)
         lin = np.tile(b @ self.Bu, (K + 1, 1))
-        lin[:K] -= b[:, None] * self.Bu                        # beam k does not interfere with k
+        own = np.zeros((K, lin.shape[1]))
+        np.add.at(own, self.owner, b[:, None] * self.Bu)
+        lin[:K] -= own                                         # beam k does not interfere with k
         keep = np.ones(K, bool)
         if self.active_set and not full:
             keep = Th0[:K, 0] > ACTIVE_FLOOR * max(float(Th0[:, 0].sum()), 1e-300)
@@ -154,8 +163,8 @@ class GramProgram:
                 keep |= force
         rows = np.concatenate([np.flatnonzero(keep), [K]])
         self.last_reduced = bool(not keep.all())
-        prob, Qs, par = _gram_problem(M, K, self.J, self.ld.sensing,
-                                      tuple(self.ld.alpha.tolist()), int(keep.sum()))
+        prob, Qs, par = _gram_problem(M, self.Bu.shape[0], self.J, self.ld.sensing,
+                                      tuple(self.weight.tolist()), int(keep.sum()))
         par["Bu"].value = self.Bu
         par["Lin"].value = lin[rows]
         par["S_frozen"].value = Th0[:K][~keep].sum(axis=0)

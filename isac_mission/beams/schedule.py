@@ -34,6 +34,7 @@ import numpy as np
 
 from ..model import dynamics
 from .sca import SCA_MAX_ITER, optimize_beams
+from .segment import optimize_segment_beams
 from ..parallel import pmap
 from ..model.scenario import Scenario
 from ..solution import Solution
@@ -74,42 +75,78 @@ def segment_scenario(sc: Scenario, center_m: np.ndarray, positions_m: np.ndarray
 
 
 def _chain(item, sc: Scenario, method: str, design: str, max_iter: int):
-    """Beams along one slot's points, from the plan instant outward, each warm from the last."""
-    points, order, warm0, segments = item
+    """Beams along one slot's points, from the plan instant outward, each warm from the last.
+
+    ``rates`` None: P3 at each point (on the segment's sensing rows when ``segments``);
+    else the segment problem (:mod:`segment`) on the rate positions ``rates[i]`` (L, 2).
+    """
+    points, order, warm0, segments, rates = item
     out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for branch in order:
         warm = warm0
         for i in branch:
-            s = sc if segments is None else segment_scenario(sc, points[i], segments[i])
-            r = optimize_beams(s, points[i], method=method, design=design, warm=warm,
-                               max_iter=max_iter)
+            if rates is not None:
+                r = optimize_segment_beams(sc, points[i], rates[i], design=design, warm=warm,
+                                           sensing_positions_m=None if segments is None
+                                           else segments[i], max_iter=max_iter)
+            else:
+                s = sc if segments is None else segment_scenario(sc, points[i], segments[i])
+                r = optimize_beams(s, points[i], method=method, design=design, warm=warm,
+                                   max_iter=max_iter)
             out[i] = (r.w, r.R)
             warm = out[i]
     return out
 
 
 def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = "smooth",
-                   segment_points: int = 0, method: str = "fast", workers: int | None = None,
-                   max_iter: int = SCA_MAX_ITER) -> Solution:
-    """The dense beam schedule of ``plan`` (module docstring): a Solution of N S + 1 points at
-    slot dt / S (its own clock: point i at i dt / S).
+                   segment_points: int = 0, rate_points: int = 1, method: str = "fast",
+                   workers: int | None = None, max_iter: int = SCA_MAX_ITER) -> Solution:
+    """The dense beam schedule of ``plan`` (module docstring): a Solution of N S' + 1 points at
+    slot dt / S' (its own clock: point i at i dt / S'), S' = S ``rate_points``.
 
-    ``max_iter`` caps the SCA iterations per point: a few steps from the neighbour's beams
-    track the optimum along the path (points are V dt / S apart) at a fraction of the cost.
+    ``rate_points`` = L (odd) > 1: one beam set per *segment* of L consecutive points (the
+    beams change S times per slot), chosen by the segment problem (:mod:`segment`: the average
+    rate over the segment's L points, which are the midpoints of L equal parts of the interval
+    in which the beams are in force, so the schedule's sample average is the midpoint rule of
+    its continuous-time average); the sensing constraint holds at those points and at both
+    ends of the interval. The Solution holds every point with the beams in force there.
+    ``segment_points`` (L = 1 only) adds sensing rows at that many positions of each point's
+    interval. ``max_iter`` caps the SCA iterations per beam set.
     """
     S = int(sub_slots)
+    L = int(rate_points)
+    if L < 1 or L % 2 == 0:
+        raise ValueError(f"rate_points must be an odd integer >= 1, not {rate_points!r}")
     dt = plan.slot_s
-    t = dense_times_s(plan.N, dt, S)
-    q = dense_positions(plan, S, path)
+    SL = S * L
+    q_all = dense_positions(plan, SL, path)          # every stored point (N S L + 1)
+    P_all = q_all.shape[0]
+    h = (L - 1) // 2
+    beam_of = np.clip(np.floor(np.arange(P_all) / L + 0.5).astype(int), 0, plan.N * S)
+    t = dense_times_s(plan.N, dt, S)                 # beam points: stored points i L
+    q = q_all[::L]
     P = q.shape[0]
-    segments = None
-    if segment_points > 0:
-        tp = -0.5 * dt + np.arange(P) * (dt / S)
+    tp = -0.5 * dt + np.arange(P_all) * (dt / SL)    # stored points' plan times
+    tq = np.concatenate([[tp[0] - dt / SL], tp, [tp[-1] + dt / SL]])
+    qq = np.vstack([q_all[:1], q_all, q_all[-1:]])   # held outside the schedule
+
+    def at(ts):
+        return np.stack([np.interp(ts, tq, qq[:, 0]), np.interp(ts, tq, qq[:, 1])], axis=-1)
+
+    segments = rates = None
+    if L > 1:
+        rates, segments = [], []
+        for i in range(P):
+            j = np.flatnonzero(beam_of == i)
+            rates.append(q_all[j])
+            ends = at(np.array([tp[j[0]] - 0.5 * dt / SL, tp[j[-1]] + 0.5 * dt / SL]))
+            segments.append(np.vstack([ends[:1], q_all[j], ends[1:]]) if plan.gamma > 0
+                            else None)
+        if plan.gamma <= 0:
+            segments = None
+    elif segment_points > 0:
         frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
-        ts = tp[:, None] + frac[None, :] * (dt / S)       # the interval of each point's beams
-        tq = np.concatenate([[tp[0] - dt / S], tp, [tp[-1] + dt / S]])
-        qq = np.vstack([q[:1], q, q[-1:]])               # held outside the schedule
-        segments = np.stack([np.interp(ts, tq, qq[:, 0]), np.interp(ts, tq, qq[:, 1])], axis=-1)
+        segments = at(t[:, None] + frac[None, :] * (dt / S))   # the interval of each point's beams
     slot_of = np.clip(np.floor(t / dt + 0.5).astype(int), 0, plan.N - 1)
     items = []
     for n in range(plan.N):
@@ -119,19 +156,22 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
         c = int(idx[np.argmin(np.abs(t[idx] - n * dt))])
         fwd = [int(i) for i in idx if i >= c]
         back = [int(i) for i in idx[::-1] if i < c]
-        items.append((q, [fwd, back], (plan.w[n], plan.Rs[n]), segments))
+        items.append((q, [fwd, back], (plan.w[n], plan.Rs[n]), segments, rates))
     design = plan.design if plan.design in ("isac", "comm-only", "sensing-only") else "isac"
+    if rates is not None and design not in ("isac", "comm-only"):
+        raise ValueError(f"rate_points > 1 needs an isac or comm-only plan, not {design!r}")
     parts = pmap(functools.partial(_chain, sc=sc, method=method, design=design,
                                    max_iter=int(max_iter)), items,
                  workers=workers, description="beam schedule")
     beams = {i: wr for part in parts for i, wr in part.items()}
-    w = np.stack([beams[i][0] for i in range(P)])
-    R = np.stack([beams[i][1] for i in range(P)])
+    w = np.stack([beams[i][0] for i in range(P)])[beam_of]
+    R = np.stack([beams[i][1] for i in range(P)])[beam_of]
     extra = dict(plan.diagnostics)
-    extra.update(plan_time_offset_s=-0.5 * dt, sub_slots=S, plan_slot_s=dt, schedule_path=path,
-                 segment_points=int(segment_points), schedule_max_iter=int(max_iter))
-    return Solution.build(sc, q, w, R, design=plan.design, mode=plan.mode, gamma=plan.gamma,
-                          slot_s=dt / S, iterations=plan.iterations, history=plan.history,
+    extra.update(plan_time_offset_s=-0.5 * dt, sub_slots=SL, beam_sub_slots=S, rate_points=L,
+                 plan_slot_s=dt, schedule_path=path, segment_points=int(segment_points),
+                 schedule_max_iter=int(max_iter))
+    return Solution.build(sc, q_all, w, R, design=plan.design, mode=plan.mode, gamma=plan.gamma,
+                          slot_s=dt / SL, iterations=plan.iterations, history=plan.history,
                           feasible=plan.feasible, diagnostics=extra)
 
 

@@ -1,0 +1,113 @@
+"""The segment beam problem (beams/segment.py): one beam set for the average rate over L
+positions, and the schedule built from it (issue 13: beams for every instant)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import isac_mission as im
+from isac_mission.analysis import delivered as dl
+from isac_mission.beams import schedule as bs
+from isac_mission.beams.sca import optimize_beams
+from isac_mission.beams.segment import optimize_segment_beams
+from isac_mission.model import channel
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def quick():
+    return im.load_scenario(ROOT / "missions" / "quick.toml")
+
+
+def rates_by_hand(sc, positions, w, R):
+    """sum_k alpha_k r_k at each position (physical units, eqs 3, 7, 8), (L,)."""
+    h = channel.channels(np.asarray(positions), sc.users_m, sc.M, sc.spacing_wavelengths,
+                         sc.altitude_m, sc.ref_gain)
+    return channel.rates(h, w, R, sc.noise_w) @ sc.alpha
+
+
+def gains_over_thresholds(sc, positions, w, R):
+    """a^H G a / (Gamma d^2) for every position and target (eqs 9, 10a), (L, J)."""
+    a = channel.steering(np.asarray(positions), sc.targets_m, sc.M, sc.spacing_wavelengths,
+                         sc.altitude_m)
+    thr = channel.sensing_thresholds(np.asarray(positions), sc.targets_m, sc.altitude_m,
+                                     sc.gamma)
+    return channel.beampattern_gains(a, w, R) / thr
+
+
+SEGMENT = np.array([[480.0, 470.0], [486.0, 472.0], [492.0, 474.0], [498.0, 476.0],
+                    [504.0, 478.0]])
+
+
+def test_one_point_segment_is_p3(quick):
+    q = SEGMENT[2]
+    p3 = optimize_beams(quick, q)
+    seg = optimize_segment_beams(quick, q, q[None])
+    assert_allclose(seg.objective, p3.objective, rtol=1e-4)
+    assert_allclose(rates_by_hand(quick, q[None], seg.w, seg.R)[0], seg.objective, rtol=1e-9)
+
+
+def test_segment_objective_is_the_average_rate_and_beats_point_beams():
+    # paper.toml (M = 12): P3's beams null the interference at their point, sharply
+    sc = im.load_scenario(ROOT / "missions" / "paper.toml")
+    center = np.array([500.0, 500.0])
+    seg_pts = center + np.linspace(-2.5, 2.5, 5)[:, None] * np.array([1.0, 0.0])
+    seg = optimize_segment_beams(sc, center, seg_pts)
+    assert_allclose(seg.objective, rates_by_hand(sc, seg_pts, seg.w, seg.R).mean(), rtol=1e-9)
+    # P3 at the centre on the same sensing rows is a feasible point of the segment problem:
+    # higher at the centre, far lower over the segment (measured 24.51 vs 21.86 bps/Hz)
+    p3 = optimize_beams(bs.segment_scenario(sc, center, seg_pts), center)
+    p3_avg = rates_by_hand(sc, seg_pts, p3.w, p3.R).mean()
+    assert p3.objective > seg.objective > p3_avg + 1.0
+    seg_warm = optimize_segment_beams(sc, center, seg_pts, warm=(p3.w, p3.R))
+    assert_allclose(seg_warm.objective, seg.objective, rtol=1e-3)
+
+
+def test_segment_beams_meet_sensing_and_power_at_every_position(quick):
+    seg = optimize_segment_beams(quick, SEGMENT[2], SEGMENT)
+    assert gains_over_thresholds(quick, SEGMENT, seg.w, seg.R).min() >= 1.0 - 1e-9
+    assert channel.transmit_power(seg.w, seg.R) <= quick.max_power_w * (1 + 1e-9)
+    # R_s is a covariance
+    assert np.linalg.eigvalsh(seg.R).min() >= -1e-12 * quick.max_power_w
+
+
+@pytest.fixture(scope="module")
+def small_plan():
+    sc = im.load_scenario(ROOT / "missions" / "quick.toml").replace(
+        slots=6, duration_s=12.0, max_speed_mps=15.0, max_accel_mps2=3.0)
+    return sc, im.plan_mobile(sc, init=(500.0, 500.0), workers=1, max_outer=3, sub_slots=0)
+
+
+def test_segment_schedule_holds_each_beam_over_its_points_and_delivers(small_plan):
+    sc, plan = small_plan
+    S, L = 2, 3
+    ds = bs.dense_schedule(sc, plan, S, rate_points=L, workers=1)
+    assert ds.N == plan.N * S * L + 1 and ds.slot_s == plan.slot_s / (S * L)
+    assert ds.diagnostics["sub_slots"] == S * L and ds.diagnostics["beam_sub_slots"] == S
+    # beams change only between segments: point j has the beams of segment round(j / L)
+    seg_of = np.floor(np.arange(ds.N) / L + 0.5).astype(int)
+    for i in np.unique(seg_of):
+        j = np.flatnonzero(seg_of == i)
+        assert_allclose(ds.w[j], np.broadcast_to(ds.w[j[0]], ds.w[j].shape))
+    # the positions are those of the per-point schedule at S L
+    assert_allclose(ds.q, bs.dense_positions(plan, S * L))
+    assert ds.violations() == []
+    d = dl.along_plan(ds)
+    assert_allclose(d.sample_avg_rate, ds.avg_weighted_sum_rate)
+    assert d.avg_weighted_sum_rate >= 0.99 * ds.avg_weighted_sum_rate
+    assert d.worst_margin_db >= -0.5
+    # against the per-point schedule with the same number of beam sets (and the same
+    # sensing rows on each beam's interval): more rate along the same path
+    pp = dl.along_plan(bs.dense_schedule(sc, plan, S, segment_points=3, workers=1))
+    assert d.avg_weighted_sum_rate > pp.avg_weighted_sum_rate
+
+
+def test_even_rate_points_are_refused(small_plan):
+    sc, plan = small_plan
+    with pytest.raises(ValueError, match="rate_points"):
+        bs.dense_schedule(sc, plan, 2, rate_points=4, workers=1)
