@@ -20,7 +20,13 @@ delivered rate (:mod:`delivered`) falls short of the slot samples and the sensin
 * ``segment_points`` = L > 0 also imposes the sensing constraint at L positions of the path
   spread over the interval in which each point's beams are in force (both ends included): the
   sensing rows are those of virtual targets at the same distances (with a ULA the steering
-  vector depends on the distance only, eq. 5), so the problem is P3 with J L rows.
+  vector depends on the distance only, eq. 5), so the problem is P3 with J L rows;
+* ``rate_points`` = L > 1 (odd; the default of :func:`with_schedule`): the beams change S times
+  per slot but the schedule stores S L points per slot (slot dt / (S L)), every group of L
+  consecutive points holding one beam set chosen by the *segment problem*
+  (:mod:`segment`: the average rate over the group's points, sensing at those points and at
+  both ends of the group's interval). The stored sample average is then the midpoint rule of
+  the continuous-time average over each beam's interval, and the beams maximise exactly it.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ import numpy as np
 
 from ..model import dynamics
 from .sca import SCA_MAX_ITER, optimize_beams
+from .location import resolve_method
 from .segment import optimize_segment_beams
 from ..parallel import pmap
 from ..model.scenario import Scenario
@@ -175,13 +182,15 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
                           feasible=plan.feasible, diagnostics=extra)
 
 
-#: Dynamics-aware plans (``[uav] max_accel_mps2`` set): the schedule's sub-slot spacing target
-#: [m] (S = ceil(longest plan step / this), at most MAX_SUB_SLOTS) and its segment points.
-#: benchmarks/RESULTS.md ("Dynamics and beam schedules") measured why: the margin >= -0.5 dB
-#: needs ~2.5 m between beam points without segment rows (segment rows hold it at any S), and
-#: the rate's shortfall shrinks like S^-0.8.
-SCHEDULE_SPACING_M = 2.5
+#: Dynamics-aware plans (``[uav] max_accel_mps2`` set): the schedule's beam segments, S = ceil
+#: (longest plan step / SCHEDULE_SPACING_M) per slot (at most MAX_SUB_SLOTS), each chosen by the
+#: segment problem over RATE_POINTS positions. benchmarks/RESULTS.md ("Dynamics and beam
+#: schedules", third phase) measured the choice: per-point beams converge like S^-0.8 (S = 20 for
+#: 99 % on paper.toml), segment beams reach it with 4-5 m segments at a fifth of the beam sets.
+SCHEDULE_SPACING_M = 5.0
 MAX_SUB_SLOTS = 16
+RATE_POINTS = 5
+#: Per-point schedules (``rate_points=1``): sensing rows at this many positions of each interval.
 SEGMENT_POINTS = 3
 
 
@@ -195,19 +204,27 @@ def auto_sub_slots(plan: Solution, spacing_m: float = SCHEDULE_SPACING_M,
 
 
 def with_schedule(plan: Solution, sub_slots: int | None = None, *, method: str = "fast",
-                  workers: int | None = None, segment_points: int = SEGMENT_POINTS) -> Solution:
+                  workers: int | None = None, rate_points: int = RATE_POINTS,
+                  segment_points: int = SEGMENT_POINTS) -> Solution:
     """The Solution that is flown: the dense schedule of ``plan`` (:func:`dense_schedule` on the
-    smooth path, the sensing constraint on every beam's segment), with the optimiser's sparse
-    trajectory kept as ``diagnostics["plan_q"]`` (``plan_q`` in solution.npz; the mission's
-    waypoints) and its sample average as ``plan_avg_weighted_sum_rate``.
+    smooth path): ``sub_slots`` = S beam sets per slot (default :func:`auto_sub_slots`), each
+    the segment problem over ``rate_points`` points (stored, N S L + 1 points at dt / (S L)),
+    with the sensing constraint on every beam's segment; the optimiser's sparse trajectory is
+    kept as ``diagnostics["plan_q"]`` (``plan_q`` in solution.npz; the mission's waypoints) and
+    its sample average as ``plan_avg_weighted_sum_rate``. ``rate_points=1``: beams per point
+    (P3), sensing rows at ``segment_points`` positions of each interval.
 
     ``avg_weighted_sum_rate`` of the result is the schedule's own sample average.
     """
     t0 = time.perf_counter()
     S = auto_sub_slots(plan) if sub_slots is None else int(sub_slots)
-    seg = 0 if plan.gamma <= 0 else int(segment_points)
-    sched = dense_schedule(plan.scenario, plan, S, segment_points=seg, method=method,
-                           workers=workers)
+    L = int(rate_points)
+    if (plan.design not in ("isac", "comm-only", "straight", "fly-hover-fly")
+            or resolve_method(method, plan.scenario.M) != "fast"):
+        L = 1        # the segment problem is the fast method's (M x M Gram cones)
+    seg = 0 if plan.gamma <= 0 or L > 1 else int(segment_points)
+    sched = dense_schedule(plan.scenario, plan, S, segment_points=seg, rate_points=L,
+                           method=method, workers=workers)
     diag = dict(sched.diagnostics)
     diag.update(plan_q=plan.q.tolist(), plan_avg_weighted_sum_rate=plan.avg_weighted_sum_rate,
                 schedule_s=time.perf_counter() - t0)

@@ -262,8 +262,11 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
                exhaustive: bool = False, coarse_factor: int = 4, candidates: int = 4,
                workers: int | None = None,
                within: Callable[[np.ndarray], np.ndarray] | None = None,
-               warm_refinement: bool = False) -> Solution:
+               warm_refinement: bool = False, polish: bool = True) -> Solution:
     """Solve (P1) by 2D search; returns a hover Solution (N = 1, ``mode="hover"``).
+
+    ``polish=False`` skips the continuous pattern search below ``search.step_m`` (results on
+    the step_m lattice; the mobile planner's dynamics-aware start needs no more).
 
     ``within`` restricts the search to the points (P, 2) [m] it maps to True (picklable; the
     mobile planner passes the region a trajectory can reach).
@@ -327,10 +330,10 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
     n_polish = n_mirror = 0
     final_step = None
     axes = [] if exhaustive else mirror_axes(sc)
-    if not exhaustive:
-        polish = functools.partial(_polish, sc=sc, design=design, method=method,
+    if not exhaustive and polish:
+        polish_fn = functools.partial(_polish, sc=sc, design=design, method=method,
                                    spacing_m=sc.search_step_m / 2, within=within)
-        polished = pmap(polish, optima, workers=workers, description="P1 polish")
+        polished = pmap(polish_fn, optima, workers=workers, description="P1 polish")
         optima = [ev for ev, _, _ in polished]
         n_polish = sum(n for _, n, _ in polished)
         final_step = max(h for _, _, h in polished)

@@ -108,7 +108,8 @@ from typing import Any
 import numpy as np
 
 from ...beams import METHODS, Method
-from ...model import vehicle
+from ...errors import InfeasibleProblem
+from ...model import dynamics, vehicle
 from ...model.scenario import Scenario
 from ...solution import Solution
 from ..feasibility import (GammaMap, db, fp2_route, gamma_max_map, plan_gamma_map,
@@ -132,6 +133,23 @@ MOBILE_DESIGNS = ("isac", "comm-only", "sensing-only", "straight", "fly-hover-fl
 ACCEPTANCE = ("reoptimised", "fixed-beams")
 
 
+def reachable_at_rest(sc: Scenario, points: np.ndarray) -> np.ndarray:
+    """Points p (P, 2) a trajectory can fly to from the start, stop at for one slot and leave
+    to the end in time: min_steps(|p - start|) + 1 + min_steps(|end - p|) <= N - 1
+    (:func:`dynamics.min_steps` under the acceleration limit); :func:`reachable_mask` without
+    one."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    ok = reachable_mask(sc, pts)
+    if sc.max_accel_mps2 is None:
+        return ok
+    lim = (sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+    d1 = np.linalg.norm(pts - sc.start_m, axis=1)
+    d2 = np.linalg.norm(pts - sc.end_m, axis=1)
+    steps = np.array([dynamics.min_steps(a, *lim) + 1 + dynamics.min_steps(b, *lim)
+                      for a, b in zip(d1, d2)], dtype=int)
+    return ok & (steps <= sc.slots - 1)
+
+
 def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tuple[np.ndarray, dict]:
     """The P1 hover point for the initial / FHF trajectory (from ``init`` when it gives one)."""
     if isinstance(init, Solution) and init.mode == "hover":
@@ -142,8 +160,20 @@ def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tu
             return arr, {"hover_from": "init"}
     t0 = time.perf_counter()
     # Only the region a trajectory can reach matters (and costs ~40 % of the area on paper.toml).
-    hov = plan_hover(sc, design, method=method, workers=workers,
-                     within=functools.partial(reachable_mask, sc))
+    # Under an acceleration limit only points the UAV can reach, stop at and leave in time
+    # (reachable_at_rest, a far smaller region) can be the FHF start's hover point, and the
+    # sub-grid polish of P1 is skipped: the trajectory optimiser moves the point anyway.
+    # (benchmarks/RESULTS.md, issue 13 third phase: P1 was 83 % of the paper_px4 plan time.)
+    if sc.max_accel_mps2 is None:
+        hov = plan_hover(sc, design, method=method, workers=workers,
+                         within=functools.partial(reachable_mask, sc))
+    else:
+        try:
+            hov = plan_hover(sc, design, method=method, workers=workers, polish=False,
+                             within=functools.partial(reachable_at_rest, sc))
+        except InfeasibleProblem:      # no coarse point there: the kinematic region
+            hov = plan_hover(sc, design, method=method, workers=workers, polish=False,
+                             within=functools.partial(reachable_mask, sc))
     return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
                                          "hover_s": time.perf_counter() - t0,
                                          "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
