@@ -134,6 +134,10 @@ def integration_row(label: str, sol: Solution, seconds: float, ref: float) -> di
     m = dynamics.measure(sol.q, sol.slot_s)
     return {"row": label, "points": sol.N, "slot_s": sol.slot_s,
             "sub_slots": sol.diagnostics.get("sub_slots"),
+            "beam_sub_slots": sol.diagnostics.get("beam_sub_slots", sol.diagnostics.get("sub_slots")),
+            "rate_points": sol.diagnostics.get("rate_points", 1 if "plan_q" in sol.diagnostics
+                                               else None),
+            "hover_s": sol.diagnostics.get("timing", {}).get("hover_s"),
             "reported": sol.avg_weighted_sum_rate, "continuous": d.avg_weighted_sum_rate,
             "ratio": d.rate_ratio, "worst_margin_db": d.worst_margin_db,
             "short_0p5db": d.time_fraction_short(0.5), "max_accel_mps2": m.max_accel_mps2,
@@ -143,19 +147,22 @@ def integration_row(label: str, sol: Solution, seconds: float, ref: float) -> di
             "violations": len(sol.violations())}
 
 
-def integration(workers: int, out_dir: Path | None) -> None:
+def integration(workers: int, out_dir: Path | None, scenarios=("quick", "paper", "paper_px4"),
+                kinematic: bool = True, out_json: Path = OUT_INTEGRATION) -> None:
     res = {"provenance": provenance(), "load_before": load(), "workers": workers}
     c0 = cpu_s()
     runs = [reference_s()]
     print("reference", runs, flush=True)
     res["scenarios"] = {}
-    for name in ("quick", "paper", "paper_px4"):
+    for name in scenarios:
         sc = load_scenario(ROOT / "missions" / f"{name}.toml")
         rows = []
-        for label, scx in (("kinematic plan, slot beams held", sc.replace(max_accel_mps2=None)),
-                           (f"dynamics-aware plan (A = {sc.max_accel_mps2 or ACCEL_MPS2:g}), "
-                            "beam schedule",
-                            sc if sc.max_accel_mps2 else sc.replace(max_accel_mps2=ACCEL_MPS2))):
+        plans = [("kinematic plan, slot beams held", sc.replace(max_accel_mps2=None))]
+        plans = plans if kinematic else []
+        plans.append((f"dynamics-aware plan (A = {sc.max_accel_mps2 or ACCEL_MPS2:g}), "
+                      "beam schedule",
+                      sc if sc.max_accel_mps2 else sc.replace(max_accel_mps2=ACCEL_MPS2)))
+        for label, scx in plans:
             t = time.perf_counter()
             sol = plan_mobile(scx, workers=workers)
             sec = time.perf_counter() - t
@@ -171,8 +178,8 @@ def integration(workers: int, out_dir: Path | None) -> None:
         for x in r["rows"]:
             x["time_per_ref"] = x["seconds"] / ref
     res.update(reference_runs=runs, reference_s=ref, load_after=load(), cpu_s=cpu_s() - c0)
-    OUT_INTEGRATION.parent.mkdir(parents=True, exist_ok=True)
-    OUT_INTEGRATION.write_text(json.dumps(res, indent=2) + "\n")
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    out_json.write_text(json.dumps(res, indent=2) + "\n")
     print(integration_table(res))
 
 
@@ -182,17 +189,24 @@ def integration_table(res: dict) -> str:
            f"{res['workers']} workers; reference job (baseline_sca at paper.toml "
            f"{tuple(REFERENCE_Q)}) {res['reference_runs'][0]:.1f} s / "
            f"{res['reference_runs'][1]:.1f} s (start / end), mean {ref:.1f} s.", "",
-           "| scenario | plan | beam points (S) | reported | continuous | ratio | worst margin "
-           "[dB] | time > 0.5 dB short | max accel [m/s^2] | max speed [m/s] | plan time [s] | "
-           "time / ref | violations |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| scenario | plan | points (beam sets per slot x rate points) | reported | "
+           "continuous | ratio | optimiser's slot average | continuous / optimiser | worst margin "
+           "[dB] | time > 0.5 dB short | max accel [m/s^2] | max speed [m/s] | P1 [s] | "
+           "schedule [s] | plan time [s] | time / ref | violations |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, r in res["scenarios"].items():
         for x in r["rows"]:
-            pts = f"{x['points']}" + (f" ({x['sub_slots']})" if x["sub_slots"] else "")
+            bs = x.get("beam_sub_slots") or x["sub_slots"]
+            pts = f"{x['points']}" + (f" ({bs} x {x.get('rate_points') or 1})" if bs else "")
+            opt = x.get("optimiser_rate")
+            fmt = (lambda v, f: "-" if v is None else format(v, f))
+            vs_opt = "-" if opt is None else f"{100 * x['continuous'] / opt:.2f} %"
             out.append(f"| {name} | {x['row']} | {pts} | {x['reported']:.3f} | "
-                       f"{x['continuous']:.3f} | {100 * x['ratio']:.2f} % | "
+                       f"{x['continuous']:.3f} | {100 * x['ratio']:.2f} % | {fmt(opt, '.3f')} | "
+                       f"{vs_opt} | "
                        f"{x['worst_margin_db']:+.2f} | {100 * x['short_0p5db']:.1f} % | "
                        f"{x['max_accel_mps2']:.1f} | {x['max_speed_mps']:.1f} | "
+                       f"{fmt(x.get('hover_s'), '.0f')} | {fmt(x.get('schedule_s'), '.0f')} | "
                        f"{x['seconds']:.0f} | {x['seconds'] / ref:.2f} | {x['violations']} |")
     return "\n".join(out)
 
@@ -207,9 +221,16 @@ def main() -> None:
     ap.add_argument("--s-table", action="store_true",
                     help="the first phase's S table instead of the integration rows")
     ap.add_argument("--out", type=Path, default=None, help="integration: save the plans here")
+    ap.add_argument("--scenarios", default="quick,paper,paper_px4",
+                    help="integration: comma-separated missions/*.toml names")
+    ap.add_argument("--no-kinematic", action="store_true",
+                    help="integration: only the dynamics-aware rows")
+    ap.add_argument("--json", type=Path, default=OUT_INTEGRATION,
+                    help="integration: raw records file")
     args = ap.parse_args()
     if not args.s_table:
-        integration(args.workers, args.out)
+        integration(args.workers, args.out, tuple(args.scenarios.split(",")),
+                    not args.no_kinematic, args.json)
         return
     res = {"provenance": provenance(), "load_before": load(), "workers": args.workers}
     c0 = cpu_s()

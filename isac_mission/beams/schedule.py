@@ -185,11 +185,13 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
 #: Dynamics-aware plans (``[uav] max_accel_mps2`` set): the schedule's beam segments, S = ceil
 #: (longest plan step / SCHEDULE_SPACING_M) per slot (at most MAX_SUB_SLOTS), each chosen by the
 #: segment problem over RATE_POINTS positions. benchmarks/RESULTS.md ("Dynamics and beam
-#: schedules", third phase) measured the choice: per-point beams converge like S^-0.8 (S = 20 for
-#: 99 % on paper.toml), segment beams reach it with 4-5 m segments at a fifth of the beam sets.
-SCHEDULE_SPACING_M = 5.0
+#: schedules", third phase) measured the choice: with 3 rate points and segments of <= 3.5 m
+#: (S = 6 on paper_px4) the schedule delivers what per-point beams at 2.5 m (S = 8) deliver, at
+#: the same cost, and its reported average is within 0.1 % of the continuous-time rate (per-point
+#: beams: 1.7 % above it).
+SCHEDULE_SPACING_M = 3.5
 MAX_SUB_SLOTS = 16
-RATE_POINTS = 5
+RATE_POINTS = 3
 #: Per-point schedules (``rate_points=1``): sensing rows at this many positions of each interval.
 SEGMENT_POINTS = 3
 

@@ -133,6 +133,11 @@ MOBILE_DESIGNS = ("isac", "comm-only", "sensing-only", "straight", "fly-hover-fl
 ACCEPTANCE = ("reoptimised", "fixed-beams")
 
 
+#: Dynamics-aware start: P1's compass refinement from this many coarse points (one per worker;
+#: plus any within 0.1 % of the best), not placement's default 4.
+HOVER_CANDIDATES_DYN = 2
+
+
 def reachable_at_rest(sc: Scenario, points: np.ndarray) -> np.ndarray:
     """Points p (P, 2) a trajectory can fly to from the start, stop at for one slot and leave
     to the end in time: min_steps(|p - start|) + 1 + min_steps(|end - p|) <= N - 1
@@ -168,12 +173,11 @@ def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tu
         hov = plan_hover(sc, design, method=method, workers=workers,
                          within=functools.partial(reachable_mask, sc))
     else:
+        kw = dict(method=method, workers=workers, polish=False, candidates=HOVER_CANDIDATES_DYN)
         try:
-            hov = plan_hover(sc, design, method=method, workers=workers, polish=False,
-                             within=functools.partial(reachable_at_rest, sc))
+            hov = plan_hover(sc, design, within=functools.partial(reachable_at_rest, sc), **kw)
         except InfeasibleProblem:      # no coarse point there: the kinematic region
-            hov = plan_hover(sc, design, method=method, workers=workers, polish=False,
-                             within=functools.partial(reachable_mask, sc))
+            hov = plan_hover(sc, design, within=functools.partial(reachable_mask, sc), **kw)
     return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
                                          "hover_s": time.perf_counter() - t0,
                                          "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
