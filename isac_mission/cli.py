@@ -198,7 +198,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                                           "or with the current beams as the paper's Algorithm 1"),
          sub_slots: Optional[int] = typer.Option(
              None, "--sub-slots", min=0,
-             help="mobile: beam points per slot of the saved beam schedule (0 = none; default: "
+             help="mobile: beam sets per slot of the saved beam schedule (0 = none; default: "
                   "automatic when uav.max_accel_mps2 is set, none otherwise)"),
          ) -> None:
     """Plan beams and a hover point or trajectory; write solution, mission files, plan.rrd, figures."""
@@ -233,7 +233,9 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         opt = ", ".join(f"({x:.1f}, {y:.1f})" for x, y in sol.hover_points_m)
         err.print(f"hover location(s): {opt} m", highlight=False)
     if "plan_q" in sol.diagnostics:
-        err.print(f"beam schedule: {sol.diagnostics['sub_slots']} beam points per slot; the "
+        d = sol.diagnostics
+        err.print(f"beam schedule: {d.get('beam_sub_slots', d['sub_slots'])} beam sets per slot "
+                  f"({d['sub_slots']} points per slot, {d.get('rate_points', 1)} per beam set); the "
                   f"optimiser's {len(sol.diagnostics['plan_q'])} slots average "
                   f"{sol.diagnostics['plan_avg_weighted_sum_rate']:.4f} bps/Hz", highlight=False,
                   soft_wrap=True)

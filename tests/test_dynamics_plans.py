@@ -246,3 +246,36 @@ def test_a_schedule_can_seed_the_next_plan(small_dyn):
     assert again.N == sc.slots
     assert again.history[0] >= plan.history[-1] * (1 - 1e-3)
     assert again.violations() == []
+
+
+def rest_to_rest_reach_by_hand(steps: int, dt: float, V: float, A: float) -> float:
+    """The longest rest-to-rest flight in ``steps`` steps: step k (1-based) at most
+    min(V, A dt min(k, steps + 1 - k)) dt long (speed ramps by A dt per step from rest and back)."""
+    k = np.arange(1, steps + 1)
+    return float(np.sum(np.minimum(V, A * dt * np.minimum(k, steps + 1 - k))) * dt)
+
+
+def test_dynamics_aware_hover_search_region_is_where_the_uav_can_stop_and_still_end():
+    from isac_mission.planning.trajectory.planner import reachable_at_rest
+    sc = im.load_scenario(ROOT / "missions" / "paper_px4.toml")
+    dt, V, A, N = sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2, sc.slots
+    pts = sc.search_grid(sc.search_step_m)
+    got = reachable_at_rest(sc, pts)
+
+    def steps_by_hand(d):
+        m = 0
+        while rest_to_rest_reach_by_hand(m, dt, V, A) < d * (1 - 1e-9):
+            m += 1
+        return m
+    want = np.array([steps_by_hand(np.linalg.norm(p - sc.start_m)) + 1
+                     + steps_by_hand(np.linalg.norm(sc.end_m - p)) <= N - 1 for p in pts])
+    np.testing.assert_array_equal(got, want)
+    assert 0 < got.sum() < 0.3 * reachable_mask_count(sc, pts)
+    # the kinematic model keeps the kinematic ellipse
+    kin = sc.replace(max_accel_mps2=None)
+    assert reachable_at_rest(kin, pts).sum() == reachable_mask_count(kin, pts)
+
+
+def reachable_mask_count(sc, pts) -> int:
+    from isac_mission.planning.feasibility import reachable_mask
+    return int(reachable_mask(sc, pts).sum())
