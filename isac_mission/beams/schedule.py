@@ -39,7 +39,7 @@ import time
 import numpy as np
 
 from ..model import dynamics
-from .sca import SCA_MAX_ITER, optimize_beams
+from .sca import SCA_MAX_ITER, SCA_RTOL, optimize_beams
 from .location import resolve_method
 from .segment import optimize_segment_beams
 from ..parallel import pmap
@@ -81,7 +81,7 @@ def segment_scenario(sc: Scenario, center_m: np.ndarray, positions_m: np.ndarray
     return sc.replace(targets_m=virt)
 
 
-def _chain(item, sc: Scenario, method: str, design: str, max_iter: int):
+def _chain(item, sc: Scenario, method: str, design: str, max_iter: int, rtol: float = SCA_RTOL):
     """Beams along one slot's points, from the plan instant outward, each warm from the last.
 
     ``rates`` None: P3 at each point (on the segment's sensing rows when ``segments``);
@@ -95,11 +95,11 @@ def _chain(item, sc: Scenario, method: str, design: str, max_iter: int):
             if rates is not None:
                 r = optimize_segment_beams(sc, points[i], rates[i], design=design, warm=warm,
                                            sensing_positions_m=None if segments is None
-                                           else segments[i], max_iter=max_iter)
+                                           else segments[i], max_iter=max_iter, rtol=rtol)
             else:
                 s = sc if segments is None else segment_scenario(sc, points[i], segments[i])
                 r = optimize_beams(s, points[i], method=method, design=design, warm=warm,
-                                   max_iter=max_iter)
+                                   max_iter=max_iter, rtol=rtol)
             out[i] = (r.w, r.R)
             warm = out[i]
     return out
@@ -107,7 +107,8 @@ def _chain(item, sc: Scenario, method: str, design: str, max_iter: int):
 
 def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = "smooth",
                    segment_points: int = 0, rate_points: int = 1, method: str = "fast",
-                   workers: int | None = None, max_iter: int = SCA_MAX_ITER) -> Solution:
+                   workers: int | None = None, max_iter: int = SCA_MAX_ITER,
+                   rtol: float = SCA_RTOL) -> Solution:
     """The dense beam schedule of ``plan`` (module docstring): a Solution of N S' + 1 points at
     slot dt / S' (its own clock: point i at i dt / S'), S' = S ``rate_points``.
 
@@ -168,7 +169,7 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
     if rates is not None and design not in ("isac", "comm-only"):
         raise ValueError(f"rate_points > 1 needs an isac or comm-only plan, not {design!r}")
     parts = pmap(functools.partial(_chain, sc=sc, method=method, design=design,
-                                   max_iter=int(max_iter)), items,
+                                   max_iter=int(max_iter), rtol=float(rtol)), items,
                  workers=workers, description="beam schedule")
     beams = {i: wr for part in parts for i, wr in part.items()}
     w = np.stack([beams[i][0] for i in range(P)])[beam_of]
@@ -194,6 +195,10 @@ MAX_SUB_SLOTS = 16
 RATE_POINTS = 3
 #: Per-point schedules (``rate_points=1``): sensing rows at this many positions of each interval.
 SEGMENT_POINTS = 3
+#: The schedule's SCA stops at this relative gain (P3's own SCA_RTOL is 1e-5): every beam set
+#: starts from its neighbour's, 3.5 m away. Measured on paper_px4 (RESULTS.md, third phase):
+#: the continuous-time rate moves by -0.007 %, the schedule's time by -47 %.
+SCHEDULE_RTOL = 1e-3
 
 
 def auto_sub_slots(plan: Solution, spacing_m: float = SCHEDULE_SPACING_M,
@@ -207,14 +212,15 @@ def auto_sub_slots(plan: Solution, spacing_m: float = SCHEDULE_SPACING_M,
 
 def with_schedule(plan: Solution, sub_slots: int | None = None, *, method: str = "fast",
                   workers: int | None = None, rate_points: int = RATE_POINTS,
-                  segment_points: int = SEGMENT_POINTS) -> Solution:
+                  segment_points: int = SEGMENT_POINTS, rtol: float = SCHEDULE_RTOL) -> Solution:
     """The Solution that is flown: the dense schedule of ``plan`` (:func:`dense_schedule` on the
     smooth path): ``sub_slots`` = S beam sets per slot (default :func:`auto_sub_slots`), each
     the segment problem over ``rate_points`` points (stored, N S L + 1 points at dt / (S L)),
     with the sensing constraint on every beam's segment; the optimiser's sparse trajectory is
     kept as ``diagnostics["plan_q"]`` (``plan_q`` in solution.npz; the mission's waypoints) and
     its sample average as ``plan_avg_weighted_sum_rate``. ``rate_points=1``: beams per point
-    (P3), sensing rows at ``segment_points`` positions of each interval.
+    (P3), sensing rows at ``segment_points`` positions of each interval. ``rtol``: the SCA
+    tolerance of every beam set.
 
     ``avg_weighted_sum_rate`` of the result is the schedule's own sample average.
     """
@@ -226,7 +232,7 @@ def with_schedule(plan: Solution, sub_slots: int | None = None, *, method: str =
         L = 1        # the segment problem is the fast method's (M x M Gram cones)
     seg = 0 if plan.gamma <= 0 or L > 1 else int(segment_points)
     sched = dense_schedule(plan.scenario, plan, S, segment_points=seg, rate_points=L,
-                           method=method, workers=workers)
+                           method=method, workers=workers, rtol=rtol)
     diag = dict(sched.diagnostics)
     diag.update(plan_q=plan.q.tolist(), plan_avg_weighted_sum_rate=plan.avg_weighted_sum_rate,
                 schedule_s=time.perf_counter() - t0)
