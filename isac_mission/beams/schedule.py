@@ -129,7 +129,6 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
     SL = S * L
     q_all = dense_positions(plan, SL, path)          # every stored point (N S L + 1)
     P_all = q_all.shape[0]
-    h = (L - 1) // 2
     beam_of = np.clip(np.floor(np.arange(P_all) / L + 0.5).astype(int), 0, plan.N * S)
     t = dense_times_s(plan.N, dt, S)                 # beam points: stored points i L
     q = q_all[::L]

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 
 import numpy as np
 
@@ -109,6 +110,7 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
 
     if design not in ("isac", "comm-only"):
         raise ValueError(f"design must be 'isac' or 'comm-only', not {design!r}")
+    t0 = time.perf_counter()
     q = np.asarray(center_m, dtype=float).reshape(2)
     pts = np.asarray(positions_m, dtype=float).reshape(-1, 2)
     spos = pts if sensing_positions_m is None else np.asarray(sensing_positions_m,
@@ -150,7 +152,8 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
         return BeamResult(q=q, w=r.w, R=r.R, objective=val, history=r.history,
                           iterations=r.iterations, converged=r.converged, status=r.status,
                           method=r.method, design=design, gamma=gamma, gamma_max=gamma_max,
-                          solve_s=r.solve_s)
+                          solve_s=time.perf_counter() - t0)
     return BeamResult(q=q, w=w * math.sqrt(P), R=R * P, objective=best, history=tuple(history),
                       iterations=it, converged=converged, status=status, method=meth.name,
-                      design=design, gamma=gamma, gamma_max=gamma_max, solve_s=0.0)
+                      design=design, gamma=gamma, gamma_max=gamma_max,
+                      solve_s=time.perf_counter() - t0)
