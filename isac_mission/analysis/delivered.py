@@ -199,7 +199,9 @@ def report_lines(sol) -> list[str]:
     d = along_plan(sol)
     lines = [f"continuous-time rate along the plan: {d.avg_weighted_sum_rate:.3f} bps/Hz "
              f"({100 * d.rate_ratio:.2f} % of the reported {d.sample_avg_rate:.3f} bps/Hz; "
-             f"{sol.N} beam point(s) every {sol.slot_s:g} s)"]
+             f"{sol.N} point(s) every {sol.slot_s:g} s"
+             + (f", the beams changing every {sol.diagnostics['rate_points']} points"
+                if int(sol.diagnostics.get("rate_points", 1) or 1) > 1 else "") + ")"]
     if not np.isfinite(d.worst_margin_db):
         lines.append("worst sensing margin over time: n/a (no sensing threshold)")
     else:
