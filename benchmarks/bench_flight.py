@@ -9,6 +9,17 @@ time average over the plan window of the weighted sum rate at the flown position
 force. Writes ``benchmarks/results/bench_flight.json``.
 
     python benchmarks/bench_flight.py [--rows quick_kin,quick_dyn,...] [--plans out/bench] [--speedup 10]
+
+Wind rows (issue 18), ``--wind 8,5,0 --seeds 1 --modes mission,offboard,online,robust``: the
+dynamics-aware quick_px4 and paper_px4 plans (``--rows`` from quick_dyn, paper_px4_dyn) flown with
+``isac-mission fly`` on sitl-mock with steady wind W m/s (from north), 3 m/s Gauss-Markov gusts and
+0.5 m GPS noise, seeded; climb and landing are made faster (outside the plan window) to save
+time. Modes: ``mission`` (fly = upload --start), ``offboard`` (fly --offboard, the schedule's
+beams), ``online`` (fly --offboard --beams online), ``robust`` (the same with --robust-m
+``--robust-m``); a ``replan`` column is left for fly --replan (not built here). Delivered and
+margin are evaluated at the *true* position (TRUE_NED); for online rows also the schedule's beams
+on the same track (the paired gain of the online beams). Writes
+``benchmarks/results/bench_flight_wind.json``.
 """
 
 from __future__ import annotations
@@ -110,6 +121,95 @@ def fly(d: Path, speedup: float) -> dict:
     return out
 
 
+#: Wind rows: gusts [m/s], GPS noise [m] and the mock's climb/landing speed-ups (outside the plan).
+WIND_GUST_MPS = 3.0
+WIND_GPS_NOISE_M = 0.5
+FAST_CLIMB = ["MPC_Z_VEL_MAX_UP=8", "MPC_Z_V_AUTO_UP=8", "MPC_Z_VEL_MAX_DN=4", "MPC_Z_V_AUTO_DN=4",
+              "MPC_LAND_SPEED=3"]
+MODES = ("mission", "offboard", "online", "robust", "replan")
+
+
+def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
+             beams_rate_hz: float, robust_m: float) -> dict:
+    """One wind row: fly ``d`` with ``isac-mission fly`` in ``mode`` and review at the truth."""
+    from isac_mission.analysis.flown import review_flight
+    from isac_mission.solution import Solution
+    plan = json.loads((d / "mission.plan").read_text())
+    lat, lon, alt = plan["mission"]["plannedHomePosition"]
+    port = _free_port()
+    rrd = d / f"flight_{mode}_w{wind_mps:g}_s{seed}.rrd"
+    rrd.unlink(missing_ok=True)
+    mock_cmd = [sys.executable, "-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{port}",
+                f"--home={lat},{lon},{alt}", "--speedup", str(speedup), "--seed", str(seed),
+                "--wind-mps", str(wind_mps), "--gust-mps", str(WIND_GUST_MPS),
+                "--gps-noise-m", str(WIND_GPS_NOISE_M)]
+    for p in FAST_CLIMB:
+        mock_cmd += ["--param", p]
+    cmd = [str(BIN / "isac-mission"), "fly", str(d), "--connect", f"udpout:127.0.0.1:{port}",
+           "--record", str(rrd)]
+    if mode == "replan":
+        cmd += ["--offboard", "--replan", "--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
+    elif mode != "mission":
+        cmd += ["--offboard", "--rate-hz", "50"]
+    if mode in ("online", "robust"):
+        cmd += ["--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
+    if mode == "robust":
+        cmd += ["--robust-m", str(robust_m)]
+    with open(rrd.with_suffix(".mock.log"), "w") as log:
+        mock = subprocess.Popen(mock_cmd, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            t0 = time.perf_counter()
+            up = subprocess.run(cmd, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+        finally:
+            mock.terminate()
+            mock.wait(10)
+    if up.returncode != 0:
+        raise RuntimeError(f"fly {mode} of {d} failed ({up.returncode}): {up.stderr[-2000:]}")
+    sol = Solution.load(d)
+    r = review_flight(sol, rrd)
+    est = review_flight(sol, rrd, use_truth=False)
+    online = next((ln for ln in up.stderr.splitlines() if ln.startswith("online beams:")), None)
+    return {"mode": mode, "wind_mps": wind_mps, "seed": seed, "planned": r.planned,
+            "delivered": r.delivered, "ratio": r.ratio, "worst_margin_db": r.worst_margin_db,
+            "position_source": r.position_source, "beams_source": r.beams_source,
+            "schedule_beams_delivered": r.delivered_schedule,
+            "schedule_beams_ratio": r.delivered_schedule / r.planned,
+            "schedule_beams_worst_margin_db": r.worst_margin_schedule_db,
+            "online_updates": r.online_updates, "online_summary": online,
+            "delivered_at_estimate": est.delivered, "margin_at_estimate_db": est.worst_margin_db,
+            "max_slot_error_m": r.max_slot_error_m, "median_slot_error_m": r.median_slot_error_m,
+            "flight_wall_s": wall, "beams_rate_hz": beams_rate_hz,
+            "robust_m": robust_m if mode == "robust" else 0.0}
+
+
+def main_wind(args) -> None:
+    from benchmarks.common import load, provenance
+    out = args.out if args.out.name != "bench_flight.json" else args.out.with_name("bench_flight_wind.json")
+    results = json.loads(out.read_text()) if out.is_file() else {}
+    for wind in (float(w) for w in args.wind.split(",")):
+        for seed in (int(x) for x in args.seeds.split(",")):
+            for row in args.rows.split(","):
+                d, _ = ensure_plan(row, args.plans, args.workers)
+                for mode in args.modes.split(","):
+                    key = f"{row}/w{wind:g}/s{seed}/{mode}"
+                    if key in results and not args.redo:
+                        continue
+                    try:
+                        r = fly_wind(d, mode, wind, seed, args.speedup, beams_rate_hz=args.beams_rate_hz,
+                                     robust_m=args.robust_m)
+                    except RuntimeError as exc:
+                        print(f"{key}: {exc}", flush=True)
+                        continue
+                    r.update(row=row, speedup=args.speedup, load=load(), provenance=provenance())
+                    results[key] = r
+                    print(f"{key:34s} delivered/planned {100 * r['ratio']:5.1f} %  worst margin "
+                          f"{r['worst_margin_db']:+6.2f} dB  (schedule beams same track "
+                          f"{100 * r['schedule_beams_ratio']:5.1f} %, {r['schedule_beams_worst_margin_db']:+.2f} dB)"
+                          f"  slot error max {r['max_slot_error_m']:.1f} m", flush=True)
+                    out.write_text(json.dumps(results, indent=2, default=float) + "\n")
+
+
 def main() -> None:
     from benchmarks.common import load, provenance
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -118,8 +218,19 @@ def main() -> None:
     ap.add_argument("--speedup", type=float, default=10.0)
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results/bench_flight.json")
+    ap.add_argument("--wind", default=None, help="wind rows: steady wind speeds [m/s], e.g. 8,5,0")
+    ap.add_argument("--seeds", default="1")
+    ap.add_argument("--modes", default="mission,offboard,online,robust")
+    ap.add_argument("--beams-rate-hz", type=float, default=2.0)
+    ap.add_argument("--robust-m", type=float, default=0.7)
+    ap.add_argument("--redo", action="store_true", help="fly rows already in the results again")
     args = ap.parse_args()
     args.plans.mkdir(parents=True, exist_ok=True)
+    if args.wind is not None:
+        if args.rows == ",".join(ROWS):
+            args.rows = "quick_dyn,paper_px4_dyn"
+        main_wind(args)
+        return
     results = json.loads(args.out.read_text()) if args.out.is_file() else {}
     for row in args.rows.split(","):
         d, plan_s = ensure_plan(row, args.plans, args.workers)

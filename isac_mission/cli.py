@@ -281,6 +281,11 @@ def _first_waypoint_seq(plan_path: Path) -> int | None:
     return None
 
 
+class BeamsChoice(str, enum.Enum):
+    schedule = "schedule"
+    online = "online"
+
+
 class OnInterrupt(str, enum.Enum):
     rtl = "rtl"
     loiter = "loiter"
@@ -289,8 +294,10 @@ class OnInterrupt(str, enum.Enum):
 def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | None,
                 timeout_s: float | None = None, retries: int = 5, item_timeout_s: float = 1.5,
                 heartbeat_timeout_s: float = 10.0, on_interrupt: str = "rtl",
-                source_system: int = 255, source_component: int = 190, verbose: bool = False):
-    """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd.
+                source_system: int = 255, source_component: int = 190, verbose: bool = False,
+                beams=None):
+    """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd
+    (with ``beams``, an started :class:`~isac_mission.beams.online.OnlineBeams`, in force).
 
     SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
     from .flight.link import sigterm_as_interrupt, upload_and_fly
@@ -312,7 +319,7 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
             raise ScenarioError(f"--record needs the plan's solution: {sol_dir / 'solution.npz'} "
                                 f"is missing (run `isac-mission plan` into {sol_dir})")
         recorder = FlightRecorder(record, Solution.load(sol_dir),
-                                  start_item_seq=_first_waypoint_seq(plan_path))
+                                  start_item_seq=_first_waypoint_seq(plan_path), beams=beams)
 
     def phase(text: str) -> None:
         if verbose:
@@ -362,6 +369,10 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
                       retries=retries, item_timeout_s=item_timeout,
                       heartbeat_timeout_s=heartbeat_timeout, on_interrupt=on_interrupt.value,
                       source_system=source_system, source_component=source_component, verbose=verbose)
+    _report_upload(plan_file, connect, res, start=start, record=record)
+
+
+def _report_upload(plan_file: Path, connect: str, res, *, start: bool, record: Path | None) -> None:
     from .flight.params import params_path_for
     if params_path_for(plan_file).is_file():
         err.print(f"set and verified the parameters of {params_path_for(plan_file)}", markup=False,
@@ -387,17 +398,66 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
         timeout: Optional[float] = typer.Option(None, help="bound on each wait [s]"),
         heartbeat_timeout: float = typer.Option(10.0, help="wait this long for a heartbeat [s]"),
         source_system: int = _SOURCE_SYSTEM, source_component: int = _SOURCE_COMPONENT,
+        beams: BeamsChoice = typer.Option(BeamsChoice.schedule, help="beams in force: the plan's "
+                                          "schedule by plan time, or online (re-optimised at the "
+                                          "telemetry position; needs --record)"),
+        beams_rate_hz: float = typer.Option(4.0, help="--beams online: solves per second of plan time"),
+        robust_m: float = typer.Option(0.0, help="--beams online: sensing held over a circle of this "
+                                                 "radius [m] around the estimate"),
         verbose: bool = typer.Option(False, "--verbose", "-v", help="print each step")) -> None:
     """Fly a plan: mission mode (upload, verify, start) or, with --offboard, PX4 OFFBOARD on the plan's clock."""
     _check_link_options(retries=5, source_system=source_system, source_component=source_component,
                         timeout=timeout, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout)
+    if offboard and not (math.isfinite(rate_hz) and 20.0 <= rate_hz <= 200.0):
+        raise ScenarioError(f"--rate-hz: must be in [20, 200] Hz, got {rate_hz:g}")
+    with _online_beams(plan_dir, beams.value, beams_rate_hz, robust_m, record, verbose) as online:
+        _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
+             source_component, verbose, online)
+    if online is not None:
+        s = online.summary()
+        err.print(f"online beams: {s['solves']} solves (median {1e3 * (s['solve_s_median'] or 0):.0f} ms "
+                  f"wall), {s['late_ticks']} late ticks, {s['failed']} failed", highlight=False)
+
+
+@contextlib.contextmanager
+def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, record, verbose: bool):
+    """The started OnlineBeams of ``fly --beams online`` (None for the schedule), closed after."""
+    if not (math.isfinite(robust_m) and robust_m >= 0):
+        raise ScenarioError(f"--robust-m: must be a radius >= 0 m, got {robust_m:g}")
+    if not (math.isfinite(rate_hz) and 0 < rate_hz <= 50):
+        raise ScenarioError(f"--beams-rate-hz: must be in (0, 50] Hz, got {rate_hz:g}")
+    if beams != "online":
+        if robust_m > 0:
+            raise ScenarioError("--robust-m: applies to --beams online only")
+        yield None
+        return
+    if record is None:
+        raise ScenarioError("--beams online: needs --record (the beams in force are recorded there)")
+    from .beams.online import OnlineBeams
+    from .solution import Solution
+    if not (plan_dir / "solution.npz").exists():
+        raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
+    with OnlineBeams(Solution.load(plan_dir), rate_hz=rate_hz, robust_m=robust_m) as ob:
+        first = ob.start()
+        if verbose:
+            err.print(f"online beams: worker started, first solve {1e3 * first:.0f} ms", highlight=False)
+        yield ob
+
+
+def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
+         source_component, verbose, online) -> None:
+    if not offboard and online is not None:
+        plan_file = plan_dir / "mission.plan"
+        res = fly_mission(plan_file, connect, start=True, record=record, timeout_s=timeout,
+                          heartbeat_timeout_s=heartbeat_timeout, source_system=source_system,
+                          source_component=source_component, verbose=verbose, beams=online)
+        _report_upload(plan_file, connect, res, start=True, record=record)
+        return
     if not offboard:
         upload(plan_dir / "mission.plan", connect=connect, start=True, record=record, timeout=timeout,
                retries=5, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout, on_interrupt=OnInterrupt.rtl,
                source_system=source_system, source_component=source_component, verbose=verbose)
         return
-    if not (math.isfinite(rate_hz) and 20.0 <= rate_hz <= 200.0):
-        raise ScenarioError(f"--rate-hz: must be in [20, 200] Hz, got {rate_hz:g}")
     from .flight.link import connect as link_connect, sigterm_as_interrupt
     from .flight.offboard import fly_offboard
     from .solution import Solution
@@ -407,7 +467,7 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
     recorder = None
     if record is not None:
         from .flight.recording import FlightRecorder
-        recorder = FlightRecorder(record, sol)
+        recorder = FlightRecorder(record, sol, beams=online)
 
     def phase(text: str) -> None:
         if verbose:

@@ -6,6 +6,12 @@ position with the beams in force (point i's beams while round(t / slot_s) = i on
 in ``flight.rrd``): its 0 is the MISSION_ITEM_REACHED of the waypoint at q[0], i.e. where the
 plan's t = 0 is flown (the motion leaves q[0]; for a beam schedule its first instant). The
 slot-time position error is |flown(t_i) - q[i]| at the schedule's instants t_i = i slot_s.
+
+*Flown position*: the simulator's truth (``world/uav/true_position``, sitl-mock's TRUE_NED) when
+the recording has it -- what the users get -- else the telemetry estimate; ``position_source``
+says which. *Beams in force*: the schedule's, or from each ``beams/in_force`` row on (online
+beams, :mod:`beams.online`) at the telemetry time it was logged; ``delivered_schedule`` is the
+schedule's beams along the same track (the paired comparison: beams do not move the vehicle).
 """
 
 from __future__ import annotations
@@ -26,28 +32,41 @@ class FlownReport:
     max_slot_error_m: float
     median_slot_error_m: float
     mission_start_s: float         # telemetry time of the plan clock's 0
+    position_source: str = "telemetry"   # "true" (simulator) or "telemetry" (the estimate)
+    beams_source: str = "schedule"       # "schedule" or "online"
+    delivered_schedule: float | None = None        # the schedule's beams on the same track
+    worst_margin_schedule_db: float | None = None
+    online_updates: int = 0
 
     @property
     def ratio(self) -> float:
         return self.delivered / self.planned
 
     def lines(self) -> list[str]:
-        return [f"delivered vs planned:   {self.delivered:.3f} vs {self.planned:.3f} bps/Hz "
-                f"({100 * self.ratio:.1f} %; time average over the plan window at the flown "
-                f"position, beams in force)",
-                f"worst sensing margin over the plan window: {self.worst_margin_db:+.2f} dB",
-                f"slot-time position error: max {self.max_slot_error_m:.2f} m, median "
-                f"{self.median_slot_error_m:.2f} m"]
+        where = "true" if self.position_source == "true" else "telemetry (estimated)"
+        out = [f"delivered vs planned:   {self.delivered:.3f} vs {self.planned:.3f} bps/Hz "
+               f"({100 * self.ratio:.1f} %; time average over the plan window at the {where} "
+               f"position, {self.beams_source} beams in force)",
+               f"worst sensing margin over the plan window: {self.worst_margin_db:+.2f} dB"]
+        if self.delivered_schedule is not None and self.beams_source != "schedule":
+            out.append(f"the schedule's beams on the same track: {self.delivered_schedule:.3f} bps/Hz "
+                       f"({100 * self.delivered_schedule / self.planned:.1f} %), worst margin "
+                       f"{self.worst_margin_schedule_db:+.2f} dB ({self.online_updates} online "
+                       f"beam updates)")
+        out.append(f"slot-time position error: max {self.max_slot_error_m:.2f} m, median "
+                   f"{self.median_slot_error_m:.2f} m")
+        return out
 
 
-def flown_track(rrd: str | Path) -> tuple[np.ndarray, np.ndarray, float]:
-    """Telemetry times [s], local positions (T, 3) [m] and the plan clock's 0 from a flight.rrd.
+def flown_track(rrd) -> tuple[np.ndarray, np.ndarray, float]:
+    """Telemetry times [s], local positions (T, 3) [m] and the plan clock's 0 from a flight.rrd
+    (a path, or a recording already read back with ``recording.read_rrd``).
 
     Raises ValueError when the recording has no telemetry or the plan clock never started."""
     from ..flight.recording.common import FLIGHT_TIMELINE
     from ..flight.recording.read import read_rrd
 
-    data = read_rrd(rrd)
+    data = read_rrd(rrd) if isinstance(rrd, (str, Path)) else rrd
     rows = data.component("world/uav/flown", "Points3D:positions", FLIGHT_TIMELINE)
     if not rows:
         raise ValueError(f"{rrd}: no telemetry")
@@ -60,14 +79,120 @@ def flown_track(rrd: str | Path) -> tuple[np.ndarray, np.ndarray, float]:
     return t, pos, t0
 
 
-def review_flight(sol, rrd: str | Path) -> FlownReport:
-    """:class:`FlownReport` of the flight in ``rrd`` against its plan ``sol`` (module docstring)."""
-    t, pos, t0 = flown_track(rrd)
+def true_track(data) -> tuple[np.ndarray, np.ndarray] | None:
+    """Times [s] and true local positions (T, 3) [m] from a read-back recording, or None."""
+    from ..flight.recording.common import FLIGHT_TIMELINE
+
+    rows = data.component("world/uav/true_position", "Points3D:positions", FLIGHT_TIMELINE)
+    if not rows:
+        return None
+    return (np.array([r[0] for r in rows], dtype=float),
+            np.array([r[1][0] for r in rows], dtype=float))
+
+
+@dataclasses.dataclass(frozen=True)
+class LoggedBeams:
+    """Beams that came into force at telemetry times ``times_s`` (U,): w (U, K, M), R (U, M, M)."""
+
+    times_s: np.ndarray
+    w: np.ndarray
+    R: np.ndarray
+    sources: tuple
+
+    @classmethod
+    def none(cls, sol) -> "LoggedBeams":
+        K, M = sol.w.shape[1:]
+        return cls(np.zeros(0), np.zeros((0, K, M), complex),
+                   np.zeros((0, M, M), complex), ())
+
+
+def logged_beams(data, sol) -> LoggedBeams:
+    """The ``beams/in_force`` rows of a read-back flight recording (:mod:`recording.flight`)."""
+    from ..flight.recording.common import FLIGHT_TIMELINE
+
+    def col(name):
+        return data.component("beams/in_force", name, FLIGHT_TIMELINE)
+
+    rows = col("w_re")
+    if not rows:
+        return LoggedBeams.none(sol)
+    K, M = sol.w.shape[1:]
+    t = np.array([r[0] for r in rows], dtype=float)
+    w = np.array([r[1] for r in rows], float) + 1j * np.array([r[1] for r in col("w_im")], float)
+    R = np.array([r[1] for r in col("R_re")], float) + 1j * np.array([r[1] for r in col("R_im")], float)
+    src = tuple(r[1][0] if isinstance(r[1], list) else r[1] for r in col("source"))
+    return LoggedBeams(t, w.reshape(-1, K, M), R.reshape(-1, M, M), src)
+
+
+class _WithBeams:
+    """``sol`` with its beams replaced by ``w``, ``Rs`` (for :func:`delivered.evaluate`)."""
+
+    def __init__(self, sol, w, Rs):
+        self._sol, self.w, self.Rs = sol, w, Rs
+
+    def __getattr__(self, name):
+        return getattr(self._sol, name)
+
+
+def along_track_in_force(sol, times_s, positions_m, altitudes_m, *, mission_start_s: float,
+                         beams: LoggedBeams, nodes_per_piece: int = 4) -> dl.Delivered:
+    """:func:`delivered.along_track` with ``beams`` in force from their times on (before the
+    first, and without any, the schedule's by plan time). The window is cut at the schedule's
+    switches, the path samples and every logged change, so no piece straddles a change."""
+    t0 = float(mission_start_s)
+    t = np.asarray(times_s, dtype=float) - t0
+    keep = np.concatenate([[True], np.diff(t) > 0])
+    pt = t[keep]
+    pq = np.asarray(positions_m, float)[keep, :2]
+    alt = np.asarray(altitudes_m, float)[keep]
+    lo, hi = dl.schedule_window_s(sol)
+    sw = np.asarray(beams.times_s, float) - t0
+    inner = np.concatenate([(np.arange(sol.N - 1) + 0.5) * sol.slot_s, pt, sw])
+    breaks = np.unique(np.concatenate([[lo, hi], inner[(inner > lo) & (inner < hi)]]))
+    tn, wn, piece = dl._nodes(breaks, nodes_per_piece)
+    mids = 0.5 * (breaks[:-1] + breaks[1:])
+    k = np.searchsorted(sw, mids, side="right") - 1         # the last change at or before
+    idx = np.where(k >= 0, sol.N + k, dl.beams_in_force(sol, mids))[piece]
+    allb = _WithBeams(sol, np.concatenate([sol.w, beams.w]), np.concatenate([sol.Rs, beams.R]))
+    pos = np.column_stack([np.interp(tn, pt, pq[:, 0]), np.interp(tn, pt, pq[:, 1])])
+    rate, margin = dl.evaluate(allb, idx, pos, np.interp(tn, pt, alt))
+    j = int(np.argmin(margin))
+    return dl.Delivered(avg_weighted_sum_rate=float(wn @ rate / (hi - lo)),
+                        sample_avg_rate=float(sol.avg_weighted_sum_rate),
+                        worst_margin_db=float(margin[j]), worst_margin_time_s=float(tn[j]),
+                        window_s=(lo, hi), motion=dl.path_motion(pt, pq), times_s=tn,
+                        weights_s=wn, sum_rate=rate, margin_db=margin)
+
+
+def review_flight(sol, rrd: str | Path, *, use_truth: bool = True) -> FlownReport:
+    """:class:`FlownReport` of the flight in ``rrd`` against its plan ``sol`` (module docstring).
+
+    ``use_truth=False`` judges at the telemetry estimate even when the truth was recorded."""
+    from ..flight.recording.read import read_rrd
+
+    data = read_rrd(rrd)
+    t, pos, t0 = flown_track(data)
+    truth = true_track(data) if use_truth else None
+    source = "telemetry"
+    if truth is not None and truth[0].size >= 2:
+        t, pos = truth
+        source = "true"
+    order = np.argsort(t, kind="stable")
+    t, pos = t[order], pos[order]
     keep = np.concatenate([[True], np.diff(t) > 0])
     t, pos = t[keep], pos[keep]
-    d = dl.along_track(sol, t, pos[:, :2], np.maximum(pos[:, 2], 1.0), mission_start_s=t0)
+    alt = np.maximum(pos[:, 2], 1.0)
+    logged = logged_beams(data, sol)
+    d = along_track_in_force(sol, t, pos, alt, mission_start_s=t0, beams=logged)
+    d_sched = d if not logged.times_s.size else \
+        along_track_in_force(sol, t, pos, alt, mission_start_s=t0, beams=LoggedBeams.none(sol))
     ts = t0 + np.arange(sol.N) * sol.slot_s
     flown = np.column_stack([np.interp(ts, t, pos[:, 0]), np.interp(ts, t, pos[:, 1])])
     err = np.linalg.norm(flown - np.asarray(sol.q, float), axis=1)
     return FlownReport(float(sol.avg_weighted_sum_rate), d.avg_weighted_sum_rate,
-                       d.worst_margin_db, float(err.max()), float(np.median(err)), t0)
+                       d.worst_margin_db, float(err.max()), float(np.median(err)), t0,
+                       position_source=source,
+                       beams_source="online" if "online" in logged.sources else "schedule",
+                       delivered_schedule=d_sched.avg_weighted_sum_rate,
+                       worst_margin_schedule_db=d_sched.worst_margin_db,
+                       online_updates=int(sum(s == "online" for s in logged.sources)))

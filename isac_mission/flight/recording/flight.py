@@ -1,4 +1,13 @@
-"""``flight.rrd``: telemetry of a flight against its plan (timeline ``flight_time``)."""
+"""``flight.rrd``: telemetry of a flight against its plan (timeline ``flight_time``).
+
+Beams in force: the schedule's (point round(plan_t / slot_s)) unless online beams
+(:class:`~isac_mission.beams.online.OnlineBeams`, given as ``beams``) have come into force; every
+change of the beams in force is logged on ``beams/in_force`` (the beams themselves and where
+they come from, :meth:`FlightRecorder.log_beams`), per sample ``beams/online`` (1 = online beams
+in force, 0 = the schedule's) and late ticks / failed solves on ``beams/events``.  The live
+``rates/*`` and ``beampattern/*`` series use the beams in force at the estimate; the review
+(:mod:`analysis.flown`) re-evaluates them at the true position.
+"""
 
 from __future__ import annotations
 
@@ -61,8 +70,10 @@ class FlightRecorder:
                  start_radius_m: float = 5.0,
                  use_flown_altitude: bool = True, trail_min_step_m: float = 0.5,
                  heatmap_extent_m: Any = None, heatmap_step_m: float | None = None,
-                 blueprint: bool = True) -> None:
+                 blueprint: bool = True, beams: Any = None) -> None:
         self.path = Path(path)
+        self.beams = beams            # OnlineBeams or None (the schedule's beams)
+        self._in_force = None         # the online BeamsInForce in force, None = the schedule's
         self.solution = solution
         self.start_radius_m = float(start_radius_m)
         self.use_flown_altitude = bool(use_flown_altitude)
@@ -107,6 +118,11 @@ class FlightRecorder:
         for k in range(sol.K):
             rec.log(f"rates/user_{k}", rr.SeriesLines(names=f"user {k}"), static=True)
         rec.log("rates/sum", rr.SeriesLines(names="weighted sum", widths=2.5), static=True)
+        b = self.beams
+        mode = ("schedule: the plan's beams by plan time" if b is None else
+                f"online: re-optimised at the telemetry position at {b.rate_hz:g} Hz (plan clock), "
+                f"robust radius {b.robust_m:g} m, warm-started from the schedule")
+        rec.log("beams/mode", rr.TextDocument(mode, media_type=rr.MediaType.TEXT), static=True)
         self._heat = _Heatmap(sol, extent, step)
         self._heat.log_static(rec)
 
@@ -161,7 +177,17 @@ class FlightRecorder:
             plan_t = None if self._t0 is None else t - self._t0
             n, planned = self._slot_and_planned(plan_t)
             alt = max(float(sample.rel_alt_m), 1.0) if self.use_flown_altitude else H
-            rates, gains, thr = evaluate_at(sol, n, pos[:2], alt)
+            if self.beams is not None and plan_t is not None \
+                    and plan_t <= (sol.N - 0.5) * sol.slot_s:       # to the end of the window
+                # telemetry velocity is NED: (east, north) = (vy, vx)
+                new = self.beams.step(plan_t, pos[:2], (float(sample.vy_mps), float(sample.vx_mps)))
+                self._drain_beam_events(t)
+                if new is not None:
+                    self._log_beams_locked(t, new)
+            if self._in_force is None:
+                rates, gains, thr = evaluate_at(sol, n, pos[:2], alt)
+            else:
+                rates, gains, thr = sol.evaluate(pos[:2], self._in_force.w, self._in_force.R, alt)
             err = float(math.hypot(pos[0] - planned[0], pos[1] - planned[1]))
             sum_rate = float(rates @ sol.alpha)
 
@@ -181,6 +207,8 @@ class FlightRecorder:
                                                      labels=[f"slot {n}"], colors=_UAV_RGB,
                                                      radii=5.0))
             rec.log("mission/current_item", rr.Scalars(float(sample.current_seq)))
+            if self.beams is not None:
+                rec.log("beams/online", rr.Scalars(float(self._in_force is not None)))
             rec.log("mission/slot", rr.Scalars(float(n)))
             if plan_t is not None:
                 rec.log("mission/plan_time_s", rr.Scalars(float(plan_t)))
@@ -203,6 +231,36 @@ class FlightRecorder:
             return FlightPoint(time_s=t, position_m=pos, slot=n, plan_time_s=plan_t,
                                planned_m=planned, tracking_error_m=err, rates=rates,
                                sum_rate=sum_rate, gains=gains, thresholds=thr)
+
+    def log_beams(self, time_s: float, beams) -> None:
+        """Log that ``beams`` (a :class:`~isac_mission.beams.online.BeamsInForce`) are in force
+        from telemetry time ``time_s`` on."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("FlightRecorder is closed")
+            self._log_beams_locked(float(time_s), beams)
+
+    def _log_beams_locked(self, t: float, b) -> None:
+        self._in_force = b if b.source == "online" else None
+        rec = self._rec
+        rec.set_time(FLIGHT_TIMELINE, duration=t)
+        w, R = np.asarray(b.w, complex), np.asarray(b.R, complex)
+        rec.log("beams/in_force", rr.AnyValues(
+            w_re=w.real.ravel(), w_im=w.imag.ravel(), R_re=R.real.ravel(), R_im=R.imag.ravel(),
+            shape=np.array([w.shape[0], w.shape[1]], dtype=np.int64),
+            source=b.source, applied_at_plan_s=float(b.applied_at_s),
+            solved_for_plan_s=float("nan") if b.solved_for_s is None else float(b.solved_for_s),
+            solve_s=float(b.solve_s), center_m=np.asarray(b.center_m, float).ravel(),
+            warm_index=int(b.index)))
+        rec.log("beams/solve_s", rr.Scalars(float(b.solve_s)))
+
+    def _drain_beam_events(self, t: float) -> None:
+        ev = self.beams.events
+        if ev:
+            self._rec.set_time(FLIGHT_TIMELINE, duration=t)
+            for _, text in ev:
+                self._rec.log("beams/events", rr.TextLog(text))
+            ev.clear()
 
     def log_item_reached(self, seq: int, time_s: float) -> None:
         """Log MISSION_ITEM_REACHED ``seq`` at telemetry time ``time_s``.

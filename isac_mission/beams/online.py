@@ -1,0 +1,250 @@
+"""Beams that follow the vehicle: P3 re-solved in flight at the position the vehicle reports.
+
+A real ISAC transmitter knows its own position only through its navigation estimate, so the
+online beams are optimised at the *telemetry* position (GPS noise included), while the delivered
+rate is judged at the true one (:mod:`analysis.flown`).
+
+Each solve (:func:`solve_online`) is P3 (eqs 7-10) with the fast method at a centre ``c``,
+warm-started from the schedule's beams nearest in plan time, with the sensing constraint (10a)
+imposed from every point of a small set (virtual targets, :func:`schedule.segment_scenario`):
+
+* the *segment* the beams will be in force over, and where the vehicle is now: the estimate
+  moved along its velocity over [0, latency + 2 periods] (:data:`SEGMENT_POINTS` points), as the
+  dense schedule imposes sensing on each beam's segment; ``c`` is the estimate moved to the
+  middle of the expected time in force, latency + period / 2 (the latency is the running mean
+  of the plan time from a job's submission to its collection);
+* with ``robust_m`` = r > 0, also the :data:`ROBUST_DIRECTIONS` points c + r (cos phi, sin phi)
+  of a circle of radius r around ``c`` (the error ellipse of a per-axis error of r / sqrt(2)
+  ... r; with a ULA the gains depend on the distance only, eq. 5, so the circle's points bound
+  the gain toward every target over the disc's extreme distances). The rate (eq. 8) stays at
+  ``c``: it is the beams' objective; robustness buys the sensing margin, not the rate.
+
+:class:`OnlineBeams` runs the solves in one worker *process* (the set-point stream and the
+telemetry loop never wait on a solve, and the GIL is not shared): every ``1 / rate_hz`` of plan
+time a job is submitted with the latest estimate if the worker is idle; if it is still busy the
+tick is *late* and the beams in force stay (counted and logged). A finished solve comes into
+force at the plan time it is collected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing as mp
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+
+import numpy as np
+
+from ..model.scenario import Scenario
+from .schedule import segment_scenario
+
+#: Points on the robust circle (every 360 / n degrees, from east).
+ROBUST_DIRECTIONS = 8
+#: Points of the segment that carry the sensing rows (from the estimate to a period past the
+#: expected end of the beams' time in force).
+SEGMENT_POINTS = 4
+#: SCA iterations per online solve: warm from the schedule's beams a few steps track the optimum
+#: (benchmarks/RESULTS.md, issue 18: online beams).
+ONLINE_MAX_ITER = 10
+#: Default solve rate [Hz of plan time].
+DEFAULT_RATE_HZ = 4.0
+
+
+def uncertainty_points(center_m, radius_m: float, n: int = ROBUST_DIRECTIONS) -> np.ndarray:
+    """(n, 2) points c + r (cos phi_i, sin phi_i), phi_i = 2 pi i / n; (0, 2) for r = 0."""
+    if radius_m <= 0:
+        return np.zeros((0, 2))
+    phi = 2.0 * np.pi * np.arange(int(n)) / int(n)
+    return np.asarray(center_m, float).reshape(1, 2) + radius_m * np.column_stack([np.cos(phi), np.sin(phi)])
+
+
+def sensing_set(center_m, segment_m: np.ndarray, radius_m: float) -> np.ndarray:
+    """Every position the sensing rows are imposed from: the segment and the robust circle."""
+    seg = np.asarray(segment_m, float).reshape(-1, 2)
+    return np.vstack([seg, uncertainty_points(center_m, radius_m)])
+
+
+@dataclasses.dataclass(frozen=True)
+class OnlineJob:
+    """One solve: centre (2,) [m], the sensing positions (L, 2) [m], the warm start (w, R)."""
+
+    center_m: np.ndarray
+    sensing_m: np.ndarray
+    warm: tuple[np.ndarray, np.ndarray]
+    max_iter: int = ONLINE_MAX_ITER
+
+
+@dataclasses.dataclass(frozen=True)
+class OnlineResult:
+    w: np.ndarray
+    R: np.ndarray
+    objective: float              # weighted sum rate at the centre [bps/Hz]
+    solve_s: float                # wall-clock of the solve
+    status: str
+
+
+def solve_online(sc: Scenario, job: OnlineJob) -> OnlineResult:
+    """P3 at ``job.center_m`` with sensing from every ``job.sensing_m`` (module docstring)."""
+    from .sca import optimize_beams
+
+    t0 = time.perf_counter()
+    s = sc if sc.gamma <= 0 or len(job.sensing_m) == 0 else \
+        segment_scenario(sc, job.center_m, job.sensing_m)
+    r = optimize_beams(s, job.center_m, method="fast", design="isac", warm=job.warm,
+                       max_iter=int(job.max_iter))
+    return OnlineResult(r.w, r.R, float(r.objective), time.perf_counter() - t0, str(r.status))
+
+
+# ------------------------------------------------------------------ the worker process
+_WORKER_SC: Scenario | None = None
+
+
+def _init_worker(sc: Scenario) -> None:
+    global _WORKER_SC
+    _WORKER_SC = sc
+
+
+def _work(job: OnlineJob) -> OnlineResult:
+    return solve_online(_WORKER_SC, job)
+
+
+@dataclasses.dataclass(frozen=True)
+class BeamsInForce:
+    """The beams in force from plan time ``applied_at_s`` on.
+
+    source : "schedule" (the plan's beams by plan time) or "online"
+    solved_for_s : plan time of the estimate the solve used (None for the schedule)
+    center_m : where the rate was optimised (the schedule point for "schedule")
+    solve_s : wall-clock solve time (0 for the schedule)
+    index : the schedule point whose beams warm-started the solve (or are in force)
+    """
+
+    w: np.ndarray
+    R: np.ndarray
+    source: str
+    applied_at_s: float
+    solved_for_s: float | None
+    center_m: np.ndarray
+    solve_s: float
+    index: int
+
+
+class OnlineBeams:
+    """Online beams for the schedule ``sol`` at ``rate_hz`` (plan clock); see the module doc.
+
+    Call :meth:`start` before the plan (it starts the worker and times one solve), then
+    :meth:`step` with every new estimate; it returns the beams that came into force, if any.
+    ``events`` collects one line per late tick or failed solve (what the recorder logs).
+    """
+
+    def __init__(self, sol, *, rate_hz: float = DEFAULT_RATE_HZ, robust_m: float = 0.0,
+                 max_iter: int = ONLINE_MAX_ITER) -> None:
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be > 0, not {rate_hz!r}")
+        if not (math.isfinite(robust_m) and robust_m >= 0):
+            raise ValueError(f"robust_m must be >= 0, not {robust_m!r}")
+        self.sol, self.period_s, self.robust_m = sol, 1.0 / float(rate_hz), float(robust_m)
+        self.max_iter = int(max_iter)
+        self.rate_hz = float(rate_hz)
+        self._pool: ProcessPoolExecutor | None = None
+        self._job: tuple[Future, float, OnlineJob, int] | None = None
+        self._next_tick = -math.inf
+        self._last_tau = -math.inf
+        self.latency_s = 0.5 * self.period_s     # plan-clock latency estimate (running mean)
+        self.solves = 0
+        self.late = 0
+        self.failed = 0
+        self.events: list[tuple[float, str]] = []
+        self.solve_times_s: list[float] = []
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> float:
+        """Start the worker and solve once at the schedule's first point (compiles the cvxpy
+        problem there, not in flight). Returns that solve's wall-clock time."""
+        # spawn: the parent has threads (the set-point stream, rerun), which fork does not copy
+        self._pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
+                                         initializer=_init_worker, initargs=(self.sol.scenario,))
+        q0 = np.asarray(self.sol.q[0], float)
+        job = OnlineJob(q0, sensing_set(q0, q0[None], self.robust_m), (self.sol.w[0], self.sol.Rs[0]),
+                        self.max_iter)
+        return self._pool.submit(_work, job).result().solve_s
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> "OnlineBeams":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ flight
+    def schedule_index(self, tau_s: float) -> int:
+        """The schedule point in force at plan time ``tau_s`` (round(tau / slot_s), clipped)."""
+        return int(np.clip(math.floor(tau_s / self.sol.slot_s + 0.5), 0, self.sol.N - 1))
+
+    def job_for(self, tau_s: float, pos_m, vel_mps) -> tuple[OnlineJob, int]:
+        """The solve for an estimate (position (2,) [m], velocity (2,) [m/s]) at plan time
+        ``tau_s``: the segment [latency, latency + period] ahead along the velocity."""
+        p, v = np.asarray(pos_m, float).reshape(2), np.asarray(vel_mps, float).reshape(2)
+        # in force from about now + latency for a period (longer if the next solve is late):
+        # the rate at the middle of that, the sensing rows from here to a period past its end
+        mid = self.latency_s + 0.5 * self.period_s
+        ahead = np.linspace(0.0, self.latency_s + 2.0 * self.period_s, SEGMENT_POINTS)
+        seg = p + ahead[:, None] * v
+        center = p + mid * v
+        i = self.schedule_index(tau_s + mid)
+        return OnlineJob(center, sensing_set(center, seg, self.robust_m),
+                         (self.sol.w[i], self.sol.Rs[i]), self.max_iter), i
+
+    def step(self, tau_s: float, pos_m, vel_mps) -> BeamsInForce | None:
+        """Collect a finished solve (returned: in force from ``tau_s``), then submit a new one if
+        a tick is due. Never waits for the worker."""
+        out = None
+        if tau_s < self._last_tau:        # the plan clock was restarted: tick from here
+            self._next_tick = -math.inf
+        self._last_tau = tau_s
+        if self._job is not None and self._job[0].done():
+            fut, t_sub, job, i = self._job
+            self._job = None
+            try:
+                res = fut.result()
+            except Exception as exc:          # infeasible here, solver failure: keep the beams
+                self.failed += 1
+                self.events.append((tau_s, f"online solve for t = {t_sub:.2f} s failed "
+                                           f"({type(exc).__name__}: {exc}); previous beams stay"))
+            else:
+                self.solves += 1
+                self.solve_times_s.append(res.solve_s)
+                self.latency_s = 0.7 * self.latency_s + 0.3 * max(tau_s - t_sub, 0.0)
+                out = BeamsInForce(res.w, res.R, "online", tau_s, t_sub, job.center_m,
+                                   res.solve_s, i)
+        if tau_s >= self._next_tick:
+            if math.isfinite(self._next_tick):
+                ticks = math.floor((tau_s - self._next_tick) / self.period_s) + 1
+                self._next_tick += ticks * self.period_s
+            else:                          # the first tick (or the first after a restart)
+                ticks, self._next_tick = 1, tau_s + self.period_s
+            if self._job is not None:
+                self.late += ticks
+                self.events.append((tau_s, f"online solve for t = {self._job[1]:.2f} s still "
+                                           f"running at the tick: previous beams stay"))
+            else:
+                if ticks > 1:       # ticks skipped while the loop was away
+                    self.late += ticks - 1
+                if self._pool is None:
+                    raise RuntimeError("OnlineBeams.start() was not called")
+                job, i = self.job_for(tau_s, pos_m, vel_mps)
+                self._job = (self._pool.submit(_work, job), tau_s, job, i)
+        return out
+
+    def summary(self) -> dict:
+        st = np.asarray(self.solve_times_s, float)
+        return {"rate_hz": self.rate_hz, "robust_m": self.robust_m, "solves": self.solves,
+                "late_ticks": self.late, "failed": self.failed,
+                "solve_s_median": float(np.median(st)) if st.size else None,
+                "solve_s_max": float(st.max()) if st.size else None,
+                "latency_plan_s": self.latency_s}
