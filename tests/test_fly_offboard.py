@@ -100,3 +100,37 @@ def test_fly_offboard_refused_exits_3_naming_the_ack(quick_plan_dir):
     assert r.returncode == 3, r.stderr
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "OFFBOARD refused" in lines[0] and "MAV_RESULT_DENIED" in lines[0], r.stderr
+
+
+def test_fly_offboard_with_online_beams_records_the_online_beams_in_force(sitl, quick_plan_dir, tmp_path):
+    """``fly --offboard --beams online --robust-m``: the beams in force come from the online
+    solver, are logged in flight.rrd (read back), and the review judges them at the true position."""
+    from isac_mission.analysis.flown import logged_beams, review_flight
+    from isac_mission.flight.recording.common import FLIGHT_TIMELINE
+    from isac_mission.flight.recording.read import read_rrd
+    items, home = read_plan_items(quick_plan_dir / "mission.plan")
+    mock = sitl("--speedup", "4", f"--home={home[0]:.7f},{home[1]:.7f},{home[2]:.2f}", "--max-speed-mps", "20",
+                "--wind-mps", "5", "--gust-mps", "1", "--gps-noise-m", "0.3", "--seed", "2",
+                "--param", "MPC_Z_VEL_MAX_UP=8", "--param", "MPC_LAND_SPEED=3", "--param", "MPC_Z_VEL_MAX_DN=4")
+    rec = tmp_path / "flight.rrd"
+    r = run_isac_mission("fly", quick_plan_dir, "--connect", f"udpout:127.0.0.1:{mock.port}", "--offboard",
+                         "--beams", "online", "--beams-rate-hz", "1", "--robust-m", "0.5", "--record", rec,
+                         timeout=600)
+    assert r.returncode == 0, r.stderr
+    line = next(ln for ln in r.stderr.splitlines() if ln.startswith("online beams:"))
+    solves = int(line.split(":")[1].split("solves")[0])
+    data = read_rrd(rec)
+    assert data.text("beams/mode").startswith("online")
+    sources = [s for _, s in data.component("beams/in_force", "source", FLIGHT_TIMELINE)]
+    assert len(sources) == solves >= 2
+    assert all((s[0] if isinstance(s, list) else s) == "online" for s in sources)
+    sol = Solution.load(quick_plan_dir)
+    lb = logged_beams(data, sol)
+    power = np.sum(np.abs(lb.w) ** 2, axis=(1, 2)) + np.real(np.trace(lb.R, axis1=1, axis2=2))
+    assert np.all(power <= sol.scenario.max_power_w * (1 + 1e-6))
+    online_flag = data.scalars("beams/online", FLIGHT_TIMELINE)
+    assert online_flag.values.max() == 1.0
+    rep = review_flight(sol, rec)
+    assert rep.beams_source == "online" and rep.online_updates == solves
+    assert rep.position_source == "true"           # sitl-mock's TRUE_NED, not the estimate
+    assert rep.delivered_schedule is not None and rep.delivered > 0
