@@ -13,6 +13,12 @@ COMMAND_ACK result, exit 3), arm, climb to H, fly to the plan's start, run the p
 autopilot's time (``time_boot_ms``, simulated time on sitl-mock, so any speed-up works), then
 NAV_LAND and wait for the disarm.  The stream rate is wall-clock (default 25 Hz), so at a
 speed-up X the vehicle sees 25 / X set-points per simulated second: keep it above PX4's 2 Hz.
+
+The telemetry loop only reads messages and updates the set-point: each telemetry sample goes to
+``on_sample`` (the recorder, online beams) through a queue served by its own thread
+(:class:`_Sink`), so a slow recorder never makes the loop fall behind the autopilot's clock
+(measured: with the recorder inline, a loaded machine let the UDP backlog grow until the
+set-points trailed the plan by tens of metres).
 """
 
 from __future__ import annotations
@@ -124,6 +130,40 @@ class _Stream:
             self._stop.wait(self.period)
 
 
+class _Sink:
+    """Calls ``fn(item)`` for every :meth:`put` item, in order, from one thread; :meth:`close`
+    drains the queue and re-raises the first exception ``fn`` raised."""
+
+    def __init__(self, fn: Callable) -> None:
+        import queue
+        self.fn, self.q = fn, queue.SimpleQueue()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="offboard-telemetry-sink", daemon=True)
+        self._thread.start()
+
+    def put(self, item) -> None:
+        self.q.put(item)
+
+    def _run(self) -> None:
+        while (item := self.q.get()) is not _STOP:
+            if self.error is None:
+                try:
+                    self.fn(item)
+                except BaseException as exc:   # re-raised by close() in the caller's thread
+                    self.error = exc
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self.q.put(_STOP)
+            self._thread.join()
+        if self.error is not None:
+            err, self.error = self.error, None
+            raise err
+
+
+_STOP = object()
+
+
 class _Telemetry:
     """The vehicle's local position and clock, and TelemetrySamples for a recorder."""
 
@@ -183,7 +223,17 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
     say = on_phase or (lambda text: None)
     plan = OffboardPlan.from_solution(sol, home_position(client))
     wait_s = plan.duration_s + 120.0 if timeout_s is None else float(timeout_s)
-    tel = _Telemetry(client, on_sample)
+    sink = _Sink(on_sample) if on_sample is not None else None
+    tel = _Telemetry(client, sink.put if sink is not None else None)
+    try:
+        return _fly(client, plan, tel, rate_hz, wait_s, say, on_plan_start)
+    finally:
+        if sink is not None:
+            sink.close()
+
+
+def _fly(client: MavlinkClient, plan: OffboardPlan, tel: "_Telemetry", rate_hz: float, wait_s: float,
+         say: Callable[[str], None], on_plan_start: Callable[[float], None] | None) -> FlightResult:
     tel.until(lambda: tel.ned is not None, 10.0, "LOCAL_POSITION_NED")
     alt = float(-plan.pos_ned[0, 2])
     stream = _Stream(client, rate_hz)

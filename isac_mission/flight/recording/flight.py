@@ -28,6 +28,10 @@ from .common import (BODY_AXES_M, FLIGHT_TIMELINE, TelemetryLike, _FLOWN_RGB, _H
                      _summary_doc, evaluate_at)
 
 
+#: Shortest telemetry time between two frames of the ground beampattern map [s].
+HEAT_MIN_INTERVAL_S = 0.5
+
+
 @dataclasses.dataclass(frozen=True)
 class FlightPoint:
     """What :meth:`FlightRecorder.log_sample` logged for one telemetry sample."""
@@ -83,6 +87,7 @@ class FlightRecorder:
         self._lock = threading.Lock()
         self._trail: list[list[float]] = []
         self._last_heat_slot: int | None = None
+        self._last_heat_t = -math.inf
         self._closed = False
         self.samples = 0
         self._origin = tuple(float(v) for v in np.asarray(solution.origin, dtype=float)[:3])
@@ -224,9 +229,11 @@ class FlightRecorder:
                     rec.log(f"beampattern/point_{j}/gain_db", rr.Scalars(float(gdb[j])))
                 if np.isfinite(tdb[j]):
                     rec.log(f"beampattern/point_{j}/threshold_db", rr.Scalars(float(tdb[j])))
-            if n != self._last_heat_slot:
+            # the ground map costs a grid evaluation: at most one per HEAT_MIN_INTERVAL_S (a dense
+            # schedule changes point several times a second)
+            if n != self._last_heat_slot and t - self._last_heat_t >= HEAT_MIN_INTERVAL_S:
                 self._heat.log_frame(rec, n, pos[:2], alt)
-                self._last_heat_slot = n
+                self._last_heat_slot, self._last_heat_t = n, t
             self.samples += 1
             return FlightPoint(time_s=t, position_m=pos, slot=n, plan_time_s=plan_t,
                                planned_m=planned, tracking_error_m=err, rates=rates,
