@@ -12,8 +12,8 @@ from numpy.testing import assert_allclose
 from conftest import one_error_line, run_isac_mission
 from isac_mission.analysis import delivered as dl
 from isac_mission.analysis import flown
-from isac_mission.beams.online import (OnlineBeams, OnlineJob, sensing_set, solve_online,
-                                       uncertainty_points)
+from isac_mission.beams.online import (OnlineBeams, OnlineJob, prefer_online, sensing_set,
+                                       solve_online, uncertainty_points)
 from isac_mission.solution import Solution
 
 
@@ -29,6 +29,15 @@ def _hand_margins(sol, points_m, w, R):
         gain = np.sum(np.abs(a.conj() @ w.T) ** 2, axis=1) + np.real(np.einsum("jm,mn,jn->j", a.conj(), R, a))
         out.append(np.min(gain / (sol.gamma * d ** 2)))
     return np.array(out)
+
+
+def test_online_beams_replace_the_schedule_only_when_predicted_better():
+    # (worst margin dB, rate): the sensing shortfall first, then the rate
+    assert prefer_online((-0.2, 10.0), (-2.0, 12.0))       # fixes a shortfall
+    assert not prefer_online((-2.0, 12.0), (-0.2, 10.0))
+    assert not prefer_online((0.5, 10.0), (0.1, 10.5))      # both meet sensing: the rate decides
+    assert prefer_online((0.0, 10.6), (1.0, 10.5))
+    assert not prefer_online((-0.03, 11.0), (0.0, 11.0))     # equal within the tolerance, equal rate
 
 
 def test_uncertainty_points_lie_on_the_circle():
@@ -101,6 +110,11 @@ def test_review_with_the_schedule_logged_as_beams_in_force_equals_the_schedule(q
     got = flown.along_track_in_force(sol, tt, pos, alt, mission_start_s=t0, beams=same)
     assert_allclose(got.avg_weighted_sum_rate, ref.avg_weighted_sum_rate, rtol=1e-9)
     assert_allclose(got.worst_margin_db, ref.worst_margin_db, atol=1e-9)
+    # a "schedule" row puts the schedule's beams (by plan time) back in force
+    back = flown.LoggedBeams(np.array([t0 - 1.0, t0 - 0.5 * sol.slot_s]), sol.w[:2] * 0.5, sol.Rs[:2] * 0.5,
+                             ("online", "schedule"))
+    got = flown.along_track_in_force(sol, tt, pos, alt, mission_start_s=t0, beams=back)
+    assert_allclose(got.avg_weighted_sum_rate, ref.avg_weighted_sum_rate, rtol=1e-12)
     # other beams in force do change it
     other = flown.LoggedBeams(switches[:1], sol.w[:1], sol.Rs[:1], ("online",))
     assert flown.along_track_in_force(sol, tt, pos, alt, mission_start_s=t0, beams=other

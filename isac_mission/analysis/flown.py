@@ -37,6 +37,7 @@ class FlownReport:
     delivered_schedule: float | None = None        # the schedule's beams on the same track
     worst_margin_schedule_db: float | None = None
     online_updates: int = 0
+    schedule_updates: int = 0          # online solves that left (or put back) the schedule's
 
     @property
     def ratio(self) -> float:
@@ -52,7 +53,7 @@ class FlownReport:
             out.append(f"the schedule's beams on the same track: {self.delivered_schedule:.3f} bps/Hz "
                        f"({100 * self.delivered_schedule / self.planned:.1f} %), worst margin "
                        f"{self.worst_margin_schedule_db:+.2f} dB ({self.online_updates} online "
-                       f"beam updates)")
+                       f"beam updates, {self.schedule_updates} back to the schedule's)")
         out.append(f"slot-time position error: max {self.max_slot_error_m:.2f} m, median "
                    f"{self.median_slot_error_m:.2f} m")
         return out
@@ -137,7 +138,7 @@ class _WithBeams:
 def along_track_in_force(sol, times_s, positions_m, altitudes_m, *, mission_start_s: float,
                          beams: LoggedBeams, nodes_per_piece: int = 4) -> dl.Delivered:
     """:func:`delivered.along_track` with ``beams`` in force from their times on (before the
-    first, and without any, the schedule's by plan time). The window is cut at the schedule's
+    first, without any, and from a row whose source is "schedule", the schedule's by plan time). The window is cut at the schedule's
     switches, the path samples and every logged change, so no piece straddles a change."""
     t0 = float(mission_start_s)
     t = np.asarray(times_s, dtype=float) - t0
@@ -152,7 +153,9 @@ def along_track_in_force(sol, times_s, positions_m, altitudes_m, *, mission_star
     tn, wn, piece = dl._nodes(breaks, nodes_per_piece)
     mids = 0.5 * (breaks[:-1] + breaks[1:])
     k = np.searchsorted(sw, mids, side="right") - 1         # the last change at or before
-    idx = np.where(k >= 0, sol.N + k, dl.beams_in_force(sol, mids))[piece]
+    back = np.array([s != "online" for s in beams.sources], dtype=bool)   # schedule again
+    online = (k >= 0) & ~back[np.maximum(k, 0)] if back.size else k >= 0
+    idx = np.where(online, sol.N + k, dl.beams_in_force(sol, mids))[piece]
     allb = _WithBeams(sol, np.concatenate([sol.w, beams.w]), np.concatenate([sol.Rs, beams.R]))
     pos = np.column_stack([np.interp(tn, pt, pq[:, 0]), np.interp(tn, pt, pq[:, 1])])
     rate, margin = dl.evaluate(allb, idx, pos, np.interp(tn, pt, alt))
@@ -192,7 +195,8 @@ def review_flight(sol, rrd: str | Path, *, use_truth: bool = True) -> FlownRepor
     return FlownReport(float(sol.avg_weighted_sum_rate), d.avg_weighted_sum_rate,
                        d.worst_margin_db, float(err.max()), float(np.median(err)), t0,
                        position_source=source,
-                       beams_source="online" if "online" in logged.sources else "schedule",
+                       beams_source="online" if logged.times_s.size else "schedule",
                        delivered_schedule=d_sched.avg_weighted_sum_rate,
                        worst_margin_schedule_db=d_sched.worst_margin_db,
-                       online_updates=int(sum(s == "online" for s in logged.sources)))
+                       online_updates=int(sum(s == "online" for s in logged.sources)),
+                       schedule_updates=int(sum(s == "schedule" for s in logged.sources)))

@@ -19,6 +19,13 @@ imposed from every point of a small set (virtual targets, :func:`schedule.segmen
   the gain toward every target over the disc's extreme distances). The rate (eq. 8) stays at
   ``c``: it is the beams' objective; robustness buys the sensing margin, not the rate.
 
+Each solve is then compared (:func:`predict`, :func:`prefer_online`) with the schedule's beams on
+the positions predicted over the expected time in force (the estimate along its velocity): the
+online beams come into force only when predicted better (smaller sensing shortfall, then a
+higher rate); otherwise the schedule's beams by plan time are (back) in force. Measured why: with
+good tracking the schedule (points every 2-3 m, each optimised for its own point) beats beams
+held for a whole solve period.
+
 :class:`OnlineBeams` runs the solves in one worker *process* (the set-point stream and the
 telemetry loop never wait on a solve, and the GIL is not shared): every ``1 / rate_hz`` of plan
 time a job is submitted with the latest estimate if the worker is idle; if it is still busy the
@@ -47,6 +54,8 @@ SEGMENT_POINTS = 4
 #: SCA iterations per online solve: warm from the schedule's beams a few steps track the optimum
 #: (benchmarks/RESULTS.md, issue 18: online beams).
 ONLINE_MAX_ITER = 10
+#: Predicted positions over the time in force at which online and schedule beams are compared.
+COMPARE_POINTS = 4
 #: Default solve rate [Hz of plan time].
 DEFAULT_RATE_HZ = 4.0
 
@@ -73,6 +82,11 @@ class OnlineJob:
     sensing_m: np.ndarray
     warm: tuple[np.ndarray, np.ndarray]
     max_iter: int = ONLINE_MAX_ITER
+    #: predicted positions (P, 2) over the beams' expected time in force, and the schedule's
+    #: beams in force there (P, K, M), (P, M, M): the solve is compared with them
+    compare_m: np.ndarray | None = None
+    compare_w: np.ndarray | None = None
+    compare_R: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +96,8 @@ class OnlineResult:
     objective: float              # weighted sum rate at the centre [bps/Hz]
     solve_s: float                # wall-clock of the solve
     status: str
+    use_schedule: bool = False    # the schedule's beams are predicted at least as good
+    predicted: dict | None = None  # online / schedule: worst margin [dB], mean rate [bps/Hz]
 
 
 def solve_online(sc: Scenario, job: OnlineJob) -> OnlineResult:
@@ -93,7 +109,40 @@ def solve_online(sc: Scenario, job: OnlineJob) -> OnlineResult:
         segment_scenario(sc, job.center_m, job.sensing_m)
     r = optimize_beams(s, job.center_m, method="fast", design="isac", warm=job.warm,
                        max_iter=int(job.max_iter))
-    return OnlineResult(r.w, r.R, float(r.objective), time.perf_counter() - t0, str(r.status))
+    use_schedule, pred = False, None
+    if job.compare_m is not None:
+        P = len(job.compare_m)
+        on = predict(sc, job.compare_m, np.repeat(r.w[None], P, 0), np.repeat(r.R[None], P, 0))
+        sch = predict(sc, job.compare_m, job.compare_w, job.compare_R)
+        use_schedule = not prefer_online(on, sch)
+        pred = {"online": on, "schedule": sch}
+    return OnlineResult(r.w, r.R, float(r.objective), time.perf_counter() - t0, str(r.status),
+                        use_schedule, pred)
+
+
+#: Margins within this much [dB] count as equal when online and schedule beams are compared.
+COMPARE_TOL_DB = 0.05
+
+
+def predict(sc: Scenario, positions_m, w, R) -> tuple[float, float]:
+    """(worst sensing margin [dB] over the positions and targets, mean weighted sum rate) of the
+    beams w[p], R[p] at positions[p] (eqs 8-10a)."""
+    ch, margins, rates = sc.channel, [], []
+    for q, wp, Rp in zip(np.asarray(positions_m, float), w, R):
+        rate, gain, thr = ch.evaluate(q, wp, Rp, sc.gamma)
+        rates.append(float(rate @ sc.alpha))
+        if sc.gamma > 0:
+            margins.append(float(10 * np.log10(np.maximum(gain, 1e-300) / thr).min()))
+    return (min(margins) if margins else math.inf), float(np.mean(rates))
+
+
+def prefer_online(online: tuple[float, float], schedule: tuple[float, float]) -> bool:
+    """Online beams replace the schedule's when predicted better: first the sensing shortfall
+    min(margin, 0), then the rate (lexicographic; margins within COMPARE_TOL_DB are equal)."""
+    so, ss = min(online[0], 0.0), min(schedule[0], 0.0)
+    if abs(so - ss) > COMPARE_TOL_DB:
+        return so > ss
+    return online[1] > schedule[1]
 
 
 # ------------------------------------------------------------------ the worker process
@@ -155,6 +204,7 @@ class OnlineBeams:
         self.solves = 0
         self.late = 0
         self.failed = 0
+        self.kept_schedule = 0
         self.events: list[tuple[float, str]] = []
         self.solve_times_s: list[float] = []
 
@@ -197,8 +247,11 @@ class OnlineBeams:
         seg = p + ahead[:, None] * v
         center = p + mid * v
         i = self.schedule_index(tau_s + mid)
+        during = self.latency_s + self.period_s * np.linspace(0.0, 1.0, COMPARE_POINTS)
+        cmp_idx = [self.schedule_index(tau_s + float(a)) for a in during]
         return OnlineJob(center, sensing_set(center, seg, self.robust_m),
-                         (self.sol.w[i], self.sol.Rs[i]), self.max_iter), i
+                         (self.sol.w[i], self.sol.Rs[i]), self.max_iter,
+                         p + during[:, None] * v, self.sol.w[cmp_idx], self.sol.Rs[cmp_idx]), i
 
     def step(self, tau_s: float, pos_m, vel_mps) -> BeamsInForce | None:
         """Collect a finished solve (returned: in force from ``tau_s``), then submit a new one if
@@ -220,8 +273,13 @@ class OnlineBeams:
                 self.solves += 1
                 self.solve_times_s.append(res.solve_s)
                 self.latency_s = 0.7 * self.latency_s + 0.3 * max(tau_s - t_sub, 0.0)
-                out = BeamsInForce(res.w, res.R, "online", tau_s, t_sub, job.center_m,
-                                   res.solve_s, i)
+                if res.use_schedule:
+                    out = BeamsInForce(self.sol.w[i], self.sol.Rs[i], "schedule", tau_s, t_sub,
+                                       job.center_m, res.solve_s, i)
+                else:
+                    out = BeamsInForce(res.w, res.R, "online", tau_s, t_sub, job.center_m,
+                                       res.solve_s, i)
+                self.kept_schedule += int(res.use_schedule)
         if tau_s >= self._next_tick:
             if math.isfinite(self._next_tick):
                 ticks = math.floor((tau_s - self._next_tick) / self.period_s) + 1
@@ -244,7 +302,7 @@ class OnlineBeams:
     def summary(self) -> dict:
         st = np.asarray(self.solve_times_s, float)
         return {"rate_hz": self.rate_hz, "robust_m": self.robust_m, "solves": self.solves,
-                "late_ticks": self.late, "failed": self.failed,
+                "late_ticks": self.late, "failed": self.failed, "kept_schedule": self.kept_schedule,
                 "solve_s_median": float(np.median(st)) if st.size else None,
                 "solve_s_max": float(st.max()) if st.size else None,
                 "latency_plan_s": self.latency_s}
