@@ -14,7 +14,7 @@ Wind rows (issue 18), ``--wind 8,5,0 --seeds 1 --modes mission,offboard,online,r
 dynamics-aware quick_px4 and paper_px4 plans (``--rows`` from quick_dyn, paper_px4_dyn) flown with
 ``isac-mission fly`` on sitl-mock with steady wind W m/s (from north), 3 m/s Gauss-Markov gusts and
 0.5 m GPS noise, seeded; climb and landing are made faster (outside the plan window) to save
-time. Modes: ``mission`` (fly = upload --start), ``offboard`` (fly --offboard, the schedule's
+time. Modes: ``mission`` (fly = upload --start), ``mission_online`` (the same with --beams online), ``offboard`` (fly --offboard, the schedule's
 beams), ``online`` (fly --offboard --beams online), ``robust`` (the same with --robust-m
 ``--robust-m``); a ``replan`` column is left for fly --replan (not built here). Delivered and
 margin are evaluated at the *true* position (TRUE_NED); for online rows also the schedule's beams
@@ -126,7 +126,7 @@ WIND_GUST_MPS = 3.0
 WIND_GPS_NOISE_M = 0.5
 FAST_CLIMB = ["MPC_Z_VEL_MAX_UP=8", "MPC_Z_V_AUTO_UP=8", "MPC_Z_VEL_MAX_DN=4", "MPC_Z_V_AUTO_DN=4",
               "MPC_LAND_SPEED=3"]
-MODES = ("mission", "offboard", "online", "robust", "replan")
+MODES = ("mission", "mission_online", "offboard", "online", "robust", "replan")
 
 
 def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
@@ -149,9 +149,9 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
            "--record", str(rrd)]
     if mode == "replan":
         cmd += ["--offboard", "--replan", "--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
-    elif mode != "mission":
+    elif not mode.startswith("mission"):
         cmd += ["--offboard", "--rate-hz", "50"]
-    if mode in ("online", "robust"):
+    if mode in ("online", "robust", "mission_online"):
         cmd += ["--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
     if mode == "robust":
         cmd += ["--robust-m", str(robust_m)]

@@ -464,6 +464,9 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
     if not (plan_dir / "solution.npz").exists():
         raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
     sol = Solution.load(plan_dir)
+    from .flight.params import params_path_for, read_params, set_and_verify
+    pf = params_path_for(plan_dir / "mission.plan")
+    params = read_params(pf) if pf.is_file() else None
     recorder = None
     if record is not None:
         from .flight.recording import FlightRecorder
@@ -477,6 +480,9 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
         with link_connect(connect, heartbeat_timeout_s=heartbeat_timeout, console=err,
                           source_system=source_system, source_component=source_component,
                           tlog=record.with_suffix(".tlog") if record is not None else None) as client:
+            if params is not None:   # the plan's speed and acceleration limits hold in OFFBOARD too
+                phase(f"setting {len(params)} parameters: {', '.join(params)}")
+                set_and_verify(client, params)
             res = fly_offboard(client, sol, rate_hz=rate_hz, timeout_s=timeout, on_phase=phase,
                                on_sample=recorder.log_sample if recorder else None,
                                on_plan_start=recorder.mark_mission_start if recorder else None)

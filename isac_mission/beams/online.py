@@ -30,7 +30,9 @@ held for a whole solve period.
 telemetry loop never wait on a solve, and the GIL is not shared): every ``1 / rate_hz`` of plan
 time a job is submitted with the latest estimate if the worker is idle; if it is still busy the
 tick is *late* and the beams in force stay (counted and logged). A finished solve comes into
-force at the plan time it is collected.
+force at the plan time it is collected and stays in force until a newer one, or until the end
+of the segment its sensing rows cover (then the schedule's beams are back; a solve collected
+after that end is discarded as stale).
 """
 
 from __future__ import annotations
@@ -197,7 +199,7 @@ class OnlineBeams:
         self.max_iter = int(max_iter)
         self.rate_hz = float(rate_hz)
         self._pool: ProcessPoolExecutor | None = None
-        self._job: tuple[Future, float, OnlineJob, int] | None = None
+        self._job: tuple[Future, float, OnlineJob, int, float] | None = None
         self._next_tick = -math.inf
         self._last_tau = -math.inf
         self.latency_s = 0.5 * self.period_s     # plan-clock latency estimate (running mean)
@@ -205,6 +207,8 @@ class OnlineBeams:
         self.late = 0
         self.failed = 0
         self.kept_schedule = 0
+        self.expired = 0
+        self._valid_until: float | None = None
         self.events: list[tuple[float, str]] = []
         self.solve_times_s: list[float] = []
 
@@ -261,10 +265,13 @@ class OnlineBeams:
             self._next_tick = -math.inf
         self._last_tau = tau_s
         if self._job is not None and self._job[0].done():
-            fut, t_sub, job, i = self._job
+            fut, t_sub, job, i, horizon = self._job
             self._job = None
             try:
                 res = fut.result()
+                if tau_s > horizon:
+                    raise TimeoutError(f"collected at t = {tau_s:.2f} s, after the {horizon:.2f} s "
+                                       f"its sensing rows cover (stale)")
             except Exception as exc:          # infeasible here, solver failure: keep the beams
                 self.failed += 1
                 self.events.append((tau_s, f"online solve for t = {t_sub:.2f} s failed "
@@ -276,10 +283,21 @@ class OnlineBeams:
                 if res.use_schedule:
                     out = BeamsInForce(self.sol.w[i], self.sol.Rs[i], "schedule", tau_s, t_sub,
                                        job.center_m, res.solve_s, i)
+                    self._valid_until = None
                 else:
                     out = BeamsInForce(res.w, res.R, "online", tau_s, t_sub, job.center_m,
                                        res.solve_s, i)
+                    self._valid_until = horizon
                 self.kept_schedule += int(res.use_schedule)
+        if out is None and self._valid_until is not None and tau_s > self._valid_until:
+            # past the positions its sensing rows cover: the schedule's beams are back
+            self.expired += 1
+            self.events.append((tau_s, f"online beams expired at t = {self._valid_until:.2f} s "
+                                       f"(no newer solve): the schedule's beams are back"))
+            self._valid_until = None
+            i = self.schedule_index(tau_s)
+            out = BeamsInForce(self.sol.w[i], self.sol.Rs[i], "schedule", tau_s, None,
+                               np.asarray(self.sol.q[i], float), 0.0, i)
         if tau_s >= self._next_tick:
             if math.isfinite(self._next_tick):
                 ticks = math.floor((tau_s - self._next_tick) / self.period_s) + 1
@@ -296,13 +314,15 @@ class OnlineBeams:
                 if self._pool is None:
                     raise RuntimeError("OnlineBeams.start() was not called")
                 job, i = self.job_for(tau_s, pos_m, vel_mps)
-                self._job = (self._pool.submit(_work, job), tau_s, job, i)
+                horizon = tau_s + self.latency_s + 2.0 * self.period_s    # the sensing rows' end
+                self._job = (self._pool.submit(_work, job), tau_s, job, i, horizon)
         return out
 
     def summary(self) -> dict:
         st = np.asarray(self.solve_times_s, float)
         return {"rate_hz": self.rate_hz, "robust_m": self.robust_m, "solves": self.solves,
                 "late_ticks": self.late, "failed": self.failed, "kept_schedule": self.kept_schedule,
+                "expired": self.expired,
                 "solve_s_median": float(np.median(st)) if st.size else None,
                 "solve_s_max": float(st.max()) if st.size else None,
                 "latency_plan_s": self.latency_s}
