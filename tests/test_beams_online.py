@@ -33,8 +33,9 @@ def _hand_margins(sol, points_m, w, R):
 
 def test_online_beams_replace_the_schedule_only_when_predicted_better():
     # (worst margin dB, rate): the sensing shortfall first, then the rate
-    assert prefer_online((-0.2, 10.0), (-2.0, 12.0))       # fixes a shortfall
-    assert not prefer_online((-2.0, 12.0), (-0.2, 10.0))
+    assert prefer_online((-0.2, 10.0), (-2.0, 12.0))       # fixes a shortfall > SHORTFALL_DB
+    assert not prefer_online((-2.0, 12.0), (-0.2, 10.0))    # a larger shortfall is never better
+    assert not prefer_online((0.0, 8.0), (-0.3, 12.0))      # a small shortfall is not worth the rate
     assert not prefer_online((0.5, 10.0), (0.1, 10.5))      # both meet sensing: the rate decides
     assert prefer_online((0.0, 10.6), (1.0, 10.5))
     assert not prefer_online((-0.03, 11.0), (0.0, 11.0))     # equal within the tolerance, equal rate

@@ -138,8 +138,9 @@ class _WithBeams:
 def along_track_in_force(sol, times_s, positions_m, altitudes_m, *, mission_start_s: float,
                          beams: LoggedBeams, nodes_per_piece: int = 4) -> dl.Delivered:
     """:func:`delivered.along_track` with ``beams`` in force from their times on (before the
-    first, without any, and from a row whose source is "schedule", the schedule's by plan time). The window is cut at the schedule's
-    switches, the path samples and every logged change, so no piece straddles a change."""
+    first, without any, and from a row whose source is "schedule", the schedule's by plan
+    time). The window is cut at the schedule's switches, the path samples and every logged
+    change, so no piece straddles a change."""
     t0 = float(mission_start_s)
     t = np.asarray(times_s, dtype=float) - t0
     keep = np.concatenate([[True], np.diff(t) > 0])

@@ -30,9 +30,9 @@ held for a whole solve period.
 telemetry loop never wait on a solve, and the GIL is not shared): every ``1 / rate_hz`` of plan
 time a job is submitted with the latest estimate if the worker is idle; if it is still busy the
 tick is *late* and the beams in force stay (counted and logged). A finished solve comes into
-force at the plan time it is collected and stays in force until a newer one, or until the end
-of the segment its sensing rows cover (then the schedule's beams are back; a solve collected
-after that end is discarded as stale).
+force at the plan time it is collected and stays in force until a newer one, or until half a
+period past the time it was solved for (latency + 1.5 periods; then the schedule's beams are
+back; a solve collected after that is discarded as stale).
 """
 
 from __future__ import annotations
@@ -124,6 +124,9 @@ def solve_online(sc: Scenario, job: OnlineJob) -> OnlineResult:
 
 #: Margins within this much [dB] count as equal when online and schedule beams are compared.
 COMPARE_TOL_DB = 0.05
+#: A predicted sensing shortfall of the schedule's beams beyond this [dB] is fixed by online
+#: beams whatever their rate (the flight goal is a worst margin >= -1 dB).
+SHORTFALL_DB = 0.5
 
 
 def predict(sc: Scenario, positions_m, w, R) -> tuple[float, float]:
@@ -139,12 +142,14 @@ def predict(sc: Scenario, positions_m, w, R) -> tuple[float, float]:
 
 
 def prefer_online(online: tuple[float, float], schedule: tuple[float, float]) -> bool:
-    """Online beams replace the schedule's when predicted better: first the sensing shortfall
-    min(margin, 0), then the rate (lexicographic; margins within COMPARE_TOL_DB are equal)."""
+    """Online beams replace the schedule's when predicted better: a higher rate without a larger
+    sensing shortfall min(margin, 0) (within COMPARE_TOL_DB), or, when the schedule's is short by
+    more than SHORTFALL_DB, a smaller shortfall. A small shortfall of the schedule is not worth
+    beams held for a whole solve period (measured on paper_px4: they cost a third of the rate)."""
     so, ss = min(online[0], 0.0), min(schedule[0], 0.0)
-    if abs(so - ss) > COMPARE_TOL_DB:
-        return so > ss
-    return online[1] > schedule[1]
+    if ss < -SHORTFALL_DB and so > ss + COMPARE_TOL_DB:
+        return True
+    return online[1] > schedule[1] and so >= ss - COMPARE_TOL_DB
 
 
 # ------------------------------------------------------------------ the worker process
@@ -314,7 +319,8 @@ class OnlineBeams:
                 if self._pool is None:
                     raise RuntimeError("OnlineBeams.start() was not called")
                 job, i = self.job_for(tau_s, pos_m, vel_mps)
-                horizon = tau_s + self.latency_s + 2.0 * self.period_s    # the sensing rows' end
+                # in force at most to half a period past the time they were solved for
+                horizon = tau_s + self.latency_s + 1.5 * self.period_s
                 self._job = (self._pool.submit(_work, job), tau_s, job, i, horizon)
         return out
 
