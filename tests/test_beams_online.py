@@ -134,3 +134,17 @@ def test_fly_bad_beam_options_exit_2_naming_the_option(quick_plan_dir, tmp_path,
                          timeout=60)
     assert r.returncode == 2, r.stderr
     assert option in one_error_line(r)
+
+
+def test_prediction_follows_the_plan_with_the_current_offset(quick_plan_dir):
+    sol = Solution.load(quick_plan_dir)
+    ob = OnlineBeams(sol, rate_hz=2.0)
+    tau, off = 0.4 * sol.N * sol.slot_s, np.array([1.5, -2.0])
+    here = ob.plan_at(tau)[0] + off
+    ahead = np.array([0.0, 0.7, 2.0])
+    t = np.arange(sol.N) * sol.slot_s
+    want = np.column_stack([np.interp(tau + ahead, t, sol.q[:, 0]), np.interp(tau + ahead, t, sol.q[:, 1])]) + off
+    assert_allclose(ob.predict_m(tau, here, ahead), want)
+    job, i = ob.job_for(tau, here, (0.0, 0.0))
+    assert_allclose(job.center_m, ob.predict_m(tau, here, [ob.latency_s + 0.5 * ob.period_s])[0])
+    assert i == ob.schedule_index(tau + ob.latency_s + 0.5 * ob.period_s)

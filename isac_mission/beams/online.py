@@ -8,9 +8,10 @@ Each solve (:func:`solve_online`) is P3 (eqs 7-10) with the fast method at a cen
 warm-started from the schedule's beams nearest in plan time, with the sensing constraint (10a)
 imposed from every point of a small set (virtual targets, :func:`schedule.segment_scenario`):
 
-* the *segment* the beams will be in force over, and where the vehicle is now: the estimate
-  moved along its velocity over [0, latency + 2 periods] (:data:`SEGMENT_POINTS` points), as the
-  dense schedule imposes sensing on each beam's segment; ``c`` is the estimate moved to the
+* the *segment* the beams will be in force over, and where the vehicle is now: the positions
+  predicted (:meth:`OnlineBeams.predict_m`: the plan ahead plus the estimate's current offset
+  from it) over [0, latency + 2 periods] (:data:`SEGMENT_POINTS` points), as the
+  dense schedule imposes sensing on each beam's segment; ``c`` is the position predicted at the
   middle of the expected time in force, latency + period / 2 (the latency is the running mean
   of the plan time from a job's submission to its collection);
 * with ``robust_m`` = r > 0, also the :data:`ROBUST_DIRECTIONS` points c + r (cos phi, sin phi)
@@ -20,7 +21,7 @@ imposed from every point of a small set (virtual targets, :func:`schedule.segmen
   ``c``: it is the beams' objective; robustness buys the sensing margin, not the rate.
 
 Each solve is then compared (:func:`predict`, :func:`prefer_online`) with the schedule's beams on
-the positions predicted over the expected time in force (the estimate along its velocity): the
+the positions predicted over the expected time in force: the
 online beams come into force only when predicted better (smaller sensing shortfall, then a
 higher rate); otherwise the schedule's beams by plan time are (back) in force. Measured why: with
 good tracking the schedule (points every 2-3 m, each optimised for its own point) beats beams
@@ -246,21 +247,34 @@ class OnlineBeams:
         return int(np.clip(math.floor(tau_s / self.sol.slot_s + 0.5), 0, self.sol.N - 1))
 
     def job_for(self, tau_s: float, pos_m, vel_mps) -> tuple[OnlineJob, int]:
-        """The solve for an estimate (position (2,) [m], velocity (2,) [m/s]) at plan time
-        ``tau_s``: the segment [latency, latency + period] ahead along the velocity."""
-        p, v = np.asarray(pos_m, float).reshape(2), np.asarray(vel_mps, float).reshape(2)
+        """The solve for an estimate (position (2,) [m]; the velocity (2,) [m/s] is not used: the
+        prediction follows the plan, :meth:`predict_m`) at plan time ``tau_s``."""
+        p = np.asarray(pos_m, float).reshape(2)
         # in force from about now + latency for a period (longer if the next solve is late):
         # the rate at the middle of that, the sensing rows from here to a period past its end
         mid = self.latency_s + 0.5 * self.period_s
         ahead = np.linspace(0.0, self.latency_s + 2.0 * self.period_s, SEGMENT_POINTS)
-        seg = p + ahead[:, None] * v
-        center = p + mid * v
+        seg = self.predict_m(tau_s, p, ahead)
+        center = self.predict_m(tau_s, p, np.array([mid]))[0]
         i = self.schedule_index(tau_s + mid)
         during = self.latency_s + self.period_s * np.linspace(0.0, 1.0, COMPARE_POINTS)
         cmp_idx = [self.schedule_index(tau_s + float(a)) for a in during]
         return OnlineJob(center, sensing_set(center, seg, self.robust_m),
                          (self.sol.w[i], self.sol.Rs[i]), self.max_iter,
-                         p + during[:, None] * v, self.sol.w[cmp_idx], self.sol.Rs[cmp_idx]), i
+                         self.predict_m(tau_s, p, during), self.sol.w[cmp_idx], self.sol.Rs[cmp_idx]), i
+
+    def plan_at(self, tau_s) -> np.ndarray:
+        """The schedule's position(s) at plan time(s) ``tau_s`` (linear, held at the ends)."""
+        t = np.arange(self.sol.N) * self.sol.slot_s
+        tau = np.atleast_1d(np.asarray(tau_s, float))
+        return np.column_stack([np.interp(tau, t, self.sol.q[:, 0]), np.interp(tau, t, self.sol.q[:, 1])])
+
+    def predict_m(self, tau_s: float, pos_m, ahead_s: np.ndarray) -> np.ndarray:
+        """Where the vehicle will be ``ahead_s`` after plan time ``tau_s``: the plan there plus
+        today's offset from it (a tracking error in wind drifts slowly; a constant-velocity
+        extrapolation over a solve's seconds of latency misses the plan's turns)."""
+        offset = np.asarray(pos_m, float).reshape(2) - self.plan_at(tau_s)[0]
+        return self.plan_at(tau_s + np.asarray(ahead_s, float)) + offset
 
     def step(self, tau_s: float, pos_m, vel_mps) -> BeamsInForce | None:
         """Collect a finished solve (returned: in force from ``tau_s``), then submit a new one if
