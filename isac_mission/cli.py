@@ -416,7 +416,8 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
     if online is not None:
         s = online.summary()
         err.print(f"online beams: {s['solves']} solves (median {1e3 * (s['solve_s_median'] or 0):.0f} ms "
-                  f"wall), {s['late_ticks']} late ticks, {s['failed']} failed", highlight=False)
+                  f"wall), {s['late_ticks']} late ticks, {s['failed']} failed, {s['kept_schedule']} kept "
+                  f"the schedule's, {s['expired']} expired", highlight=False, soft_wrap=True)
 
 
 @contextlib.contextmanager

@@ -119,11 +119,12 @@ def test_fly_offboard_with_online_beams_records_the_online_beams_in_force(sitl, 
     assert r.returncode == 0, r.stderr
     line = next(ln for ln in r.stderr.splitlines() if ln.startswith("online beams:"))
     solves = int(line.split(":")[1].split("solves")[0])
+    expired = int(line.split(",")[-1].split("expired")[0])   # each puts the schedule back: a row
     data = read_rrd(rec)
     assert data.text("beams/mode").startswith("online")
     sources = [s for _, s in data.component("beams/in_force", "source", FLIGHT_TIMELINE)]
     sources = [s[0] if isinstance(s, list) else s for s in sources]
-    assert len(sources) == solves >= 2
+    assert len(sources) == solves + expired and solves >= 2
     assert set(sources) <= {"online", "schedule"} and "online" in sources
     sol = Solution.load(quick_plan_dir)
     lb = logged_beams(data, sol)
@@ -132,6 +133,6 @@ def test_fly_offboard_with_online_beams_records_the_online_beams_in_force(sitl, 
     online_flag = data.scalars("beams/online", FLIGHT_TIMELINE)
     assert online_flag.values.max() == 1.0
     rep = review_flight(sol, rec)
-    assert rep.beams_source == "online" and rep.online_updates + rep.schedule_updates == solves
+    assert rep.beams_source == "online" and rep.online_updates + rep.schedule_updates == len(sources)
     assert rep.position_source == "true"           # sitl-mock's TRUE_NED, not the estimate
     assert rep.delivered_schedule is not None and rep.delivered > 0
