@@ -133,3 +133,77 @@ def test_value_gradient_with_multipliers_matches_finite_differences(quick):
     # the sdr method gives the same multipliers (same iterates, same KKT point)
     r1 = optimize_beams(quick, q0, method="sdr", rtol=1e-10, warm=(r0.w, r0.R))
     assert_allclose(r1.sensing_dual, r0.sensing_dual, rtol=2e-2, atol=1e-2 * r0.sensing_dual.max())
+
+
+# ------------------------------------------------------------------ ISAC >= every benchmark, FP2
+
+def _line_scenario(quick_toml):
+    """The issue's layout: users on the straight line start -> end (600 m apart), 14 steps of
+    at most 60 m, Gamma = -47 dB, a 20 m grid: the grid route (edges below 60 m) needs 15 hops
+    along the line, the straight flight (42.9 m steps) stays inside Q^h."""
+    import copy
+    data = copy.deepcopy(quick_toml)
+    data["radio"]["gamma_db"] = -47.0
+    data["uav"].update(start_m=[200.0, 500.0], end_m=[800.0, 500.0], duration_s=30.0, slots=15)
+    data["users"] = [{"position_m": [x, 500.0]} for x in (350.0, 500.0, 650.0)]
+    data["search"] = {"area_m": {"x": [200.0, 800.0], "y": [300.0, 700.0]}, "step_m": 20.0}
+    return im.parse_scenario(data)
+
+
+def test_a_flyable_benchmark_proves_fp2_and_isac_plans_it(quick_toml):
+    from isac_mission.planning import feasibility as fz
+    from isac_mission.planning.trajectory import plan_mobile
+    sc = _line_scenario(quick_toml)
+    report, gm = fz.check_scenario(sc, workers=2)
+    assert report.reachable and report.witness == "straight flight"
+    assert report.hops_needed == 14 and report.hops_available == 14
+    assert "by the straight flight" in "\n".join(report.lines())
+    # the grid route alone does not fit: that is what made plan refuse
+    fp = fz.reachability(sc, gm)
+    assert fp.witness == "straight flight" and fp.steps == 14
+    assert len(fz.graph_route(sc, fp.feasible_points, sc.start_m, sc.end_m, "fast")) - 1 == 15
+    # plan and check are one computation: the pruned map of plan gives the same answer
+    pruned, was_pruned = fz.plan_gamma_map(sc, workers=2)
+    fp_plan = fz.reachability(sc, pruned)
+    assert (fp_plan.witness, fp_plan.steps) == (fp.witness, fp.steps)
+    sf = plan_mobile(sc, "straight", workers=2)
+    isac = plan_mobile(sc, "isac", workers=2, init=np.array([500.0, 500.0]), max_outer=2)
+    assert isac.extra["fp2_witness"] == "straight flight"
+    assert isac.violations() == [] and sf.violations() == []
+    assert isac.avg_weighted_sum_rate >= sf.avg_weighted_sum_rate * (1 - 1e-12)
+
+
+def test_isac_is_no_worse_than_straight_or_fly_hover_fly_at_minus_40_db(quick):
+    """quick.toml at Gamma = -40 dB: SF (13.13 bps/Hz) beats FHF (12.39); ISAC started from FHF
+    only ended at 12.39. Now it starts from the better of the two and never decreases."""
+    from isac_mission.planning.trajectory import plan_mobile
+    sc = quick.replace(gamma_db=-40.0)
+    hov = im.plan_hover(sc, "isac", workers=2)
+    sf = plan_mobile(sc, "straight", workers=2).avg_weighted_sum_rate
+    fhf = plan_mobile(sc, "fly-hover-fly", workers=2, init=hov).avg_weighted_sum_rate
+    isac = plan_mobile(sc, "isac", workers=2, init=hov)
+    assert sf > fhf * 1.05                      # the case of the issue
+    assert isac.violations() == []
+    assert isac.avg_weighted_sum_rate >= max(sf, fhf) * (1 - 1e-4)
+    assert isac.extra["init"]["method"] == "straight"
+    assert np.all(np.diff(isac.history) >= 0.0)
+
+
+def test_an_infeasible_start_is_blended_into_the_feasible_set(quick):
+    """Gamma = -41 dB: FHF toward (450, 425) leaves Q^h; blended toward the graph route it keeps
+    the speed limit and every slot in Q^h, with t < 1 (not just the route)."""
+    from isac_mission.planning import feasibility as fz
+    from isac_mission.planning.trajectory import initial
+    sc = quick.replace(gamma_db=-41.0)
+    gm = fz.gamma_max_map(sc, workers=2)
+    fp = fz.reachability(sc, gm)
+    assert fp.witness == "grid route"
+    starts = initial.start_candidates(sc, np.array([450.0, 425.0]), sc.gamma, fp2=fp)
+    names = [c.name for c in starts]
+    assert names[0].startswith("graph-path") and "fly-hover-fly made feasible" in names
+    for c in starts:
+        assert_allclose(c.q[[0, -1]], [sc.start_m, sc.end_m], atol=0)
+        assert np.linalg.norm(np.diff(c.q, axis=0), axis=1).max() <= sc.max_step_m * (1 + 1e-9)
+        assert np.all(fz.slot_gamma_max(sc, c.q) >= sc.gamma)
+    blend = starts[names.index("fly-hover-fly made feasible")]
+    assert 0 < blend.info["blend_t"] < 1

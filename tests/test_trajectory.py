@@ -196,11 +196,18 @@ def test_outer_history_never_decreases(plans, design):
     assert [e["objective"] for e in log] == list(h[1:])
 
 
-def test_isac_history_starts_at_fly_hover_fly(plans):
-    """The initial trajectory is FHF toward the P1 hover point with cold beams, as FHF."""
+def test_isac_history_starts_at_the_best_of_fly_hover_fly_and_straight(plans):
+    """The initial trajectory is the better of FHF toward the P1 hover point and SF, with cold
+    beams as the benchmarks have them: the start value is the benchmarks' maximum exactly."""
     s = plans["isac"]
-    assert s.extra["init"]["method"] == "fly-hover-fly"
-    assert_allclose(s.history[0], plans["fly-hover-fly"].avg_weighted_sum_rate, rtol=1e-12)
+    cands = {c["method"]: c["objective"] for c in s.extra["init"]["candidates"]}
+    assert_allclose(cands["fly-hover-fly"], plans["fly-hover-fly"].avg_weighted_sum_rate,
+                    rtol=1e-12)
+    assert_allclose(cands["straight"], plans["straight"].avg_weighted_sum_rate, rtol=1e-12)
+    best = max(plans["fly-hover-fly"].avg_weighted_sum_rate,
+               plans["straight"].avg_weighted_sum_rate)
+    assert_allclose(s.history[0], best, rtol=1e-12)
+    assert s.extra["init"]["method"] == max(cands, key=cands.get)
 
 
 def test_fixed_beam_algorithm_history_and_p7_steps(quick, isac_fixed, plans):
@@ -333,6 +340,9 @@ def test_duration_too_short_to_connect_start_and_end(quick, gmap):
     msg = str(err.value)
     assert f"about {t_min:.1f} s" in msg
     assert "needs 4 steps" in msg and "3 are available" in msg
+    # the duration the message gives suffices (FP2 has a witness there), a hair less does not
+    assert feasibility.reachability(sc.replace(duration_s=t_min), pts).reachable
+    assert not feasibility.reachability(sc.replace(duration_s=0.99 * t_min), pts).reachable
     with pytest.raises(InfeasibleProblem, match=r"shortest feasible duration is about"):
         tj.plan_mobile(sc, "comm-only", workers=1, init=np.array([450.0, 425.0]))
 

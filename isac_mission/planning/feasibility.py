@@ -9,6 +9,14 @@
   is fixed, so this uses a shortest-hop search on the graph of grid points closer than
   V_max dt, with the start and end added as nodes. The routing the planners need (the
   Gamma_max map of the reachable region, the route itself, the slot checks) is here too.
+
+FP2 is one computation, :func:`reachability`, for ``isac-mission check`` and for the planner:
+a trajectory that stays in Q^h is a proof, whichever it is. The witnesses are tried in order:
+the grid route (cheap), the straight flight SF, then (when a hover point is given) the
+fly-hover-fly FHF toward it, each checked slot by slot (Gamma_max(q[n]) >= Gamma, the speed and
+acceleration limits by construction). So no design is refused where a benchmark flies: the
+grid route alone can need more hops than a straight line (edges below V_max dt on a grid whose
+step divides V_max dt give 2/3 of it along the line).
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -99,6 +108,7 @@ class FeasibilityReport:
     min_duration_s: float | None
     grid_points: int
     step_m: float
+    witness: str | None = None
 
     def lines(self) -> list[str]:
         out = [
@@ -115,8 +125,9 @@ class FeasibilityReport:
         if self.reachable is None:
             out.append("reachability: not checked (start or end infeasible)")
         elif self.reachable:
-            out.append(f"reachability: end reached from start in {self.hops_needed} of "
-                       f"{self.hops_available} available steps")
+            by = {"grid route": "a grid route"}.get(self.witness, f"the {self.witness}")
+            out.append(f"reachability: end reached in {self.hops_needed} of "
+                       f"{self.hops_available} available steps by {by}")
         else:
             need = (f"about {self.min_duration_s:.1f} s" if self.min_duration_s is not None
                     else "no duration suffices: start and end lie in different feasible regions")
@@ -169,8 +180,16 @@ def feasible_graph_path(points: np.ndarray, start: np.ndarray, end: np.ndarray, 
 
 
 def check_scenario(sc: Scenario, *, gamma_map: GammaMap | None = None, method: Method = "fast",
-                   workers: int | None = None) -> tuple[FeasibilityReport, GammaMap]:
-    """The feasibility report of ``isac-mission check`` (FP3 over the grid, FP2 reachability)."""
+                   workers: int | None = None,
+                   hover_point: Callable[[], np.ndarray] | None = None
+                   ) -> tuple[FeasibilityReport, GammaMap]:
+    """The feasibility report of ``isac-mission check`` (FP3 over the grid, FP2 reachability).
+
+    FP2 is :func:`reachability`, the planner's computation. ``hover_point`` gives the FHF
+    witness its hover point; by default it is the ISAC P1 optimum the planner's FHF flies to
+    (:func:`trajectory.initial.plan_hover_point`), computed only when neither the grid route
+    nor the straight flight is a witness.
+    """
     gm = gamma_map or gamma_max_map(sc, method=method, workers=workers)
     mask = gm.feasible(sc.gamma)
     best_q, best_g = gm.best()
@@ -178,45 +197,69 @@ def check_scenario(sc: Scenario, *, gamma_map: GammaMap | None = None, method: M
     g_end = min_sensing_power(sc, sc.end_m, method).gamma_max
     s_ok = sc.gamma <= g_start
     e_ok = sc.gamma <= g_end
-    reachable = hops = min_dur = None
+    reachable = hops = min_dur = witness = None
     if s_ok and e_ok:
-        feas_pts = gm.points[mask.ravel()]
-        path = feasible_graph_path(feas_pts, sc.start_m, sc.end_m, sc.max_step_m)
-        hops = route_steps(sc, path.points) if path is not None else None
-        if (sc.max_accel_mps2 is not None and hops is not None and hops > sc.slots - 1
-                and straight_steps(sc) <= sc.slots - 1 and np.all(
-                    slot_gamma_max(sc, _straight_probe(sc), method) >= sc.gamma)):
-            hops = straight_steps(sc)
-        reachable = hops is not None and hops <= sc.slots - 1
+        if hover_point is None:
+            def hover_point():
+                from .trajectory.initial import plan_hover_point
+                return plan_hover_point(sc, "isac", method, workers)[0]
+        fp = reachability(sc, gm, method, hover_point=hover_point)
+        reachable, hops, witness = fp.reachable, fp.steps, fp.witness
         if not reachable:
-            min_dur = shortest_feasible_duration(sc, feas_pts)
+            min_dur = shortest_feasible_duration(sc, gm.points[mask.ravel()], method)
     return FeasibilityReport(
         gamma_db=db(sc.gamma), feasible_fraction=float(mask.mean()),
         best_m=(float(best_q[0]), float(best_q[1])), best_gamma_max_db=db(best_g),
         start_gamma_max_db=db(g_start), end_gamma_max_db=db(g_end), start_feasible=bool(s_ok),
         end_feasible=bool(e_ok), reachable=reachable, hops_needed=hops,
         hops_available=sc.slots - 1, min_duration_s=min_dur, grid_points=int(mask.size),
-        step_m=sc.search_step_m), gm
+        step_m=sc.search_step_m, witness=witness), gm
 
 
-def shortest_feasible_duration(sc: Scenario, feasible_points: np.ndarray) -> float | None:
-    """Smallest T for which start and end connect inside Q^h with N slots, or None.
+def shortest_feasible_duration(sc: Scenario, feasible_points: np.ndarray,
+                               method: Method = "fast") -> float | None:
+    """The shortest duration T (N fixed) for which FP2 has a grid-route or straight-flight
+    witness (:func:`reachability` without the FHF), or None.
 
-    A path of length L fits into N - 1 steps of V~max T / N when T >= L N / ((N - 1) V~max);
-    the graph itself depends on the step, so the shortest path is taken on the grid graph with
-    edges up to the grid diagonal (the finest connectivity the grid can express). With an
-    acceleration limit the path is flown rest to rest per straight leg (one pause at each
-    corner, :func:`dynamics.route_steps`) and T = N x the shortest such slot (conservative).
+    ``feasible_points`` are Q^h's grid points (of an unpruned map: a longer T reaches further).
+    None when no path connects start and end through them at the finest connectivity the grid
+    expresses (edges up to the grid diagonal): then no duration suffices. Otherwise T is found by
+    bisection between the duration at which the shortest such path fits at full speed (a lower
+    bound) and a duration that has a witness (doubling), to 0.1 %; the returned T has a witness
+    (the planner succeeds with it), so it is never below a duration that failed.
     """
+    pts = np.asarray(feasible_points, dtype=float).reshape(-1, 2)
     link = max(sc.search_step_m * math.sqrt(2.0), sc.max_step_m)
-    path = feasible_graph_path(feasible_points, sc.start_m, sc.end_m, link, weighted=True)
+    path = feasible_graph_path(pts, sc.start_m, sc.end_m, link, weighted=True)
     if path is None:
         return None
     n = max(sc.slots - 1, 1)
     if sc.max_accel_mps2 is not None:
-        return sc.slots * dynamics.shortest_route_slot_s(path.points, n, sc.max_speed_mps,
-                                                         sc.max_accel_mps2)
-    return path.length_m * sc.slots / (n * sc.max_speed_mps)
+        lo = sc.slots * dynamics.shortest_route_slot_s(path.points, n, sc.max_speed_mps,
+                                                       sc.max_accel_mps2)
+    else:
+        lo = path.length_m * sc.slots / (n * sc.max_speed_mps)
+    gcache: dict = {}
+
+    def ok(T: float) -> bool:
+        scT = sc.replace(duration_s=T)
+        return reachability(scT, pts, method, _gamma_cache=gcache).reachable
+
+    lo = max(lo, 1e-9)
+    hi = max(lo, sc.duration_s)
+    for _ in range(12):
+        if ok(hi):
+            break
+        lo, hi = hi, 2.0 * hi
+    else:
+        return None
+    while hi - lo > 1e-3 * hi:
+        mid = 0.5 * (lo + hi)
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
 
 
 def require_feasible_endpoints(sc: Scenario, method: Method = "fast") -> None:
@@ -337,44 +380,135 @@ def plan_gamma_map(sc: Scenario, *, method: Method = "fast",
     return GammaMap(xs=xs, ys=ys, gamma_max=g.reshape(ys.size, xs.size)), True
 
 
-def fp2_route(sc: Scenario, gm: GammaMap, method: Method,
-         full_map=None) -> tuple[np.ndarray, np.ndarray]:
-    """FP2 reachability; returns (feasible grid points, route nodes) or raises.
+@dataclasses.dataclass(frozen=True, eq=False)
+class Reachability:
+    """FP2's answer (:func:`reachability`).
 
-    ``full_map()`` gives the unpruned map for the shortest-duration estimate of the message
-    when ``gm`` was pruned to the reachable ellipse.
+    witness : "grid route" | "straight flight" | "fly-hover-fly" | None (not reachable)
+    steps : steps the witness flies (the grid route's :func:`route_steps`; a trajectory's moving
+        steps), or, without a witness, the grid route's steps (None: no grid route at all)
+    available : N - 1
+    route : the grid route's nodes start -> end (None when there is none)
+    trajectory : (N, 2) slot positions of a benchmark witness (None for the grid route)
+    feasible_points : the grid points of Q^h inside the reachable ellipse (:func:`reachable_mask`)
+    left_feasible_set : the benchmark trajectories tried that fly but leave Q^h
     """
-    pts = gm.points[gm.feasible(sc.gamma).ravel()]
-    nodes = graph_route(sc, pts, sc.start_m, sc.end_m, method)
+
+    witness: str | None
+    steps: int | None
+    available: int
+    route: np.ndarray | None
+    trajectory: np.ndarray | None
+    feasible_points: np.ndarray
+    left_feasible_set: tuple = ()
+
+    @property
+    def reachable(self) -> bool:
+        return self.witness is not None
+
+
+def _moving_steps(q: np.ndarray) -> int:
+    return int(np.count_nonzero(np.linalg.norm(np.diff(q, axis=0), axis=1) > 1e-9))
+
+
+def _slots_feasible(sc: Scenario, q: np.ndarray, method: Method, cache: dict | None) -> bool:
+    """Gamma_max(q[n]) >= Gamma at every slot (``cache``: position -> Gamma_max)."""
+    if sc.gamma <= 0:
+        return True
+    if cache is None:
+        return bool(np.all(slot_gamma_max(sc, q, method) >= sc.gamma))
+    for p in np.asarray(q, dtype=float):
+        key = tuple(np.round(p, 9))
+        if key not in cache:
+            cache[key] = min_sensing_power(sc, p, method).gamma_max
+        if cache[key] < sc.gamma:
+            return False
+    return True
+
+
+def reachability(sc: Scenario, gm, method: Method = "fast", *,
+                 hover_point: Callable[[], np.ndarray] | None = None,
+                 _gamma_cache: dict | None = None) -> Reachability:
+    """FP2 (section III-B), the one computation of ``check`` and the planner; never raises.
+
+    ``gm`` is a :class:`GammaMap` (pruned or not) or the feasible grid points (G, 2). Only the
+    points inside the reachable ellipse are used, so a pruned and a full map give the same
+    answer. Witnesses, in order: the shortest-hop grid route (:func:`graph_route`) if it fits
+    into N - 1 steps; else the straight flight SF (``straight_trajectory``: constant speed, or
+    accelerate-cruise-brake under ``max_accel_mps2``) if every slot is in Q^h; else, when
+    ``hover_point()`` is given (called only then), FHF toward it likewise.
+    """
+    from .trajectory.initial import fly_hover_fly_trajectory, straight_trajectory
+    pts = gm.points[gm.feasible(sc.gamma).ravel()] if isinstance(gm, GammaMap) else \
+        np.asarray(gm, dtype=float).reshape(-1, 2)
+    inside = pts[reachable_mask(sc, pts)]
     available = sc.slots - 1
+    nodes = graph_route(sc, inside, sc.start_m, sc.end_m, method)
     steps = None if nodes is None else route_steps(sc, nodes)
-    if sc.max_accel_mps2 is not None and steps is not None and steps > available:
-        # a rest-to-rest straight flight may still fit where the grid route's corners do not
-        if straight_steps(sc) <= available and np.all(
-                slot_gamma_max(sc, _straight_probe(sc), method) >= sc.gamma):
-            nodes, steps = np.vstack([sc.start_m, sc.end_m]), straight_steps(sc)
-    if nodes is None or steps > available:
-        if full_map is not None:
-            full = full_map()
-            pts = full.points[full.feasible(sc.gamma).ravel()]
-        t_min = shortest_feasible_duration(sc, pts)
-        how = (f"of at most {sc.max_step_m:.2f} m" if sc.max_accel_mps2 is None else
-               f"flown rest to rest per leg at uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2")
-        need = (f"the shortest feasible path needs {steps} steps {how}, {available} are "
-                f"available"
-                if nodes is not None else "no feasible path connects them at this speed")
-        dur = (f"the shortest feasible duration is about {t_min:.1f} s (uav.duration_s = "
-               f"{sc.duration_s:g} s): raise uav.duration_s or uav.max_speed_mps"
-               + (" or uav.max_accel_mps2" if sc.max_accel_mps2 is not None else "")
-               if t_min is not None else
-               "no duration suffices: start and end lie in different feasible regions "
-               "(lower radio.gamma_db)")
-        raise InfeasibleProblem(
-            f"no feasible trajectory: start ({sc.start_m[0]:.1f}, {sc.start_m[1]:.1f}) m and end "
-            f"({sc.end_m[0]:.1f}, {sc.end_m[1]:.1f}) m cannot be connected inside the feasible "
-            f"set of Gamma = {db(sc.gamma):.2f} dB in {available} steps: {need}; {dur}",
-            gamma_max=None, where_m=None)
-    return pts, nodes
+    if nodes is not None and steps <= available:
+        return Reachability(witness="grid route", steps=steps, available=available, route=nodes,
+                            trajectory=None, feasible_points=inside)
+    # not within reach: the route through all the points says how many steps it would need
+    nodes = graph_route(sc, pts, sc.start_m, sc.end_m, method) if len(inside) < len(pts) \
+        else nodes
+    steps = None if nodes is None else route_steps(sc, nodes)
+    found = dict(steps=steps, available=available, route=nodes, feasible_points=inside)
+    candidates = [("straight flight", lambda: straight_trajectory(sc))]
+    if hover_point is not None:
+        candidates.append(("fly-hover-fly",
+                           lambda: fly_hover_fly_trajectory(sc, hover_point())[0]))
+    left = []
+    for name, make in candidates:
+        try:
+            q = make()
+        except InfeasibleProblem:       # the end is too far for any trajectory at this speed
+            break
+        if _slots_feasible(sc, q, method, _gamma_cache):
+            found["steps"] = _moving_steps(q)
+            return Reachability(witness=name, trajectory=q, left_feasible_set=tuple(left), **found)
+        left.append(name)
+    return Reachability(witness=None, trajectory=None, left_feasible_set=tuple(left), **found)
+
+
+def require_reachable_fp2(sc: Scenario, gm: GammaMap, method: Method, *,
+                          hover_point: Callable[[], np.ndarray] | None = None,
+                          full_map: Callable[[], GammaMap] | None = None) -> Reachability:
+    """:func:`reachability`, raising InfeasibleProblem with the steps and the shortest feasible
+    duration when there is no witness. ``full_map()`` gives the unpruned map for that duration
+    when ``gm`` was pruned to the reachable ellipse."""
+    fp = reachability(sc, gm, method, hover_point=hover_point)
+    if fp.reachable:
+        return fp
+    full = full_map() if full_map is not None else gm
+    if full is not gm:       # the same verdict; the steps a route would need, beyond reach
+        fp = reachability(sc, full, method, hover_point=hover_point)
+    t_min = shortest_feasible_duration(sc, full.points[full.feasible(sc.gamma).ravel()], method)
+    available = fp.available
+    how = (f"of at most {sc.max_step_m:.2f} m" if sc.max_accel_mps2 is None else
+           f"flown rest to rest per leg at uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2")
+    need = (f"the shortest feasible grid path needs {fp.steps} steps {how}, {available} are "
+            f"available" if fp.route is not None else
+            "no feasible grid path connects them at this speed")
+    if fp.left_feasible_set:
+        need += f" (the {' and the '.join(fp.left_feasible_set)} leave the feasible set)"
+    dur = (f"the shortest feasible duration is about {t_min:.1f} s (uav.duration_s = "
+           f"{sc.duration_s:g} s): raise uav.duration_s or uav.max_speed_mps"
+           + (" or uav.max_accel_mps2" if sc.max_accel_mps2 is not None else "")
+           if t_min is not None else
+           "no duration suffices: start and end lie in different feasible regions "
+           "(lower radio.gamma_db)")
+    raise InfeasibleProblem(
+        f"no feasible trajectory: start ({sc.start_m[0]:.1f}, {sc.start_m[1]:.1f}) m and end "
+        f"({sc.end_m[0]:.1f}, {sc.end_m[1]:.1f}) m cannot be connected inside the feasible "
+        f"set of Gamma = {db(sc.gamma):.2f} dB in {available} steps: {need}; {dur}",
+        gamma_max=None, where_m=None)
+
+
+def fp2_route(sc: Scenario, gm: GammaMap, method: Method,
+              full_map=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """FP2 (:func:`require_reachable_fp2`): (feasible grid points, grid route nodes or None)."""
+    fp = require_reachable_fp2(sc, gm, method, full_map=full_map)
+    return fp.feasible_points, fp.route
 
 
 def route_steps(sc: Scenario, nodes: np.ndarray) -> int:
@@ -383,12 +517,6 @@ def route_steps(sc: Scenario, nodes: np.ndarray) -> int:
     if sc.max_accel_mps2 is None:
         return len(nodes) - 1
     return dynamics.route_steps(nodes, sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
-
-
-def _straight_probe(sc: Scenario) -> np.ndarray:
-    """The straight rest-to-rest flight's slot positions (what the SF design flies)."""
-    return dynamics.straight_profile(sc.start_m, sc.end_m, sc.slots, sc.slot_s,
-                                     sc.max_speed_mps, sc.max_accel_mps2)
 
 
 def require_feasible_slots(sc: Scenario, q: np.ndarray, method: Method, what: str) -> None:

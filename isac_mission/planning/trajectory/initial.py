@@ -12,21 +12,30 @@ trajectory meets the acceleration limit by construction.
   is feasible, else the shortest feasible grid route (:func:`feasibility.fp2_route`), retimed to
   N slots by hovering.
 * :func:`choose_hover_point` -- which of P1's equally good optima the trajectory heads for.
+* :func:`start_candidates` / :func:`best_start` -- Algorithm 1 starts from the best of FHF (the
+  paper's start, or its graph-route repair), SF and any given trajectories (e.g. the comm-only
+  plan), each made feasible: the ISAC plan is then >= every benchmark by construction (the
+  outer loop never decreases). A candidate with slots outside Q^h is blended toward a feasible
+  one, q_t = (1 - t) q + t q_feasible with the smallest t (bisection) that puts every slot in
+  Q^h: the speed and acceleration limits are convex, so the blend keeps them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
+import time
 
 import numpy as np
 
 from ...beams import Method, min_sensing_power
 from ...errors import InfeasibleProblem
-from ...model import dynamics
+from ...model import dynamics, vehicle
 from ...model.scenario import Scenario
 from ...solution import Solution
-from ..feasibility import graph_route, route_steps, slot_gamma_max, speed_infeasible
+from ..feasibility import (Reachability, graph_route, reachable_mask, route_steps,
+                           slot_gamma_max, speed_infeasible)
 
 
 #: The profiles are built for an acceleration this much below the limit, so the convex steps
@@ -220,3 +229,144 @@ def _hover_rank(sc: Scenario, p: np.ndarray) -> tuple:
         lim = (sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
         flight = dynamics.min_steps(d1, *lim) + dynamics.min_steps(d2, *lim)
     return flight, round(float(p[0]), 6), round(float(p[1]), 6)
+
+
+def plan_hover_point(sc: Scenario, design: str, method: Method, workers) -> tuple[np.ndarray, dict]:
+    """The P1 hover point FHF and Algorithm 1 fly to: :func:`choose_hover_point` of
+    ``plan_hover(sc, design)`` on the region a trajectory can reach; (point, info)."""
+    from ..placement import plan_hover
+    t0 = time.perf_counter()
+    # Only the region a trajectory can reach matters (and costs ~40 % of the area on paper.toml).
+    hov = plan_hover(sc, design, method=method, workers=workers,
+                     within=functools.partial(reachable_mask, sc))
+    return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
+                                         "hover_s": time.perf_counter() - t0,
+                                         "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
+                                         if hov.hover_optima is not None else None}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Start:
+    """A candidate start of Algorithm 1: its name, slot positions (N, 2) and how it was made."""
+
+    name: str
+    q: np.ndarray
+    info: dict
+
+
+#: Bisection steps of the blend toward a feasible start (t to 1/64).
+BLEND_STEPS = 6
+
+
+def _feasible(sc: Scenario, q: np.ndarray, gamma: float, method: Method) -> bool:
+    if not vehicle.all_hold(sc.vehicle_limits, q):
+        return False
+    return gamma <= 0 or bool(np.all(slot_gamma_max(sc, q, method) >= gamma))
+
+
+def blend_into_feasible_set(sc: Scenario, q: np.ndarray, anchor: np.ndarray, gamma: float,
+                            method: Method) -> tuple[np.ndarray, float]:
+    """(1 - t) q + t anchor with the smallest t found by bisection (``anchor`` feasible, t = 1
+    at worst) such that every slot is in Q^h and the vehicle limits hold; (trajectory, t)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(BLEND_STEPS):
+        mid = 0.5 * (lo + hi)
+        if _feasible(sc, (1.0 - mid) * q + mid * anchor, gamma, method):
+            hi = mid
+        else:
+            lo = mid
+    out = (1.0 - hi) * q + hi * anchor
+    out[0], out[-1] = sc.start_m, sc.end_m
+    return out, hi
+
+
+def start_candidates(sc: Scenario, hover_point, gamma: float, *, method: Method = "fast",
+                     fp2: Reachability | None = None, extra=()) -> list[Start]:
+    """Algorithm 1's candidate starts, every one feasible (slots in Q^h, vehicle limits).
+
+    1. :func:`initial_trajectory` (FHF toward ``hover_point``, or its graph-route repair);
+    2. SF (:func:`straight_trajectory`), when the end is reachable in a straight line;
+    3. ``extra``: (name, (N, 2) trajectory) pairs, e.g. the comm-only plan.
+    A candidate outside Q^h (FHF itself when 1. fell back to the route) is blended toward the
+    first feasible one (:func:`blend_into_feasible_set`); the FP2 witness trajectory is used when
+    nothing else is feasible. Duplicates are dropped.
+    """
+    p = np.asarray(hover_point, dtype=float).reshape(2)
+    route = fp2.route if fp2 is not None and fp2.witness == "grid route" else None
+    pts = fp2.feasible_points if fp2 is not None else None
+    good: list[Start] = []
+    bad: list[Start] = []
+    try:
+        q, info = initial_trajectory(sc, p, gamma, method=method, feasible_points=pts,
+                                     route=route)
+        good.append(Start(info["method"], q, info))
+    except InfeasibleProblem:
+        info = None
+    if info is None or info["method"] != "fly-hover-fly":
+        try:
+            q, finfo = fly_hover_fly_trajectory(sc, p)
+            bad.append(Start("fly-hover-fly", q, {**finfo, "method": "fly-hover-fly"}))
+        except InfeasibleProblem:
+            pass
+    raw = []
+    try:
+        raw.append(Start("straight", straight_trajectory(sc), {"method": "straight"}))
+    except InfeasibleProblem:
+        pass
+    for name, q in extra:
+        q = np.asarray(q, dtype=float).copy()
+        if q.shape != (sc.slots, 2) or not (np.allclose(q[0], sc.start_m, atol=1e-6)
+                                           and np.allclose(q[-1], sc.end_m, atol=1e-6)):
+            continue
+        q[0], q[-1] = sc.start_m, sc.end_m
+        raw.append(Start(name, q, {"method": name}))
+    for c in raw:
+        (good if _feasible(sc, c.q, gamma, method) else bad).append(c)
+    if not good and fp2 is not None and fp2.trajectory is not None:
+        good.append(Start(fp2.witness, fp2.trajectory, {"method": fp2.witness}))
+    if not good:
+        raise InfeasibleProblem("no feasible starting trajectory: the fly-hover-fly trajectory, "
+                                "the straight flight and the graph route all leave the feasible "
+                                "set or break a vehicle limit")
+    anchor = good[0]
+    for c in bad:
+        if not vehicle.all_hold(sc.vehicle_limits, c.q):
+            continue
+        q, t = blend_into_feasible_set(sc, c.q, anchor.q, gamma, method)
+        if t < 1.0:
+            good.append(Start(f"{c.name} made feasible", q,
+                              {**c.info, "method": f"{c.name} made feasible",
+                               "blend_toward": anchor.name, "blend_t": t}))
+    out: list[Start] = []
+    for c in good:
+        if not any(np.allclose(c.q, o.q, rtol=0, atol=1e-9) for o in out):
+            out.append(c)
+    return out
+
+
+def best_start(sc: Scenario, starts: list[Start], design: str, *, method: Method, workers,
+               warm=None):
+    """Beams (P6, cold) at every candidate in one round across processes; the best candidate.
+
+    Returns (index, its BeamRound, objectives of all candidates). Ties go to the earlier
+    candidate (FHF first). The candidate's beams are those its own benchmark design computes
+    (cold P6 with design ``design``), so the start is >= each benchmark by construction.
+    """
+    from .gradients import slot_objectives
+    from .slots import beam_round
+    N = sc.slots
+    if len(starts) == 1:
+        b = beam_round(sc, starts[0].q, design, method=method, workers=workers, warm=warm,
+                       description="P6 beams, round 0")
+        return 0, b, [float(slot_objectives(sc, starts[0].q, b.w, b.R).mean())]
+    qs = np.vstack([c.q for c in starts])
+    b = beam_round(sc, qs, design, method=method, workers=workers,
+                   description=f"P6 beams at {len(starts)} candidate starts")
+    objs = [float(slot_objectives(sc, c.q, b.w[i * N:(i + 1) * N], b.R[i * N:(i + 1) * N]).mean())
+            for i, c in enumerate(starts)]
+    k = int(np.argmax(objs))       # first maximum: FHF on ties
+    sl = slice(k * N, (k + 1) * N)
+    chosen = dataclasses.replace(
+        b, w=b.w[sl], R=b.R[sl], iterations=b.iterations[sl], feasible=b.feasible[sl],
+        sensing_dual=None if b.sensing_dual is None else b.sensing_dual[sl])
+    return k, chosen, objs

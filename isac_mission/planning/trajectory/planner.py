@@ -111,16 +111,15 @@ from ...beams import METHODS, Method
 from ...model import vehicle
 from ...model.scenario import Scenario
 from ...solution import Solution
-from ..feasibility import (GammaMap, db, fp2_route, gamma_max_map, plan_gamma_map,
-                           reachable_mask, require_feasible_endpoints, require_feasible_slots,
-                           require_reachable)
-from ..placement import plan_hover
+from ..feasibility import (GammaMap, db, gamma_max_map, plan_gamma_map,
+                           require_feasible_endpoints, require_feasible_slots, require_reachable,
+                           require_reachable_fp2)
 from . import gradients
 from .gradients import (normalised_gains_and_grad, sensing_multiplier_grad,
                         slot_min_normalised_gain, slot_objective_and_grad, slot_objectives,
                         slot_sensing_ok)
-from .initial import (choose_hover_point, fly_hover_fly_trajectory, initial_trajectory,
-                      straight_trajectory)
+from .initial import (Start, best_start, choose_hover_point, fly_hover_fly_trajectory,
+                      plan_hover_point, start_candidates, straight_trajectory)
 from .slots import FullPowerSensing, beam_round
 from .subproblems import p8_trial, p10_trial
 from .trust_region import (MAX_OUTER, OUTER_RTOL, TR_INIT_FRAC, TR_MIN_FRAC, fixed_beam_loop,
@@ -140,14 +139,7 @@ def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tu
         arr = np.asarray(init, dtype=float)
         if arr.shape == (2,):
             return arr, {"hover_from": "init"}
-    t0 = time.perf_counter()
-    # Only the region a trajectory can reach matters (and costs ~40 % of the area on paper.toml).
-    hov = plan_hover(sc, design, method=method, workers=workers,
-                     within=functools.partial(reachable_mask, sc))
-    return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
-                                         "hover_s": time.perf_counter() - t0,
-                                         "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
-                                         if hov.hover_optima is not None else None}
+    return plan_hover_point(sc, design, method, workers)
 
 
 def _explicit_init(sc: Scenario, init) -> tuple[np.ndarray, tuple | None] | None:
@@ -181,7 +173,8 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
                 workers: int | None = None, max_outer: int = MAX_OUTER,
                 outer_rtol: float = OUTER_RTOL, init: Any = None,
                 gamma_map: GammaMap | None = None,
-                acceptance: str = "reoptimised", sub_slots: int | None = None) -> Solution:
+                acceptance: str = "reoptimised", sub_slots: int | None = None,
+                extra_starts: dict | None = None) -> Solution:
     """Plan a mobile UAV's trajectory and beams (P2 and its benchmarks), ``mode="mobile"``.
 
     Parameters
@@ -206,6 +199,10 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
         always, S points per slot. The returned Solution is then the schedule (its q, beams and
         average at slot dt / S), the optimiser's trajectory in ``diagnostics["plan_q"]``.
         Sensing-only plans have no schedule (their covariances are P9 per point already).
+    extra_starts : isac / comm-only without an explicit ``init``: {name: (N, 2) trajectory or
+        mobile Solution} competing with FHF and SF as starts (e.g. the comm-only plan); each
+        is made feasible (:func:`initial.start_candidates`), the best one by its cold beams
+        starts Algorithm 1.
 
     Raises
     ------
@@ -231,7 +228,7 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
     else:
         sol = _algorithm1(sc, design, method=method, workers=workers, max_outer=max_outer,
                           outer_rtol=outer_rtol, init=init, gamma_map=gamma_map,
-                          acceptance=acceptance)
+                          acceptance=acceptance, extra_starts=extra_starts or {})
     if sub_slots == 0 or (sub_slots is None and sc.max_accel_mps2 is None):
         return sol
     from ...beams.schedule import with_schedule
@@ -262,7 +259,7 @@ def _plan_benchmark(sc: Scenario, design: str, *, method: Method, workers, init)
 
 def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer: int,
                 outer_rtol: float, init, gamma_map: GammaMap | None,
-                acceptance: str) -> Solution:
+                acceptance: str, extra_starts: dict) -> Solution:
     t0 = time.perf_counter()
     gamma = sc.gamma if design == "isac" else 0.0
     scd = sc if design == "isac" else sc.replace(gamma=0.0)
@@ -272,8 +269,10 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
                              "tr_init_m": TR_INIT_FRAC * sc.max_step_m,
                              "tr_min_m": TR_MIN_FRAC * sc.max_step_m}
 
-    # -- feasibility (FP2)
-    pts = route = None
+    # -- feasibility (FP2): the computation of `check`; a benchmark trajectory is a witness too
+    hover = functools.lru_cache(maxsize=None)(
+        lambda: _hover_point(scd, design, method, workers, init))
+    fp = None
     if gamma > 0:
         require_feasible_endpoints(sc, method)
         ts = time.perf_counter()
@@ -287,34 +286,41 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
             int(gm.gamma_max.size)
         ts = time.perf_counter()
         full_map = functools.partial(gamma_max_map, sc, method=method, workers=workers)
-        pts, route = fp2_route(sc, gm, method, full_map=full_map if pruned else None)
+        fp = require_reachable_fp2(sc, gm, method, hover_point=lambda: hover()[0],
+                                   full_map=full_map if pruned else None)
         timing["fp2_s"] = time.perf_counter() - ts
-        extra["fp2_hops_needed"] = len(route) - 1
+        extra["fp2_hops_needed"] = fp.steps
+        extra["fp2_witness"] = fp.witness
     else:
         require_reachable(sc)
     extra["fp2_hops_available"] = sc.slots - 1
 
-    # -- initial trajectory
+    # -- initial trajectory: the best of FHF, SF and the given starts (each made feasible)
     ts = time.perf_counter()
     explicit = _explicit_init(sc, init)
     warm = None
     if explicit is not None:
         q, warm = explicit
         require_feasible_slots(scd, q, method, "init trajectory")
-        extra["init"] = {"method": "given"}
+        starts, hinfo = [Start("given", q, {"method": "given"})], {}
     else:
-        p, hinfo = _hover_point(scd, design, method, workers, init)
+        p, hinfo = hover()
+        hinfo = dict(hinfo)
         timing["hover_s"] = hinfo.pop("hover_s", 0.0)
-        q, info = initial_trajectory(scd, p, gamma, method=method, feasible_points=pts,
-                                     route=route)
-        extra["init"] = {**hinfo, **info}
+        starts = start_candidates(scd, p, gamma, method=method, fp2=fp,
+                                  extra=[(n, np.asarray(getattr(t, "q", t), float))
+                                         for n, t in dict(extra_starts).items()])
     timing["init_s"] = time.perf_counter() - ts - timing["hover_s"]
 
-    # -- round 0: beams at the initial trajectory
+    # -- round 0: beams at the initial trajectory (at every candidate; the best one starts)
     if warm is not None and not np.all(slot_sensing_ok(sc, q, warm[0], warm[1], gamma)):
         warm = None
-    b = beam_round(scd, q, design, method=method, workers=workers, warm=warm,
-                   description="P6 beams, round 0")
+    k, b, cand_objs = best_start(scd, starts, design, method=method, workers=workers, warm=warm)
+    q = starts[k].q
+    extra["init"] = {**hinfo, **starts[k].info}
+    if len(starts) > 1:
+        extra["init"]["candidates"] = [{"method": c.name, "objective": v}
+                                       for c, v in zip(starts, cand_objs)]
     w, R = b.w, b.R
     timing["beams_s"] = [b.seconds]
     timing["trajectory_s"] = []
