@@ -16,8 +16,14 @@ when its value is more than 1e-3 (relative) below the reference.
 The reference job (``benchmarks/baseline_sca.py`` at its default location) is timed in the same
 run, before and after, so the times can be read as ratios under the same load.
 
+The cost side: ``--plan-timing 1,2,3`` times the paper.toml mobile ISAC plan from scratch (P1
+hover search, Gamma_max map, Algorithm 1; 2 workers) with ``beams.sca.DEFAULT_STARTS`` set to
+each value (one fresh process per value; the pool workers are forked from it), between two
+reference jobs, recording wall, CPU (process + workers) and load.
+
     nice -n 10 .venv/bin/python benchmarks/bench_multistart.py [--locations 50] [--starts 3] [--workers 2]
     .venv/bin/python benchmarks/bench_multistart.py --report     # the table of a partial run
+    nice -n 10 .venv/bin/python benchmarks/bench_multistart.py --plan-timing 1,2,3
 """
 
 from __future__ import annotations
@@ -165,9 +171,58 @@ def report(meta: dict) -> None:
     print("\n".join(lines))
 
 
+_PLAN = """
+import json, os, sys, time
+sys.path.insert(0, {bench!r})
+os.environ["ISAC_NO_PROGRESS"] = "1"
+from common import cpu_s
+import isac_mission as im
+from isac_mission.beams import sca
+sca.DEFAULT_STARTS = {starts}
+sc = im.load_scenario({scenario!r})
+load0 = os.getloadavg()
+t0, c0 = time.perf_counter(), cpu_s()
+sol = im.plan_mobile(sc, "isac", workers={workers})
+t = sol.extra["timing"]
+print(json.dumps({{"starts": {starts}, "wall_s": time.perf_counter() - t0, "cpu_s": cpu_s() - c0,
+                  "load_before": load0, "load_after": os.getloadavg(),
+                  "objective": sol.avg_weighted_sum_rate, "hover_s": t["hover_s"],
+                  "init": sol.extra["init"].get("candidates"), "stopped": sol.extra["stopped"],
+                  "outer_iterations": sol.iterations, "violations": len(sol.violations())}}))
+"""
+
+
+def plan_timing(values: list[int], workers: int) -> None:
+    import subprocess
+    import sys
+    out = {"reference_s_before": reference_job(), "load_start": os.getloadavg(), "plans": []}
+    for n in values:
+        code = _PLAN.format(bench=str(ROOT / "benchmarks"), starts=n, workers=workers,
+                            scenario=str(ROOT / "missions/paper.toml"))
+        r = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True,
+                           text=True)
+        out["plans"].append(json.loads(r.stdout.strip().splitlines()[-1]))
+        print(out["plans"][-1], flush=True)
+    out["reference_s_after"] = reference_job()
+    out["load_end"] = os.getloadavg()
+    ref = 0.5 * (out["reference_s_before"] + out["reference_s_after"])
+    print(f"reference job [s]: {out['reference_s_before']:.1f} / {out['reference_s_after']:.1f}")
+    print("| DEFAULT_STARTS | wall [s] | / reference job | CPU [s] | P1 hover [s] | objective "
+          "[bps/Hz] | load before / after |")
+    print("|---|---|---|---|---|---|---|")
+    for p in out["plans"]:
+        print(f"| {p['starts']} | {p['wall_s']:.1f} | {p['wall_s'] / ref:.3f} | {p['cpu_s']:.1f} "
+              f"| {p['hover_s']:.1f} | {p['objective']:.4f} | {p['load_before'][0]:.1f} / "
+              f"{p['load_after'][0]:.1f} |")
+    (ROOT / "benchmarks/results/bench_multistart_plan.json").write_text(
+        json.dumps(out, indent=1) + "\n")
+
+
 if __name__ == "__main__":
     import sys
-    if sys.argv[1:2] == ["--report"]:     # the table from a partial run
+    if sys.argv[1:2] == ["--plan-timing"]:
+        plan_timing([int(v) for v in sys.argv[2].split(",")], 2)
+    elif sys.argv[1:2] == ["--report"]:     # the table from a partial run
         report(json.loads(PARTIAL.read_text()))
     else:
         main()

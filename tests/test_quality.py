@@ -207,3 +207,29 @@ def test_an_infeasible_start_is_blended_into_the_feasible_set(quick):
         assert np.all(fz.slot_gamma_max(sc, c.q) >= sc.gamma)
     blend = starts[names.index("fly-hover-fly made feasible")]
     assert 0 < blend.info["blend_t"] < 1
+
+
+def test_gamma_sweep_is_monotone_by_continuation(quick, tmp_path):
+    """Hover ISAC on quick.toml: the rate is non-increasing in Gamma (continued from the larger
+    Gamma, whose solution is feasible at the smaller one)."""
+    res = sw.run_sweep(quick, "gamma", [-45.0, -40.0], mode="hover", out_dir=tmp_path,
+                       designs=("isac",), workers=2, figures=False)
+    rates = cont.summarise(res.rows, "gamma", "isac")       # Gamma descending
+    assert len(rates) == 2
+    assert rates[1] >= rates[0] * (1 - 5e-4), rates
+
+
+@pytest.mark.slow
+def test_mobile_gamma_sweep_is_monotone_and_isac_beats_the_benchmarks(quick, tmp_path):
+    """Mobile quick.toml, Gamma -45 and -40 dB with comm-only rows: ISAC non-increasing in
+    Gamma within 0.05 %, >= max(FHF, SF) - 0.01 % on every row."""
+    res = sw.run_sweep(quick, "gamma", [-45.0, -40.0], mode="mobile", out_dir=tmp_path,
+                       designs=("isac", "fly-hover-fly", "straight", "comm-only"), workers=2,
+                       figures=False)
+    rates = cont.summarise(res.rows, "gamma", "isac")
+    assert len(rates) == 2 and rates[1] >= rates[0] * (1 - 5e-4), rates
+    by = {}
+    for r in res.rows:
+        by.setdefault(r["value"], {})[r["design"]] = r["avg_weighted_sum_rate"]
+    for v, d in by.items():
+        assert d["isac"] >= max(d["fly-hover-fly"], d["straight"]) * (1 - 1e-4), (v, d)

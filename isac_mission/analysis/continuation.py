@@ -17,7 +17,8 @@ makes them hold for the reported values by construction:
 For every swept point after the first (in that order), the neighbour's final solution (padded
 for M) is the start of a second planner run (hover: the P3 SCA at the neighbour's hover point,
 warm-started from its beams; mobile: Algorithm 1 with ``init=`` the neighbour's trajectory and
-beams); the row keeps the better of the cold result, the continued result and the start
+beams, and for ISAC the comm-only plan of the same M, made feasible, as a competing start); the
+row keeps the better of the cold result, the continued result and the start
 itself (a valid solution of this point). So the swept ISAC rate is non-decreasing in M and
 non-increasing in Gamma.
 """
@@ -58,9 +59,11 @@ def order(kind: str, values: list) -> list:
 
 
 def continued_solution(sc: Scenario, prev: dict, mode: str, design: str, method: str,
-                       workers: int = 1):
+                       workers: int = 1, extra_starts: dict | None = None):
     """Plan ``design`` at the point scenario ``sc`` starting from the neighbour's solution
-    ``prev`` ({"q", "w", "Rs"} arrays of a solution of the neighbouring point).
+    ``prev`` ({"q", "w", "Rs"} arrays of a solution of the neighbouring point). Mobile:
+    ``extra_starts`` {name: (N, 2) trajectory} compete with it as starts (the comm-only plan of
+    the same M: at small Gamma ISAC should end where comm-only does).
 
     Returns (start Solution, continued Solution or None). The start is the neighbour's
     solution made a solution of ``sc`` (beams padded to sc.M), rates recomputed.
@@ -102,7 +105,8 @@ def continued_solution(sc: Scenario, prev: dict, mode: str, design: str, method:
                                               "polish_final_step_m": step})
         else:
             from ..planning.trajectory import plan_mobile
-            sol = plan_mobile(sc, design, method=method, workers=workers, init=start)
+            sol = plan_mobile(sc, design, method=method, workers=workers, init=start,
+                              extra_starts=extra_starts)
     except (InfeasibleProblem, SolverFailed, ValueError, AssertionError):
         return start, None
     return start, sol

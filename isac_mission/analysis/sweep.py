@@ -747,6 +747,15 @@ def _read_npz(path: Path) -> dict | None:
         return None
 
 
+def _comm_only_arrays(pdir: Path, kind: str, v, values, mode: str) -> dict | None:
+    """The comm-only plan of the point's M (gamma sweeps: planned once, at any value)."""
+    for u in ([v] if kind == "antennas" else values):
+        arrays = _read_npz(pdir / f"{point_name(kind, u, mode, 'comm-only')}.npz")
+        if arrays is not None:
+            return arrays
+    return None
+
+
 def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: str,
                     designs: Sequence[str], pdir: Path, existing: dict, workers: int,
                     notes: list[str]) -> None:
@@ -775,7 +784,12 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
                                          and mark.get("from_rate") == prev_rate):
                 psc = _point_scenario(sc, kind, v)
                 t0 = time.perf_counter()
-                start, sol = cont.continued_solution(psc, prev, mode, design, method, workers)
+                extra = None
+                if mode == "mobile" and design == "isac":
+                    comm = _comm_only_arrays(pdir, kind, v, values, mode)
+                    extra = {"comm-only": comm["q"]} if comm is not None else None
+                start, sol = cont.continued_solution(psc, prev, mode, design, method, workers,
+                                                     extra_starts=extra)
                 best, best_rate = None, (row["avg_weighted_sum_rate"] if row["feasible"]
                                          else -math.inf)
                 if not math.isfinite(best_rate):
@@ -786,11 +800,15 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
                         best, best_rate = cand, cand.avg_weighted_sum_rate
                 if best is not None:
                     x, y, optima = _hover_xy(best)
+                    how = f"continued from {value_token(kind, prev_value)}"
+                    if best is sol and str(sol.extra.get("init", {}).get("method", "")
+                                           ).startswith("comm-only"):
+                        how = "from the comm-only plan"
                     row = dict(row, feasible=True, avg_weighted_sum_rate=best_rate,
                                iterations=int(best.iterations),
                                min_sensing_gain_db=_min_sensing_gain_db(best), x_m=x, y_m=y,
                                optima_m=optima, reason="",
-                               start=f"continued from {value_token(kind, prev_value)}",
+                               start=how,
                                solve_s=float(row.get("solve_s") or 0.0)
                                + time.perf_counter() - t0)
                     arrays = {"q": best.q, "w": best.w, "Rs": best.Rs}

@@ -313,13 +313,7 @@ def start_candidates(sc: Scenario, hover_point, gamma: float, *, method: Method 
         raw.append(Start("straight", straight_trajectory(sc), {"method": "straight"}))
     except InfeasibleProblem:
         pass
-    for name, q in extra:
-        q = np.asarray(q, dtype=float).copy()
-        if q.shape != (sc.slots, 2) or not (np.allclose(q[0], sc.start_m, atol=1e-6)
-                                           and np.allclose(q[-1], sc.end_m, atol=1e-6)):
-            continue
-        q[0], q[-1] = sc.start_m, sc.end_m
-        raw.append(Start(name, q, {"method": name}))
+    raw += _given(sc, extra)
     for c in raw:
         (good if _feasible(sc, c.q, gamma, method) else bad).append(c)
     if not good and fp2 is not None and fp2.trajectory is not None:
@@ -328,6 +322,30 @@ def start_candidates(sc: Scenario, hover_point, gamma: float, *, method: Method 
         raise InfeasibleProblem("no feasible starting trajectory: the fly-hover-fly trajectory, "
                                 "the straight flight and the graph route all leave the feasible "
                                 "set or break a vehicle limit")
+    return with_feasible(sc, good, bad, gamma, method)
+
+
+def _given(sc: Scenario, extra) -> list[Start]:
+    """(name, trajectory) pairs with the scenario's shape and endpoints, as Starts."""
+    out = []
+    for name, q in extra:
+        q = np.asarray(q, dtype=float).copy()
+        if q.shape != (sc.slots, 2) or not (np.allclose(q[0], sc.start_m, atol=1e-6)
+                                           and np.allclose(q[-1], sc.end_m, atol=1e-6)):
+            continue
+        q[0], q[-1] = sc.start_m, sc.end_m
+        out.append(Start(name, q, {"method": name}))
+    return out
+
+
+def with_feasible(sc: Scenario, good: list[Start], bad, gamma: float, method: Method,
+                  extra=()) -> list[Start]:
+    """``good`` (feasible, the first is the anchor) + ``extra`` (name, trajectory) pairs and the
+    ``bad`` starts, each blended into the feasible set toward the anchor when needed;
+    duplicates dropped."""
+    good, bad = list(good), list(bad)
+    for c in _given(sc, extra):
+        (good if _feasible(sc, c.q, gamma, method) else bad).append(c)
     anchor = good[0]
     for c in bad:
         if not vehicle.all_hold(sc.vehicle_limits, c.q):
@@ -355,18 +373,20 @@ def best_start(sc: Scenario, starts: list[Start], design: str, *, method: Method
     from .gradients import slot_objectives
     from .slots import beam_round
     N = sc.slots
-    if len(starts) == 1:
-        b = beam_round(sc, starts[0].q, design, method=method, workers=workers, warm=warm,
-                       description="P6 beams, round 0")
-        return 0, b, [float(slot_objectives(sc, starts[0].q, b.w, b.R).mean())]
-    qs = np.vstack([c.q for c in starts])
-    b = beam_round(sc, qs, design, method=method, workers=workers,
-                   description=f"P6 beams at {len(starts)} candidate starts")
-    objs = [float(slot_objectives(sc, c.q, b.w[i * N:(i + 1) * N], b.R[i * N:(i + 1) * N]).mean())
-            for i, c in enumerate(starts)]
+    first = None
+    if warm is not None:            # the given start keeps its warm beams, the others are cold
+        first = beam_round(sc, starts[0].q, design, method=method, workers=workers, warm=warm,
+                           description="P6 beams, round 0")
+    cold = starts[1:] if first is not None else starts
+    rounds = [first] if first is not None else []
+    if cold:
+        b = beam_round(sc, np.vstack([c.q for c in cold]), design, method=method,
+                       workers=workers, description=f"P6 beams at {len(cold)} candidate start(s)")
+        for i in range(len(cold)):
+            sl = slice(i * N, (i + 1) * N)
+            rounds.append(dataclasses.replace(
+                b, w=b.w[sl], R=b.R[sl], iterations=b.iterations[sl], feasible=b.feasible[sl],
+                sensing_dual=None if b.sensing_dual is None else b.sensing_dual[sl]))
+    objs = [float(slot_objectives(sc, c.q, r.w, r.R).mean()) for c, r in zip(starts, rounds)]
     k = int(np.argmax(objs))       # first maximum: FHF on ties
-    sl = slice(k * N, (k + 1) * N)
-    chosen = dataclasses.replace(
-        b, w=b.w[sl], R=b.R[sl], iterations=b.iterations[sl], feasible=b.feasible[sl],
-        sensing_dual=None if b.sensing_dual is None else b.sensing_dual[sl])
-    return k, chosen, objs
+    return k, rounds[k], objs

@@ -119,7 +119,7 @@ from .gradients import (normalised_gains_and_grad, sensing_multiplier_grad,
                         slot_min_normalised_gain, slot_objective_and_grad, slot_objectives,
                         slot_sensing_ok)
 from .initial import (Start, best_start, choose_hover_point, fly_hover_fly_trajectory,
-                      plan_hover_point, start_candidates, straight_trajectory)
+                      plan_hover_point, start_candidates, straight_trajectory, with_feasible)
 from .slots import FullPowerSensing, beam_round
 from .subproblems import p8_trial, p10_trial
 from .trust_region import (MAX_OUTER, OUTER_RTOL, TR_INIT_FRAC, TR_MIN_FRAC, fixed_beam_loop,
@@ -199,10 +199,10 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
         always, S points per slot. The returned Solution is then the schedule (its q, beams and
         average at slot dt / S), the optimiser's trajectory in ``diagnostics["plan_q"]``.
         Sensing-only plans have no schedule (their covariances are P9 per point already).
-    extra_starts : isac / comm-only without an explicit ``init``: {name: (N, 2) trajectory or
-        mobile Solution} competing with FHF and SF as starts (e.g. the comm-only plan); each
-        is made feasible (:func:`initial.start_candidates`), the best one by its cold beams
-        starts Algorithm 1.
+    extra_starts : isac / comm-only: {name: (N, 2) trajectory or mobile Solution} competing
+        with FHF and SF (or with an explicit ``init`` trajectory) as starts, e.g. the comm-only
+        plan; each is made feasible (:func:`initial.start_candidates`), the best one by its
+        cold beams (the given init: its warm beams) starts Algorithm 1.
 
     Raises
     ------
@@ -303,6 +303,9 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
         q, warm = explicit
         require_feasible_slots(scd, q, method, "init trajectory")
         starts, hinfo = [Start("given", q, {"method": "given"})], {}
+        if extra_starts:
+            starts = with_feasible(scd, starts, (), gamma, method, extra=[
+                (n, np.asarray(getattr(t, "q", t), float)) for n, t in extra_starts.items()])
     else:
         p, hinfo = hover()
         hinfo = dict(hinfo)
