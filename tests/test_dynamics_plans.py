@@ -115,10 +115,13 @@ def test_saved_plan_meets_the_acceleration_limit_and_rests(accel_plan):
     assert loaded.violations() == []
 
 
-def test_isac_under_the_limit_is_no_worse_than_its_fhf_start(accel_plan):
+def test_isac_under_the_limit_is_no_worse_than_its_best_start(accel_plan):
+    """The FHF and SF profiles (both rest to rest under the limit) compete; the better starts."""
     sc, sol, _ = accel_plan
     assert sol.history[-1] >= sol.history[0]
-    assert sol.extra["init"]["method"] == "fly-hover-fly"
+    cands = {c["method"]: c["objective"] for c in sol.extra["init"]["candidates"]}
+    assert {"fly-hover-fly", "straight"} <= set(cands)
+    assert sol.extra["init"]["method"] == max(cands, key=cands.get)
 
 
 def test_kinematic_plan_saves_nan_for_no_acceleration_limit(tmp_path):
