@@ -756,6 +756,59 @@ def _comm_only_arrays(pdir: Path, kind: str, v, values, mode: str) -> dict | Non
     return None
 
 
+def _comm_only_from_isac(sc: Scenario, kind: str, seq: list, mode: str, method: str,
+                         pdir: Path, existing: dict, workers: int, notes: list[str]) -> None:
+    """Gamma sweeps: comm-only (Gamma = 0, planned once) also starts from the best ISAC
+    solution of the sweep, which is feasible for it: comm-only >= ISAC at every Gamma by
+    construction. Every copy of the comm-only point is updated when that start wins."""
+    from . import continuation as cont
+
+    isac = [(existing[n]["row"]["avg_weighted_sum_rate"], v) for v in seq
+            if (n := point_name(kind, v, mode, "isac")) in existing
+            and existing[n]["row"]["feasible"]]
+    comm = [point_name(kind, v, mode, "comm-only") for v in seq
+            if point_name(kind, v, mode, "comm-only") in existing]
+    if not isac or not comm:
+        return
+    rate_i, v_i = max(isac)
+    prev = _read_npz(pdir / f"{point_name(kind, v_i, mode, 'isac')}.npz")
+    tag = f"isac at {value_token(kind, v_i)}"
+    first = existing[comm[0]]
+    mark = first.get("continuation") or {}
+    if prev is None or (mark.get("from") == tag and mark.get("from_rate") == rate_i):
+        return
+    t0 = time.perf_counter()
+    start, sol = cont.continued_solution(_point_scenario(sc, kind, v_i), prev, mode,
+                                         "comm-only", method, workers)
+    row = first["row"]
+    best, best_rate = None, row["avg_weighted_sum_rate"] if row["feasible"] else -math.inf
+    for cand in (start, sol):
+        if cand is not None and cand.feasible and cont.better(cand.avg_weighted_sum_rate,
+                                                              best_rate):
+            best, best_rate = cand, cand.avg_weighted_sum_rate
+    for name in comm:
+        data = existing[name]
+        if best is not None:
+            x, y, optima = _hover_xy(best)
+            new_row = dict(data["row"], feasible=True, avg_weighted_sum_rate=best_rate,
+                           iterations=int(best.iterations),
+                           min_sensing_gain_db=_min_sensing_gain_db(best), x_m=x, y_m=y,
+                           optima_m=optima, reason="", start=f"continued from {tag}",
+                           solve_s=float(data["row"].get("solve_s") or 0.0)
+                           + time.perf_counter() - t0)
+            _write_npz_atomic(pdir / f"{name}.npz", {"q": best.q, "w": best.w, "Rs": best.Rs})
+            data = dict(data, status="ok", row=new_row, q_m=best.q.tolist())
+        data["continuation"] = {"from": tag, "from_rate": rate_i}
+        rec = {k: data[k] for k in ("format", "version", "fingerprint", "status", "row", "q_m",
+                                    "computed_at", "scenario", "continuation", "traceback")
+               if k in data}
+        _write_json_atomic(pdir / f"{name}.json", rec)
+        existing[name] = read_point(pdir / f"{name}.json")
+    if best is not None:
+        notes.append(f"comm-only: improved by starting from the ISAC solution at "
+                     f"{value_token(kind, v_i)}")
+
+
 def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: str,
                     designs: Sequence[str], pdir: Path, existing: dict, workers: int,
                     notes: list[str]) -> None:
@@ -768,6 +821,8 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
 
     seq = cont.order(kind, list(values))
     for design in designs:
+        if kind == "gamma" and design == "comm-only" and "isac" in designs:
+            _comm_only_from_isac(sc, kind, seq, mode, method, pdir, existing, workers, notes)
         if design not in cont.CONTINUED[mode] or (kind == "gamma" and design in GAMMA_FREE):
             continue
         prev = prev_value = prev_rate = None
