@@ -747,13 +747,16 @@ def _read_npz(path: Path) -> dict | None:
         return None
 
 
-def _comm_only_arrays(pdir: Path, kind: str, v, values, mode: str) -> dict | None:
-    """The comm-only plan of the point's M (gamma sweeps: planned once, at any value)."""
+def _comm_only_arrays(pdir: Path, kind: str, v, values, mode: str,
+                      existing: dict) -> tuple[dict | None, float | None]:
+    """The comm-only plan of the point's M (gamma sweeps: planned once, at any value) and its
+    rate (the continuation mark: a better comm-only plan re-runs the ISAC continuation)."""
     for u in ([v] if kind == "antennas" else values):
-        arrays = _read_npz(pdir / f"{point_name(kind, u, mode, 'comm-only')}.npz")
-        if arrays is not None:
-            return arrays
-    return None
+        name = point_name(kind, u, mode, "comm-only")
+        arrays = _read_npz(pdir / f"{name}.npz")
+        if arrays is not None and name in existing and existing[name]["row"]["feasible"]:
+            return arrays, float(existing[name]["row"]["avg_weighted_sum_rate"])
+    return None, None
 
 
 def _comm_only_from_isac(sc: Scenario, kind: str, seq: list, mode: str, method: str,
@@ -835,14 +838,15 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
             row = data["row"]
             arrays = _read_npz(pdir / f"{name}.npz")
             mark = data.get("continuation") or {}
+            comm = comm_rate = None
+            if mode == "mobile" and design == "isac":
+                comm, comm_rate = _comm_only_arrays(pdir, kind, v, values, mode, existing)
             if prev is not None and not (mark.get("from") == value_token(kind, prev_value)
-                                         and mark.get("from_rate") == prev_rate):
+                                         and mark.get("from_rate") == prev_rate
+                                         and mark.get("comm_rate") == comm_rate):
                 psc = _point_scenario(sc, kind, v)
                 t0 = time.perf_counter()
-                extra = None
-                if mode == "mobile" and design == "isac":
-                    comm = _comm_only_arrays(pdir, kind, v, values, mode)
-                    extra = {"comm-only": comm["q"]} if comm is not None else None
+                extra = {"comm-only": comm["q"]} if comm is not None else None
                 start, sol = cont.continued_solution(psc, prev, mode, design, method, workers,
                                                      extra_starts=extra)
                 best, best_rate = None, (row["avg_weighted_sum_rate"] if row["feasible"]
@@ -871,6 +875,8 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
                     data = dict(data, status="ok", row=row, q_m=best.q.tolist())
                 data["continuation"] = {"from": value_token(kind, prev_value),
                                         "from_rate": prev_rate}
+                if comm_rate is not None:
+                    data["continuation"]["comm_rate"] = comm_rate
                 rec = {k: data[k] for k in ("format", "version", "fingerprint", "status", "row",
                                             "q_m", "computed_at", "scenario", "continuation",
                                             "traceback") if k in data}
