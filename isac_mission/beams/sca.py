@@ -66,8 +66,10 @@ SCA_RTOL = 1e-5
 #: ... or after this many iterations.
 SCA_MAX_ITER = 200
 #: Cold starts per location (multi-start, :func:`location.initial_points`): each runs the SCA
-#: to START_RTOL, the best is continued to the full tolerance. Chosen from the local-optimum
-#: table in benchmarks/RESULTS.md (bench_multistart.py). Warm-started solves use one start.
+#: to START_RTOL, the best is continued to the full tolerance. Warm-started solves use one
+#: start. Chosen from benchmarks/RESULTS.md (bench_multistart.py, 50 random paper.toml
+#: locations): one start is > 0.1 % below the best of three at 8 of 50 locations, two at 1, for
+#: 2.1x the time per solve; on the paper.toml mobile plan 2 starts gave +0.001 % for +48 % CPU.
 DEFAULT_STARTS = 1
 #: Tolerance of the competing starts (ranking only).
 START_RTOL = 1e-3
