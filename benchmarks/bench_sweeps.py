@@ -89,6 +89,8 @@ def main(argv=None) -> int:
     ap.add_argument("--fresh", action="store_true", help="delete existing point files first")
     ap.add_argument("--no-copy", action="store_true", help="do not copy to benchmarks/figures")
     ap.add_argument("--one-point", choices=sw.MODES, default=None)
+    ap.add_argument("--no-continuation", action="store_true",
+                    help="skip the continuation pass (rows as the point files hold them)")
     ap.add_argument("--comm-only", action="store_true",
                     help="mobile sweeps also plan the comm-only design (Gamma = 0 rows)")
     ap.add_argument("--quick", action="store_true",
@@ -124,7 +126,7 @@ def main(argv=None) -> int:
             if args.comm_only and "comm-only" not in designs:
                 designs = designs + ("comm-only",)
             res = sw.run_sweep(sc, kind, values, mode=mode, out_dir=out, workers=args.workers,
-                               designs=designs)
+                               designs=designs, continuation=not args.no_continuation)
             wall = time.perf_counter() - t
             load1 = os.getloadavg()[0]
             print(f"## {sc0.name} {kind} {mode} {note}", flush=True)
