@@ -29,7 +29,7 @@ from typing import Callable
 import numpy as np
 
 from ..beams import Method, min_sensing_power
-from ..errors import InfeasibleProblem
+from ..errors import InfeasibleProblem, ScenarioError
 from ..parallel import pmap
 from ..model import dynamics
 from ..model.scenario import Scenario
@@ -247,11 +247,14 @@ def shortest_feasible_duration(sc: Scenario, feasible_points: np.ndarray,
 
     lo = max(lo, 1e-9)
     hi = max(lo, sc.duration_s)
-    for _ in range(12):
-        if ok(hi):
-            break
-        lo, hi = hi, 2.0 * hi
-    else:
+    try:
+        for _ in range(12):
+            if ok(hi):
+                break
+            lo, hi = hi, 2.0 * hi
+        else:
+            return None
+    except ScenarioError:       # beyond the scenario's size limits (uav.duration_s / slots)
         return None
     while hi - lo > 1e-3 * hi:
         mid = 0.5 * (lo + hi)
