@@ -26,17 +26,22 @@ Before Algorithm 1 (Gamma > 0): both endpoints are checked (:func:`require_feasi
 the Gamma_max map is built once per plan call (``gamma_map=`` reuses one) on the search-grid
 points some trajectory can visit (|p - start| + |p - end| <= (N - 1) V_max dt; the others cannot
 matter), and a shortest-hop path from start to end through Q^h with steps <= V_max dt is
-searched. Unreachable within N - 1 steps ->
-:class:`InfeasibleProblem` with the hop count needed vs available and the shortest feasible
-duration. When V_max dt is shorter than the grid step the grid cannot express a step, so the path
+searched; when it does not fit, the straight flight and then FHF toward the P1 point are
+witnesses if every slot of theirs is in Q^h (:func:`feasibility.reachability`, the computation
+``check`` runs too). No witness within N - 1 steps ->
+:class:`InfeasibleProblem` with the hop count needed vs available and the shortest duration
+that has a witness. When V_max dt is shorter than the grid step the grid cannot express a step, so the path
 is searched with edges of k V_max dt (k the smallest integer reaching one grid step) and each
 edge is split into k steps whose points are checked one by one (conservative hop count).
 
 Initial trajectory (Algorithm 1, line 1)
 ----------------------------------------
-As in the paper, fly-hover-fly toward the P1 hover point of the design. When a slot of it is
+The best, by the objective with cold beams (the benchmarks' own values), of: as in the paper,
+fly-hover-fly toward the P1 hover point of the design; the straight flight; ``extra_starts``
+(:func:`initial.start_candidates`, :func:`initial.best_start`), a candidate outside the feasible
+set blended toward a feasible one. So ISAC >= max(FHF, SF) by construction. When a slot of FHF is
 outside the feasible set (Gamma_max(q[n]) < Gamma, checked at every slot), the shortest feasible
-grid path is used instead: start -> hover point -> end if that fits into N - 1 steps (hovering
+grid path is used in its place: start -> hover point -> end if that fits into N - 1 steps (hovering
 there), else the shortest-hop path start -> end hovering at its node nearest the hover point.
 Every slot position is then a grid point of Q^h (or start/end), steps are <= V_max dt, the
 endpoints exact; the extra slots are spent hovering. With ``max_accel_mps2`` the FHF and SF
