@@ -187,7 +187,7 @@ def check_scenario(sc: Scenario, *, gamma_map: GammaMap | None = None, method: M
 
     FP2 is :func:`reachability`, the planner's computation. ``hover_point`` gives the FHF
     witness its hover point; by default it is the ISAC P1 optimum the planner's FHF flies to
-    (:func:`trajectory.initial.plan_hover_point`), computed only when neither the grid route
+    (:func:`trajectory.planner.plan_hover_point`), computed only when neither the grid route
     nor the straight flight is a witness.
     """
     gm = gamma_map or gamma_max_map(sc, method=method, workers=workers)
@@ -201,8 +201,8 @@ def check_scenario(sc: Scenario, *, gamma_map: GammaMap | None = None, method: M
     if s_ok and e_ok:
         if hover_point is None:
             def hover_point():
-                from .trajectory.initial import plan_hover_point
-                return plan_hover_point(sc, "isac", method, workers)[0]
+                from .trajectory.planner import plan_hover_point
+                return plan_hover_point(sc, "isac", method, workers)
         fp = reachability(sc, gm, method, hover_point=hover_point)
         reachable, hops, witness = fp.reachable, fp.steps, fp.witness
         if not reachable:

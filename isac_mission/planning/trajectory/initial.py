@@ -25,7 +25,6 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-import time
 
 import numpy as np
 
@@ -34,8 +33,8 @@ from ...errors import InfeasibleProblem
 from ...model import dynamics, vehicle
 from ...model.scenario import Scenario
 from ...solution import Solution
-from ..feasibility import (Reachability, graph_route, reachable_mask, route_steps,
-                           slot_gamma_max, speed_infeasible)
+from ..feasibility import (Reachability, graph_route, route_steps, slot_gamma_max,
+                           speed_infeasible)
 
 
 #: The profiles are built for an acceleration this much below the limit, so the convex steps
@@ -229,20 +228,6 @@ def _hover_rank(sc: Scenario, p: np.ndarray) -> tuple:
         lim = (sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
         flight = dynamics.min_steps(d1, *lim) + dynamics.min_steps(d2, *lim)
     return flight, round(float(p[0]), 6), round(float(p[1]), 6)
-
-
-def plan_hover_point(sc: Scenario, design: str, method: Method, workers) -> tuple[np.ndarray, dict]:
-    """The P1 hover point FHF and Algorithm 1 fly to: :func:`choose_hover_point` of
-    ``plan_hover(sc, design)`` on the region a trajectory can reach; (point, info)."""
-    from ..placement import plan_hover
-    t0 = time.perf_counter()
-    # Only the region a trajectory can reach matters (and costs ~40 % of the area on paper.toml).
-    hov = plan_hover(sc, design, method=method, workers=workers,
-                     within=functools.partial(reachable_mask, sc))
-    return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
-                                         "hover_s": time.perf_counter() - t0,
-                                         "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
-                                         if hov.hover_optima is not None else None}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -117,14 +117,16 @@ from ...model import vehicle
 from ...model.scenario import Scenario
 from ...solution import Solution
 from ..feasibility import (GammaMap, db, gamma_max_map, plan_gamma_map,
-                           require_feasible_endpoints, require_feasible_slots, require_reachable,
-                           require_reachable_fp2)
+                           reachable_mask, require_feasible_endpoints, require_feasible_slots,
+                           require_reachable)
+from ..feasibility import require_reachable_fp2
+from ..placement import plan_hover
 from . import gradients
 from .gradients import (normalised_gains_and_grad, sensing_multiplier_grad,
                         slot_min_normalised_gain, slot_objective_and_grad, slot_objectives,
                         slot_sensing_ok)
 from .initial import (Start, best_start, choose_hover_point, fly_hover_fly_trajectory,
-                      plan_hover_point, start_candidates, straight_trajectory, with_feasible)
+                      start_candidates, straight_trajectory, with_feasible)
 from .slots import FullPowerSensing, beam_round
 from .subproblems import p8_trial, p10_trial
 from .trust_region import (MAX_OUTER, OUTER_RTOL, TR_INIT_FRAC, TR_MIN_FRAC, fixed_beam_loop,
@@ -144,7 +146,20 @@ def _hover_point(sc: Scenario, design: str, method: Method, workers, init) -> tu
         arr = np.asarray(init, dtype=float)
         if arr.shape == (2,):
             return arr, {"hover_from": "init"}
-    return plan_hover_point(sc, design, method, workers)
+    t0 = time.perf_counter()
+    # Only the region a trajectory can reach matters (and costs ~40 % of the area on paper.toml).
+    hov = plan_hover(sc, design, method=method, workers=workers,
+                     within=functools.partial(reachable_mask, sc))
+    return choose_hover_point(sc, hov), {"hover_from": f"plan_hover({design})",
+                                         "hover_s": time.perf_counter() - t0,
+                                         "hover_optima_m": [list(p) for p in hov.hover_optima.points_m]
+                                         if hov.hover_optima is not None else None}
+
+
+def plan_hover_point(sc: Scenario, design: str, method: Method, workers) -> np.ndarray:
+    """The P1 hover point the FHF benchmark and Algorithm 1 fly to (what ``check`` uses for
+    the FHF witness of FP2)."""
+    return _hover_point(sc, design, method, workers, None)[0]
 
 
 def _explicit_init(sc: Scenario, init) -> tuple[np.ndarray, tuple | None] | None:
