@@ -8,6 +8,7 @@ is the array of beampattern polynomials, factored into beams once at the end.
 from __future__ import annotations
 
 import functools
+import math
 
 import cvxpy as cp
 import numpy as np

@@ -464,7 +464,6 @@ _MESSAGES = {
     "missing": "required field is missing",
     "int_type": "must be an integer",
     "float_type": "must be a number",
-    "finite_number": "must be a finite number",
     "string_type": "must be a string",
     "too_short": "must have at least {min_length} entries",
     "too_long": "must have at most {max_length} entries",
