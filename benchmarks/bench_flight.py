@@ -56,11 +56,14 @@ def scenario_path(row: str, plans: Path) -> Path:
 
 def ensure_plan(row: str, plans: Path, workers: int | None) -> tuple[Path, float | None]:
     """The plan folder of ``row``; plans it if needed. Returns (folder, planning wall time)."""
-    from isac_mission.flight.compiler import write_mission
+    from isac_mission.cli import write_plan_outputs
+    from isac_mission.flight.compiler import prepare
     from isac_mission.solution import Solution
     d = plans / row
     if (d / "solution.npz").is_file():
-        write_mission(Solution.load(d), d)        # the current mapping / compiler
+        # the current mapping / compiler (a dynamics-aware plan becomes its predicted flight)
+        sol, compiled = prepare(Solution.load(d), workers=workers)
+        write_plan_outputs(sol, sol.scenario, d, scenario_text=None, compiled=compiled)
         return d, None
     cmd = [str(BIN / "isac-mission"), "plan", str(scenario_path(row, plans)), "--out", str(d)]
     if workers:
@@ -104,6 +107,9 @@ def fly(d: Path, speedup: float) -> dict:
     if sol.max_accel_mps2 is not None:
         from isac_mission.flight.compiler import compile_mission
         c = compile_mission(sol)
+        opt = sol.diagnostics.get("optimiser_avg_weighted_sum_rate")
+        if opt is not None:                   # the plan is its predicted flight
+            out.update(optimiser_planned=float(opt), delivered_vs_optimiser=r.delivered / float(opt))
         out.update(predicted=c.prediction.delivered, predicted_ratio=c.prediction.ratio,
                    predicted_margin_db=c.prediction.worst_margin_db, waypoints=len(c.waypoints),
                    tolerance_m=c.tolerance_m, params=c.params)
@@ -130,7 +136,9 @@ def main() -> None:
         print(f"{row:14s} planned {r['planned']:.3f}  delivered {r['delivered']:.3f} "
               f"({100 * r['ratio']:.1f} %)  worst margin {r['worst_margin_db']:+.2f} dB  "
               f"slot error max {r['max_slot_error_m']:.1f} m"
-              + (f"  [predicted {100 * r['predicted_ratio']:.1f} %]" if "predicted_ratio" in r else ""),
+              + (f"  [predicted {100 * r['predicted_ratio']:.1f} %]" if "predicted_ratio" in r else "")
+              + (f"  [optimiser's schedule {r['optimiser_planned']:.3f}: delivered "
+                 f"{100 * r['delivered_vs_optimiser']:.1f} % of it]" if "optimiser_planned" in r else ""),
               flush=True)
         args.out.write_text(json.dumps(results, indent=2, default=float) + "\n")
 

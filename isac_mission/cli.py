@@ -138,19 +138,19 @@ def _mid_slots(n: int) -> list[int]:
 
 
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
-                       gamma_map=None, report: list | None = None) -> list[Path]:
+                       gamma_map=None, report: list | None = None, compiled=None) -> list[Path]:
     """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution,
     written as one set with manifest.json last (isac_mission.outputs): a failure or an interrupt
     part way leaves the folder's previous set as it was.
 
     ``report`` (a list) receives the compiler's lines on flying a dynamics-aware plan in PX4's
-    mission mode (flight/compiler.py)."""
+    mission mode (flight/compiler.py); ``compiled`` = the mission already compiled for ``sol``."""
     from .outputs import OutputSet
 
     try:
         with OutputSet(out_dir) as staged:
             _write_plan_files(sol, sc, staged.staging, scenario_text=scenario_text,
-                              gamma_map=gamma_map, report=report)
+                              gamma_map=gamma_map, report=report, compiled=compiled)
     except OSError as exc:      # disk full, quota, read-only: the place given, not our bug
         raise ScenarioError(f"{out_dir}: cannot write the outputs ({exc.strerror or exc}); "
                             f"the folder's previous files are unchanged") from None
@@ -158,17 +158,17 @@ def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
 
 
 def _write_plan_files(sol, sc, out_dir: Path, *, scenario_text: str | None, gamma_map,
-                      report: list | None = None) -> None:
+                      report: list | None = None, compiled=None) -> None:
     from .analysis import plots
     from .flight import compiler, recording
 
     sol.save(out_dir)
     written = [out_dir / "solution.npz", out_dir / "summary.json"]
     # kinematic: one waypoint per optimiser slot (plan_q); dynamics-aware: compiled for PX4
-    paths, compiled = compiler.write_mission(sol, out_dir)
+    paths, compiled = compiler.write_mission(sol, out_dir, compiled=compiled)
     written += paths
     if compiled is not None and report is not None:
-        report += compiler.report_lines(compiled)
+        report += compiler.report_lines(compiled, sol)
     written.append(recording.record_plan(sol, out_dir / "plan.rrd", scenario_text=scenario_text))
     if sol.mode == "hover":
         kw = {}
@@ -223,9 +223,12 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
+    # dynamics-aware: the saved plan is its predicted flight in PX4's mission mode
+    from .flight import compiler
+    sol, compiled = compiler.prepare(sol, workers=workers, method=_resolved(method, sc))
     flight_report: list[str] = []
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario_text, gamma_map=gamma_map,
-                               report=flight_report)
+                               report=flight_report, compiled=compiled)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
               f"{sol.iterations} iterations, {time.perf_counter() - t0:.1f} s", highlight=False)
@@ -536,9 +539,11 @@ def demo(scenario: Path = typer.Option(Path("missions/quick_px4.toml"),
     else:
         from .planning.trajectory import plan_mobile
         sol = plan_mobile(sc, "isac", workers=workers)
+    from .flight import compiler
+    sol, compiled = compiler.prepare(sol, workers=workers)
     flight_report: list[str] = []
     write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map,
-                       report=flight_report)
+                       report=flight_report, compiled=compiled)
     err.print(f"      average weighted sum rate {sol.avg_weighted_sum_rate:.3f} bps/Hz "
               f"({time.perf_counter() - t0:.1f} s)", highlight=False)
     for line in flight_report:

@@ -189,7 +189,8 @@ class Solution:
 
         Checks power (eq. 10b/14b), beampattern gains (10a/14a), R_s PSD, and for mobile
         solutions the endpoints (11, 12), the speed limit (13) and, when ``max_accel_mps2`` is
-        set, the acceleration limit with rest at both ends (:mod:`dynamics`), at ``slot_s``.
+        set, the acceleration limit with rest at both ends (:mod:`dynamics`), at ``slot_s``; for
+        a plan that is its predicted PX4 flight, PX4's limits (:meth:`_px4_flight_violations`).
         """
         out = []
         p = self.power_w
@@ -206,10 +207,32 @@ class Solution:
         if self.mode == "mobile" and self.N > 1:
             if not np.allclose(self.q[0], self.start_m, atol=1e-6):
                 out.append(f"q[1] = {self.q[0]} is not the start {self.start_m}")
+            if self.diagnostics.get("flown_as") == "px4-mission-model":
+                out += self._px4_flight_violations(speed_rtol)
+                return out
             if not np.allclose(self.q[-1], self.end_m, atol=1e-6):
                 out.append(f"q[N] = {self.q[-1]} is not the end {self.end_m}")
             for lim in vehicle.limits(self.max_speed_mps, self.slot_s, self.max_accel_mps2):
                 out += lim.violations(self.q, speed_rtol)
+        return out
+
+    def _px4_flight_violations(self, rtol: float) -> list[str]:
+        """A plan that is its predicted PX4 flight (flight/compiler.fly_as_planned): PX4 limits
+        the acceleration per axis (MPC_ACC_HOR = max_accel_mps2 on x and on y), the speed to
+        the plan's, and stops within its last waypoint's acceptance radius (1 m) of the end."""
+        out = []
+        dt = self.slot_s
+        step = np.linalg.norm(np.diff(self.q, axis=0), axis=1)
+        for n in np.flatnonzero(step > self.max_speed_mps * dt * (1 + rtol) + 1e-9):
+            out.append(f"point {n}: speed {step[n] / dt:.6g} m/s > max_speed_mps {self.max_speed_mps:g}")
+        if self.max_accel_mps2 is not None and self.N > 2:
+            acc = np.abs(np.diff(self.q, 2, axis=0)).max(axis=1) / (dt * dt)
+            for n in np.flatnonzero(acc > self.max_accel_mps2 * (1 + 1e-3) + 1e-9):
+                out.append(f"point {n + 1}: acceleration on one axis {acc[n]:.6g} m/s^2 > "
+                           f"max_accel_mps2 {self.max_accel_mps2:g} (PX4's per-axis limit)")
+        gap = float(np.linalg.norm(self.q[-1] - self.end_m))
+        if gap > 1.0 + 1e-6:
+            out.append(f"q[N] = {self.q[-1]} is {gap:.2f} m from the end {self.end_m}")
         return out
 
     # ------------------------------------------------------------------ files

@@ -12,6 +12,7 @@ from numpy.testing import assert_allclose
 from pymavlink import mavutil
 
 from isac_mission.flight import compiler as C
+from isac_mission.flight import px4_model as M
 
 MAV = mavutil.mavlink
 A, J = 3.0, 4.0
@@ -117,18 +118,104 @@ def test_items_place_speed_changes_before_the_leg_they_apply_to():
 def test_timing_model_flies_a_straight_leg_like_px4_and_holds_from_radius_entry():
     W = C.Waypoint
     wps = [W(0, 0, 0, True, 1.0, 0.0), W(300, 0, 30, True, 2.0, 12.0, hold_s=3.0)]
-    f = C.simulate(wps, accel=A, jerk=J, vel_max=12.0, speed_items=[False, True])
+    f = C.simulate(wps, accel=A, jerk=J, vel_max=12.0)
     assert_allclose(f.speeds_mps.max(), 12.0, rtol=1e-6)             # cruise, never above
-    assert_allclose(f.positions_m[-1], [300.0, 0.0], atol=0.05)      # stops on the waypoint
+    assert_allclose(f.positions_m[-1], [300.0, 0.0], atol=0.01)      # stops on the waypoint
     # slower than the ideal accelerate-cruise-brake (jerk ramps, PX4's early braking)
     assert f.pass_s[1] > 300 / 12 + 12 / 3
-    # PX4 starts braking from 12 m/s about 42 m out (fact sheet §4)
+    # PX4 starts braking from 12 m/s where the braking law gives 12: v^2/2a + 2av/j = 42 m out
+    # (the set-point is taken before the step and planned after it: within 3 steps of travel)
     i = int(np.argmax(f.speeds_mps))
     brake_start = np.flatnonzero(f.speeds_mps[i:] < 12.0 - 1e-6)[0] + i
-    assert_allclose(300.0 - f.positions_m[brake_start, 0], 42.0, atol=2.0)
-    # the hold counts from radius entry: the flight ends hold_s after it (to the nav cycle)
+    assert_allclose(300.0 - f.positions_m[brake_start, 0], 12**2 / (2 * A) + 2 * A * 12 / J,
+                    atol=3 * 12.0 * M.STEP_S)
+    # the hold counts from radius entry: reached hold_s after it (to the 50 ms navigator cycle)
     assert f.entry_s[1] < f.pass_s[1]
-    assert f.times_s[-1] - f.entry_s[1] >= 3.0 - 1e-9
+    assert 3.0 - 1e-9 <= f.reached_s[1] - f.entry_s[1] <= 3.0 + M.NAV_CYCLE_S + 1e-9
+
+
+def test_model_reaches_cruise_in_the_closed_form_s_curve_time_and_distance():
+    """From rest with |jerk| <= j and |acc| <= a, VelocitySmoothing reaches v in v/a + a/j (for
+    v >= a^2/j) covering v (v/a + a/j) / 2 (the S-curve is symmetric about v/2), after the one
+    navigator cycle that applies the DO_CHANGE_SPEED."""
+    v = 12.0
+    wps = [M.MissionWaypoint(0.0, 0.0, 1.0), M.MissionWaypoint(0.0, 500.0, 1.0, 0.0, v)]
+    f = M.fly(wps, M.Px4Params(MPC_XY_VEL_MAX=20.0))
+    start = f.times_s[np.flatnonzero(f.speeds_mps > 0)[0] - 1]
+    i = np.flatnonzero(f.speeds_mps >= v - 1e-9)[0]
+    assert_allclose(f.times_s[i] - start, v / A + A / J, atol=M.STEP_S + 1e-9)
+    assert_allclose(f.positions_m[i, 1], v * (v / A + A / J) / 2, atol=v * M.STEP_S)
+    assert_allclose(f.positions_m[:, 0], 0.0, atol=1e-9)             # straight along the leg
+    # a diagonal leg accelerates at a on each axis: sqrt(2) a along it, same time per axis
+    d = [M.MissionWaypoint(0.0, 0.0, 1.0), M.MissionWaypoint(400.0, 400.0, 1.0, 0.0, 20.0)]
+    g = M.fly(d, M.Px4Params(MPC_XY_VEL_MAX=20.0))
+    acc = np.diff(g.speeds_mps) / np.diff(g.times_s)
+    assert_allclose(acc.max(), math.sqrt(2) * A, rtol=1e-6)
+
+
+def test_model_look_ahead_gives_the_corner_law_at_the_target():
+    """Fact sheet worked example (30 m legs at 20 m/s, a 3, j 4, P 0.5): the set-point R before a
+    pass-through waypoint is the braking law to min(corner law, stop-at-next exit speed)."""
+    p = M.Px4Params(MPC_XY_VEL_MAX=20.0)
+    for turn, R, at_radius in [(6.0, 2.0, 4.96), (20.0, 2.0, 2.52), (90.0, 2.0, 1.44),
+                               (6.0, 10.0, 8.67), (20.0, 10.0, 8.36), (90.0, 10.0, 5.26)]:
+        h = math.radians(turn)
+        nxt = (30.0 * math.sin(h), 30.0 * math.cos(h))
+        v_wp = min(C.corner_speed(R, math.pi - h, A, 0.5), C.braking_speed(30.0, 0.0, A, J), 20.0)
+        got = M.look_ahead_speed(((0.0, -R), (0.0, 0.0), nxt), 20.0, R, p)
+        assert_allclose(got, C.braking_speed(R, v_wp, A, J), rtol=1e-9)
+        assert_allclose(got, at_radius, atol=0.02)
+
+
+def zigzag(turn_deg: float, n: int = 6, leg: float = 30.0):
+    pts, h, e, nn = [(0.0, 0.0)], 0.0, 0.0, 0.0
+    for k in range(n):
+        e, nn = e + leg * math.sin(h), nn + leg * math.cos(h)
+        pts.append((e, nn))
+        h += math.radians(turn_deg) * (1 if k % 2 == 0 else -1)
+    return pts
+
+
+@pytest.mark.parametrize("turn, R", [(90.0, 10.0), (20.0, 2.0), (6.0, 10.0)])
+def test_model_and_sitl_mock_fly_the_same_mission(turn, R):
+    """Two implementations of PX4's mission mode written separately (the compiler's model and
+    sitl-mock's vehicle): the same zig-zag with DO_CHANGE_SPEED 20 flies the same track."""
+    from conftest_sitl import HOME, Item, offset
+    from sitl_mock._mavlink import mavlink
+    from sitl_mock.geo import LocalFrame
+    from sitl_mock.items import MissionItem
+    from sitl_mock.params import Params
+    from sitl_mock.vehicle import Vehicle
+
+    pts = zigzag(turn)
+    nan = float("nan")
+    items = [Item(MAV.MAV_CMD_NAV_TAKEOFF, 3, (0, 0, 0, nan), *offset(0, 0), 30.0),
+             Item(MAV.MAV_CMD_NAV_WAYPOINT, 3, (0, R, 0, nan), *offset(0, 0), 30.0),
+             Item(MAV.MAV_CMD_DO_CHANGE_SPEED, 2, (1, 20.0, -1, 0), 0, 0, 0)]
+    items += [Item(MAV.MAV_CMD_NAV_WAYPOINT, 3, (0, R, 0, nan), *offset(*p), 30.0) for p in pts[1:]]
+    items.append(Item(MAV.MAV_CMD_NAV_LAND, 3, (0, 0, 0, nan), *offset(*pts[-1]), 0.0))
+    v = Vehicle(LocalFrame(*HOME), Params(MPC_XY_VEL_MAX=20.0))
+    v.set_mission([MissionItem(i, it.frame, it.command, 0, 1, *it.params, it.x, it.y, it.z)
+                   for i, it in enumerate(items)])
+    v.arm()
+    v.start_mission()
+    log, t0, reached = [], None, {}
+    while v.armed and v.t < 300:
+        v.step(0.02)
+        for ev in v.drain_events():
+            if ev.kind == "reached":
+                t0 = ev.t if ev.seq == 1 else t0
+                reached[ev.seq] = ev.t
+        log.append((v.t, v.pos[0], v.pos[1]))
+    L = np.array(log)
+    wps = [M.MissionWaypoint(e, n, R, 0.0, 20.0 if k == 1 else None) for k, (e, n) in enumerate(pts)]
+    f = M.fly(wps, M.Px4Params(MPC_XY_VEL_MAX=20.0))
+    # the navigator's 50 ms phase against the 20 ms steps may differ by a step: a waypoint
+    # switch a step apart moves the track by at most the top speed times a step
+    mock_reached = [reached[s] - t0 for s in range(3, 3 + len(pts) - 1)]
+    assert_allclose(f.reached_s[1:], mock_reached, atol=0.05 + 1e-9)
+    sel = (L[:, 0] - t0 >= 0) & (L[:, 0] - t0 <= f.reached_s[-1])
+    assert_allclose(f.at(L[sel, 0] - t0), L[sel, 1:], atol=20.0 * M.STEP_S)
 
 
 def test_limits_px4_cannot_be_set_to_are_refused():

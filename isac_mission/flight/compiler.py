@@ -58,6 +58,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..model import dynamics
+from . import px4_model
 from .mission import (MAV, SPEED_RTOL, SPEED_TYPE_GROUND, Home, Mission, MissionItem, _geodetic,
                       _local, e7_to_deg, write_plan, write_waypoints)
 
@@ -71,8 +72,6 @@ PX4_RANGES = {
 #: PX4 defaults the compiler models (and sets, so that the vehicle flies as modelled).
 PX4_JERK_AUTO = 4.0
 PX4_XY_TRAJ_P = 0.5
-#: PX4's navigator loop period [s] (orb_set_interval 50 ms in Navigator::run).
-NAV_CYCLE_S = 0.05
 #: Sample step of the plan's path and of the timing model [s].
 PATH_STEP_S = 0.02
 #: The plan stops where its speed is below this [m/s]: a stop waypoint at the slowest
@@ -94,6 +93,8 @@ MIN_RADIUS_M = 1.0
 STOP_RADIUS_M = 1.0
 RADIUS_LEG_FRACTION = 0.4
 RADIUS_MARGIN = 1.2
+#: Shortest hold [s] of a stop waypoint (param1 > 0 makes PX4 stop there).
+MIN_HOLD_S = 0.05
 #: Cruise-speed iterations of the timing fit.
 FIT_ITERATIONS = 12
 #: Lowest commanded cruise [m/s] (DO_CHANGE_SPEED param2 must be > 0).
@@ -115,18 +116,6 @@ class Waypoint:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class Flight:
-    """A simulated flight: times on the schedule clock, positions, speeds; per waypoint the
-    predicted radius entry and pass times."""
-
-    times_s: np.ndarray
-    positions_m: np.ndarray
-    speeds_mps: np.ndarray
-    entry_s: np.ndarray
-    pass_s: np.ndarray
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
 class Prediction:
     """What the compiled mission is predicted to deliver against the plan."""
 
@@ -134,7 +123,7 @@ class Prediction:
     delivered: float           # plan's beams along the predicted flight
     worst_margin_db: float
     max_slot_error_m: float    # predicted position error at the schedule instants
-    flight: Flight
+    flight: px4_model.ModelFlight
 
     @property
     def ratio(self) -> float:
@@ -151,17 +140,8 @@ class Compiled:
 
 
 # --------------------------------------------------------------------------- PX4 laws
-def braking_speed(distance_m: float, end_speed_mps: float, accel: float, jerk: float) -> float:
-    """PX4 ``computeMaxSpeedFromDistance``: the v with v^2 + (4 a^2 / j) v = 2 a d + v_end^2."""
-    b = 4.0 * accel * accel / jerk
-    c = 2.0 * accel * max(distance_m, 0.0) + end_speed_mps * end_speed_mps
-    return 0.5 * (-b + math.sqrt(b * b + 4.0 * c))
-
-
-def corner_speed(radius_m: float, interior_rad: float, accel: float, traj_p: float) -> float:
-    """PX4 corner law sqrt(P a R tan(alpha / 2)) (alpha clamped below pi: no limit straight on)."""
-    alpha = min(max(interior_rad, 0.0), math.pi - 1e-4)
-    return math.sqrt(traj_p * accel * radius_m * math.tan(alpha / 2.0))
+braking_speed = px4_model.braking_speed
+corner_speed = px4_model.corner_speed
 
 
 def _interior(prev: np.ndarray, here: np.ndarray, nxt: np.ndarray) -> float:
@@ -276,106 +256,32 @@ def waypoints_from_path(t: np.ndarray, q: np.ndarray, accel: float, *,
 
 
 # --------------------------------------------------------------------------- timing model
+def model_waypoints(wps: list[Waypoint]) -> list[px4_model.MissionWaypoint]:
+    """The items of :func:`_items` as :mod:`px4_model` flies them (the same rounding)."""
+    out = []
+    for k, (w, change) in enumerate(zip(wps, _speed_items(wps))):
+        hold = _hold_param(w) if k else 0.0
+        out.append(px4_model.MissionWaypoint(w.east_m, w.north_m, round(w.radius_m, 2), hold,
+                                             round(w.cruise_mps, 3) if change else None))
+    return out
+
+
+def _hold_param(w: Waypoint) -> float:
+    """param1 of a waypoint after the first: its hold; a stop keeps at least :data:`MIN_HOLD_S`
+    so that PX4 stops there (a zero hold would make it a pass-through waypoint). The first is
+    flown at rest (the take-off point) with no hold: its MISSION_ITEM_REACHED starts the plan
+    clock."""
+    return round(max(w.hold_s, MIN_HOLD_S), 2) if w.stop else 0.0
+
+
 def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
-             traj_p: float = PX4_XY_TRAJ_P, vel_max: float = 20.0, speed_items: list[bool] | None = None,
-             step_s: float = PATH_STEP_S) -> Flight:
-    """Fly ``wps`` as PX4 does (module docstring, step 5). Time 0 = the first waypoint reached
-    (the recorder's plan clock: MISSION_ITEM_REACHED of the waypoint at q[0])."""
-    P = np.array([[w.east_m, w.north_m] for w in wps])
-    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    S = np.concatenate([[0.0], np.cumsum(seg)])
-    n = len(wps)
-    if speed_items is None:
-        speed_items = [True] * n
-    # per-axis limits: along a leg of direction u the vehicle can reach a / max(|ux|, |uy|)
-    axis = np.ones(n)
-    for k in range(1, n):
-        if seg[k - 1] > 1e-9:
-            u = (P[k] - P[k - 1]) / seg[k - 1]
-            axis[k] = 1.0 / max(abs(u[0]), abs(u[1]))
-    v_wp = np.zeros(n)          # allowed speed at each waypoint (corner law, exit cap)
-    for k in range(1, n - 1):
-        if wps[k].stop:
-            continue
-        nxt_len = seg[k]
-        if nxt_len < wps[k].radius_m:
-            continue
-        v_exit = braking_speed(nxt_len, 0.0, accel, jerk)
-        v_wp[k] = min(corner_speed(wps[k].radius_m, _interior(P[k - 1], P[k], P[k + 1]), accel,
-                                   traj_p), v_exit)
-    # previous_infront: target = the accepted waypoint k - 1, next = k, radius = R_k
-    v_inf = np.zeros(n)
-    for k in range(2, n):
-        if seg[k - 1] < wps[k].radius_m:
-            continue
-        v_inf[k] = min(corner_speed(wps[k].radius_m, _interior(P[k - 2], P[k - 1], P[k]), accel,
-                                    traj_p), braking_speed(seg[k - 1], 0.0, accel, jerk))
-    entry = np.full(n, np.nan)
-    passed = np.full(n, np.nan)
-    entry[0] = passed[0] = 0.0
-    pk = 1
-    s = v = a = 0.0
-    k = 1
-    cruise = min(wps[1].cruise_mps, vel_max) if n > 1 else 0.0
-    # WP0 reached at 0; the speed item after it takes one more cycle
-    switch_at = NAV_CYCLE_S * (2 if speed_items[1] else 1) if n > 1 else 0.0
-    active = False
-    ts, ss, vs = [0.0], [0.0], [0.0]
-    t = 0.0
-    next_nav = 0.0
-    limit_t = wps[-1].depart_s * 3.0 + 120.0
-    while t < limit_t:
-        if not active and t + 1e-9 >= switch_at and k < n:
-            active = True
-            cruise = min(wps[k].cruise_mps, vel_max)
-        if active:
-            d = S[k] - s
-            v_end = 0.0 if wps[k].stop else min(v_wp[k], cruise)
-            v_des = min(cruise, braking_speed(d, v_end, accel, jerk))
-            if k >= 2 and s < S[k - 1]:
-                # accepted R early, the previous waypoint is still in front: PX4 flies to it
-                # first ("previous_infront"), through its corner speed
-                v_des = min(v_des, braking_speed(S[k - 1] - s, v_inf[k], accel, jerk))
-        elif wps[k - 1].stop:      # between items: the set-point stays on the reached stop
-            v_des = min(v, braking_speed(S[k - 1] - s, 0.0, accel, jerk))
-        else:
-            v_des = v
-        amax, jmax = accel * axis[min(k, n - 1)], jerk * axis[min(k, n - 1)]
-        dv = v_des - v
-        a_t = math.copysign(min(amax, math.sqrt(2.0 * jmax * abs(dv))), dv)
-        a += float(np.clip(a_t - a, -jmax * step_s, jmax * step_s))
-        v_new = v + a * step_s
-        if (dv >= 0 and v_new > v_des) or (dv < 0 and v_new < v_des):
-            v_new, a = v_des, 0.0
-        v_new = max(v_new, 0.0)
-        s += 0.5 * (v + v_new) * step_s
-        v = v_new
-        stop_at = S[k] if k < n and wps[k].stop and active else S[k - 1] if wps[k - 1].stop and not active else math.inf
-        s = min(s, stop_at)
-        t += step_s
-        ts.append(t)
-        ss.append(s)
-        vs.append(v)
-        while pk < n and s >= S[pk] - 0.01:
-            passed[pk] = t
-            pk += 1
-        if t + 1e-9 >= next_nav:          # the navigator: acceptance and switching at 20 Hz
-            next_nav += NAV_CYCLE_S
-            if active and k < n and S[k] - s <= wps[k].radius_m:
-                if np.isnan(entry[k]):
-                    entry[k] = t
-                if t - entry[k] >= wps[k].hold_s - 1e-9:
-                    k += 1
-                    active = False
-                    if k >= n:
-                        switch_at = math.inf
-                    else:
-                        switch_at = t + NAV_CYCLE_S * (1 if speed_items[k] else 0)
-        if k >= n and v <= 1e-3 and S[-1] - s <= 0.01:
-            break
-    ts_a, ss_a = np.array(ts), np.array(ss)
-    pos = np.column_stack([np.interp(ss_a, S, P[:, 0]), np.interp(ss_a, S, P[:, 1])])
-    return Flight(ts_a, pos, np.array(vs), entry, passed)
+             traj_p: float = PX4_XY_TRAJ_P, vel_max: float = 20.0,
+             until_s: float | None = None) -> px4_model.ModelFlight:
+    """Fly the items of ``wps`` in :mod:`px4_model` (time 0 = the first waypoint reached: the
+    recorder's plan clock, the MISSION_ITEM_REACHED of the waypoint at q[0])."""
+    params = px4_model.Px4Params(MPC_ACC_HOR=accel, MPC_JERK_AUTO=jerk, MPC_XY_TRAJ_P=traj_p,
+                                 MPC_XY_VEL_MAX=vel_max)
+    return px4_model.fly(model_waypoints(wps), params, until_s=until_s)
 
 
 def _speed_items(wps: list[Waypoint]) -> list[bool]:
@@ -390,22 +296,24 @@ def _speed_items(wps: list[Waypoint]) -> list[bool]:
 
 
 def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
-               jerk: float = PX4_JERK_AUTO, iterations: int = FIT_ITERATIONS) -> Flight:
-    """Cruise speeds and holds so that the predicted arrivals match the plan (in place)."""
+               jerk: float = PX4_JERK_AUTO, iterations: int = FIT_ITERATIONS,
+               until_s: float | None = None) -> px4_model.ModelFlight:
+    """Cruise speeds and holds so that the predicted passes match the plan (in place): each
+    leg's cruise is scaled by (flown / planned leg time)^0.8, each stop's hold ends at the plan's
+    departure (counted from the predicted radius entry)."""
     for _ in range(iterations):
-        flight = simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max,
-                          speed_items=_speed_items(wps))
+        flight = simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
         for k in range(1, len(wps)):
             w, p = wps[k], wps[k - 1]
             planned = w.plan_time_s - p.depart_s
-            got = flight.pass_s[k] - flight.pass_s[k - 1] - (p.hold_s if p.stop else 0.0)
+            got = flight.pass_s[k] - flight.pass_s[k - 1] - (_hold_param(p) if p.stop and k > 1 else 0.0)
             if np.isfinite(got) and planned > 0 and got > 0:
                 w.cruise_mps = float(np.clip(w.cruise_mps * (got / planned) ** 0.8,
                                              MIN_CRUISE_MPS, vel_max))
         for k, w in enumerate(wps):
             if w.stop and k > 0 and np.isfinite(flight.entry_s[k]):
                 w.hold_s = float(max(0.0, w.depart_s - flight.entry_s[k]))
-    return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, speed_items=_speed_items(wps))
+    return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
 
 
 # --------------------------------------------------------------------------- parameters
@@ -458,10 +366,15 @@ def is_dynamics_aware(sol: Any) -> bool:
 def compile_mission(sol: Any, *, end: str = "land",
                     tolerances_m: tuple = STRAIGHT_TOLS_M, jerks: tuple = JERKS) -> Compiled:
     """The mission, its parameters and the predicted flight of a dynamics-aware plan: the best
-    tolerance of ``tolerances_m`` (module docstring, step 3)."""
+    tolerance of ``tolerances_m`` and jerk of ``jerks`` (module docstring, step 3). A plan that is
+    already the predicted flight (:func:`fly_as_planned`) is compiled with its own choice."""
     if not is_dynamics_aware(sol):
         raise ValueError("compile_mission needs a mobile plan with max_accel_mps2")
     check_scenario(sol)
+    d = sol.diagnostics
+    if d.get("flown_as") == FLOWN_AS:
+        return compile_with(sol, float(d["mission_tolerance_m"]), end=end,
+                            jerk=float(d["mission_params"]["MPC_JERK_AUTO"]))
     best = None
     for jerk in jerks:
         for tol in tolerances_m:
@@ -509,12 +422,12 @@ def _items(sol: Any, wps: list[Waypoint], end: str) -> Mission:
 
     wire = [_geodetic(origin, w.east_m, w.north_m) for w in wps]
     add(frame=rel, command=MAV.MAV_CMD_NAV_TAKEOFF, param4=nan, x=wire[0][0], y=wire[0][1], z=H)
-    for w, (x, y), change in zip(wps, wire, _speed_items(wps)):
+    for k, (w, (x, y), change) in enumerate(zip(wps, wire, _speed_items(wps))):
         if change:
             add(frame=MAV.MAV_FRAME_MISSION, command=MAV.MAV_CMD_DO_CHANGE_SPEED,
                 param1=float(SPEED_TYPE_GROUND), param2=round(w.cruise_mps, 3), param3=-1.0,
                 param4=0.0)
-        add(frame=rel, command=MAV.MAV_CMD_NAV_WAYPOINT, param1=round(w.hold_s, 2),
+        add(frame=rel, command=MAV.MAV_CMD_NAV_WAYPOINT, param1=_hold_param(w) if k else 0.0,
             param2=round(w.radius_m, 2), param3=0.0, param4=nan, x=x, y=y, z=H)
     if end == "land":
         add(frame=rel, command=MAV.MAV_CMD_NAV_LAND, param4=nan, x=wire[-1][0], y=wire[-1][1], z=0.0)
@@ -526,26 +439,55 @@ def _items(sol: Any, wps: list[Waypoint], end: str) -> Mission:
                    hover_speed_mps=round(top, 3))
 
 
-def report_lines(compiled: Compiled) -> list[str]:
-    """What ``plan`` prints about flying the mission in PX4's mission mode."""
+def report_lines(compiled: Compiled, sol: Any = None) -> list[str]:
+    """What ``plan`` prints about flying the mission in PX4's mission mode; ``sol`` = the plan
+    as saved (for one that is its predicted flight, the loss against the optimiser's schedule)."""
     p = compiled.prediction
     n_wp = len(compiled.waypoints)
     lines = [f"mission: {n_wp} waypoints (straight runs merged within {compiled.tolerance_m:g} m), "
              f"parameters {', '.join(f'{k}={v:g}' for k, v in compiled.params.items())} "
-             f"(mission.params; set and verified by `isac-mission upload`)",
-             f"PX4 mission mode (timing model): predicted delivered {p.delivered:.3f} bps/Hz = "
-             f"{100 * p.ratio:.1f} % of the planned {p.planned:.3f}; worst sensing margin "
-             f"{p.worst_margin_db:+.2f} dB; slot-time position error up to {p.max_slot_error_m:.1f} m"]
-    if p.ratio < 0.97 or p.worst_margin_db < -1.0:
+             f"(mission.params; set and verified by `isac-mission upload`)"]
+    d = {} if sol is None else sol.diagnostics
+    if d.get("flown_as") == FLOWN_AS:
+        opt = float(d["optimiser_avg_weighted_sum_rate"])
+        kept = p.planned / opt
+        lines.append(f"PX4 mission mode (px4_model): the plan is its predicted flight with beams "
+                     f"re-optimised along it: {p.planned:.3f} bps/Hz = {100 * kept:.1f} % of the "
+                     f"optimiser's schedule {opt:.3f}; in continuous time along the flight "
+                     f"{p.delivered:.3f} ({100 * p.ratio:.1f} %), worst sensing margin "
+                     f"{p.worst_margin_db:+.2f} dB")
+        if kept < 0.97:
+            lines.append(f"warning: PX4's mission mode cannot fly the optimiser's trajectory on "
+                         f"schedule: expected loss {100 * (1 - kept):.1f} % of its rate")
+        if p.worst_margin_db < MARGIN_GOAL_DB:
+            lines.append(f"warning: the sensing margin along the predicted flight falls to "
+                         f"{p.worst_margin_db:+.2f} dB")
+        return lines
+    lines.append(f"PX4 mission mode (px4_model): predicted delivered {p.delivered:.3f} bps/Hz = "
+                 f"{100 * p.ratio:.1f} % of the planned {p.planned:.3f}; worst sensing margin "
+                 f"{p.worst_margin_db:+.2f} dB; slot-time position error up to {p.max_slot_error_m:.1f} m")
+    if p.ratio < 0.97 or p.worst_margin_db < MARGIN_GOAL_DB:
         lines.append(f"warning: PX4's mission mode cannot fly this plan on schedule: expected loss "
                      f"{100 * (1 - p.ratio):.1f} % of the rate"
                      + (f", sensing margin down to {p.worst_margin_db:+.2f} dB"
-                        if p.worst_margin_db < -1.0 else ""))
+                        if p.worst_margin_db < MARGIN_GOAL_DB else ""))
     return lines
 
 
-def write_mission(sol: Any, directory: str | Path, *, end: str = "land") -> tuple[list[Path], Compiled | None]:
-    """Write mission.plan, mission.waypoints (and mission.params for a dynamics-aware plan)."""
+def prepare(sol: Any, *, workers: int | None = None, method: str = "fast") -> tuple[Any, Compiled | None]:
+    """Before saving a plan: a dynamics-aware one is compiled and replaced by its predicted PX4
+    flight (:func:`fly_as_planned`); others are returned as they are (no compiled mission)."""
+    if not is_dynamics_aware(sol) or sol.diagnostics.get("flown_as") == FLOWN_AS:
+        return sol, None
+    c = compile_mission(sol)
+    flown = fly_as_planned(sol, c, workers=workers, method=method)
+    return flown, compile_mission(flown)
+
+
+def write_mission(sol: Any, directory: str | Path, *, end: str = "land",
+                  compiled: Compiled | None = None) -> tuple[list[Path], Compiled | None]:
+    """Write mission.plan, mission.waypoints (and mission.params for a dynamics-aware plan);
+    ``compiled`` = :func:`compile_mission` of ``sol`` if already done."""
     from ..beams.schedule import mission_solution
     from .mission import write_mission_files
 
@@ -555,7 +497,97 @@ def write_mission(sol: Any, directory: str | Path, *, end: str = "land") -> tupl
     if not is_dynamics_aware(sol):
         params_path.unlink(missing_ok=True)       # a stale file would be set by upload
         return list(write_mission_files(mission_solution(sol), d, end=end)), None
-    c = compile_mission(sol, end=end)
+    c = compiled if compiled is not None and end == "land" else compile_mission(sol, end=end)
     paths = [write_plan(c.mission, d / "mission.plan"), write_waypoints(c.mission, d / "mission.waypoints")]
     params_path.write_text(params_text(c.params), encoding="utf-8")
     return paths + [params_path], c
+
+
+# --------------------------------------------------------------------------- a plan PX4 flies
+#: ``diagnostics["flown_as"]`` of a plan that is its predicted PX4 flight.
+FLOWN_AS = "px4-mission-model"
+#: Beam re-optimisation along the predicted flight: SCA iterations per point (warm from the
+#: optimiser's schedule at the same instant, which is near the optimum a few metres away) and
+#: the sensing rows per point's interval (as the schedule: beams/schedule.SEGMENT_POINTS).
+RETIME_MAX_ITER = 30
+RETIME_SEGMENT_POINTS = 3
+
+
+def _retime_chunk(item, sc, design: str, method: str, max_iter: int):
+    """Beams at a run of predicted positions, each warm from the optimiser's beams there (or
+    from the previous point's): the sensing constraint on the point's segment when feasible,
+    at the point otherwise, the optimiser's beams as a last resort (the margin says so)."""
+    from ..beams.schedule import segment_scenario
+    from ..beams.sca import optimize_beams
+    from ..errors import InfeasibleProblem
+
+    points, segments, warms = item
+    out = []
+    prev = None
+    for q, seg, warm in zip(points, segments, warms):
+        best = None
+        for s in ((segment_scenario(sc, q, seg),) if seg is not None else ()) + (sc,):
+            for start in (warm, prev):
+                if start is None:
+                    continue
+                try:
+                    best = optimize_beams(s, q, method=method, design=design, warm=start,
+                                          max_iter=max_iter)
+                    break
+                except InfeasibleProblem:
+                    continue
+            if best is not None:
+                break
+        wr = (best.w, best.R) if best is not None else warm
+        out.append(wr)
+        prev = wr
+    return out
+
+
+def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
+                   method: str = "fast", max_iter: int = RETIME_MAX_ITER,
+                   segment_points: int = RETIME_SEGMENT_POINTS) -> Any:
+    """The plan as PX4's mission mode flies it: ``sol``'s schedule re-timed to the compiled
+    mission's predicted flight (:mod:`px4_model`).
+
+    Point i of the schedule (its own clock, i slot_s; 0 = the first waypoint reached) moves to
+    the predicted position at that instant and its beams are re-optimised there (eq. 14,
+    warm-started from ``sol``'s beams of the same instant), with the sensing constraint on the
+    predicted positions over the interval in which they are in force (``segment_points``,
+    :func:`beams.schedule.segment_scenario`). The mission (``plan_q``, the optimiser's sparse
+    trajectory, from which the compiler places the waypoints) is unchanged, so compiling the
+    result gives the same items. ``diagnostics`` keep what the optimiser's schedule promised
+    (``optimiser_avg_weighted_sum_rate``) and the predicted flight's end (``flight_end_s``)."""
+    from ..parallel import default_workers, pmap
+    from ..solution import Solution
+
+    f = compiled.prediction.flight
+    dt = float(sol.slot_s)
+    t = np.arange(sol.N) * dt
+    q = f.at(t)
+    segments: list = [None] * sol.N
+    if sol.gamma > 0 and segment_points > 0:
+        frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
+        ts = np.clip(t[:, None] + frac[None, :] * dt, t[0], t[-1])
+        segments = list(f.at(ts.reshape(-1)).reshape(sol.N, -1, 2))
+    warms = [(sol.w[i], sol.Rs[i]) for i in range(sol.N)]
+    n_chunks = max(1, min(sol.N, 4 * (default_workers() if workers is None else max(1, workers))))
+    bounds = np.linspace(0, sol.N, n_chunks + 1).astype(int)
+    items = [(q[a:b], segments[a:b], warms[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    design = sol.design if sol.design in ("isac", "comm-only", "sensing-only") else "isac"
+    import functools
+    parts = pmap(functools.partial(_retime_chunk, sc=sol.scenario, design=design, method=method,
+                                   max_iter=int(max_iter)), items, workers=workers,
+                 description="beams along the PX4 flight")
+    beams = [wr for part in parts for wr in part]
+    extra = dict(sol.diagnostics)
+    extra.update(flown_as=FLOWN_AS,
+                 optimiser_avg_weighted_sum_rate=float(extra.get("optimiser_avg_weighted_sum_rate",
+                                                                 sol.avg_weighted_sum_rate)),
+                 flight_end_s=float(f.times_s[-1]), mission_tolerance_m=compiled.tolerance_m,
+                 mission_params=dict(compiled.params))
+    return Solution.build(sol.scenario, q, np.stack([b[0] for b in beams]),
+                          np.stack([b[1] for b in beams]), design=sol.design, mode=sol.mode,
+                          gamma=sol.gamma, slot_s=dt, iterations=sol.iterations,
+                          history=sol.history, solve_s=sol.solve_s, feasible=sol.feasible,
+                          diagnostics=extra)

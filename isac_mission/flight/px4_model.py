@@ -1,0 +1,400 @@
+"""A PX4 multicopter (v1.14-v1.16) flying a mission in the horizontal plane: the compiler's model.
+
+The mission compiler (:mod:`compiler`) predicts with this what a PX4 vehicle flies from its
+items, so that the plan can report the flight PX4 will make (issue 14). It follows PX4's
+sources (lib/motion_planning/VelocitySmoothing.cpp, PositionSmoothing.cpp,
+TrajectoryConstraints.hpp, lib/mathlib/math/TrajMath.hpp,
+flight_mode_manager/tasks/Auto/FlightTaskAuto.cpp, navigator/mission_block.cpp) at a constant
+altitude and in still air (the vehicle is on its trajectory set-point):
+
+* **Navigator** at 20 Hz (:data:`NAV_CYCLE_S`): a waypoint is reached within its acceptance
+  radius R (param2); its hold counts from radius entry; a DO_CHANGE_SPEED between two waypoints
+  is issued on the cycle the first is reached and applied (and the next waypoint made current)
+  one cycle later. A waypoint with a hold, or the last one before NAV_LAND at its own position,
+  is a *stop* (no next set-point).
+* **FlightTaskAuto**: the (previous, target, next) triplet, re-based on the vehicle when the
+  target is behind it, the previous waypoint is in front of it or it is more than R off track.
+* **PositionSmoothing**: the velocity set-point points at the target (or, while *turning* -
+  speed > 0.2 m/s, target > ~11 deg off the velocity and outside R - at an L1 point max(R, 5 m)
+  ahead on the previous->target line, with the speed frozen at its last non-turning value);
+  its magnitude is the look-ahead over (trajectory position, target, next) that assumes a stop at
+  next: the corner law :func:`corner_speed` at the target, the braking law
+  :func:`braking_speed` back from it, at most the cruise speed.
+* **VelocitySmoothing** per axis: minimum-time jerk- and acceleration-limited tracking of the
+  set-point (|jerk| <= MPC_JERK_AUTO, |acc| <= MPC_ACC_HOR on each axis), x and y synchronised;
+  v1.14-v1.16 integrate along the previous cycle's plan, then re-plan.
+
+The model is written from PX4's sources, not from ``sitl_mock`` (which may not be imported
+here); tests/test_mission_compiler.py checks it against closed forms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+EPS = 1.1920929e-07          # FLT_EPSILON
+#: Navigator period [s] (orb_set_interval 50 ms in Navigator::run).
+NAV_CYCLE_S = 0.05
+#: Trajectory step [s] (the flight task's rate in the model).
+STEP_S = 0.02
+
+
+# --------------------------------------------------------------------------- PX4's laws
+def braking_speed(distance_m: float, end_speed_mps: float, accel: float, jerk: float) -> float:
+    """``computeMaxSpeedFromDistance``: the v with v^2 + (4 a^2 / j) v = 2 a d + v_end^2 (a
+    constant deceleration a after 2 a / j, the time to swing the acceleration from +a to -a)."""
+    b = 4.0 * accel * accel / jerk
+    c = 2.0 * accel * max(distance_m, 0.0) + end_speed_mps * end_speed_mps
+    return 0.5 * (-b + math.sqrt(b * b + 4.0 * c))
+
+
+def corner_speed(radius_m: float, interior_rad: float, accel: float, traj_p: float) -> float:
+    """``computeMaxSpeedInWaypoint`` with a = P MPC_ACC_HOR: sqrt(P a R tan(alpha / 2)), alpha the
+    interior angle (clamped below pi: straight on does not limit; a U-turn gives 0)."""
+    alpha = min(max(interior_rad, 0.0), math.pi - EPS)
+    return math.sqrt(max(traj_p * accel * radius_m * math.tan(alpha / 2.0), 0.0))
+
+
+def _unit(x: float, y: float) -> tuple[float, float]:
+    n = math.hypot(x, y)
+    return (x / n, y / n) if n > EPS else (0.0, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Px4Params:
+    """The parameters that shape mission timing (PX4 names, SI units; defaults = PX4's)."""
+
+    MPC_ACC_HOR: float = 3.0
+    MPC_JERK_AUTO: float = 4.0
+    MPC_XY_TRAJ_P: float = 0.5
+    MPC_XY_VEL_MAX: float = 12.0
+    MPC_XY_CRUISE: float = 5.0
+    NAV_ACC_RAD: float = 2.0
+
+
+def start_speed(start, target, nxt, exit_speed: float, cruise: float, radius: float,
+                p: Px4Params) -> float:
+    """``computeStartXYSpeedFromWaypoints``: the speed allowed at ``start`` on start->target when
+    ``target`` may be passed at min(corner law, ``exit_speed``, cruise)."""
+    d_next = math.hypot(target[0] - nxt[0], target[1] - nxt[1])
+    at_target = 0.0
+    if d_next > 0.001 and not d_next < radius:       # "waypoint_overlap": a stop at target
+        ux, uy = _unit(target[0] - start[0], target[1] - start[1])
+        vx, vy = _unit(target[0] - nxt[0], target[1] - nxt[1])
+        alpha = math.acos(max(-1.0, min(1.0, ux * vx + uy * vy)))
+        at_target = min(corner_speed(radius, alpha, p.MPC_ACC_HOR, p.MPC_XY_TRAJ_P),
+                        exit_speed, cruise)
+    d = math.hypot(start[0] - target[0], start[1] - target[1])
+    return min(cruise, braking_speed(d, at_target, p.MPC_ACC_HOR, p.MPC_JERK_AUTO))
+
+
+def look_ahead_speed(points, cruise: float, radius: float, p: Px4Params) -> float:
+    """``computeXYSpeedFromWaypoints<3>``: backwards over the points, a stop at the last."""
+    speed = 0.0
+    n = len(points)
+    for i in range(n - 2, -1, -1):
+        speed = start_speed(points[i], points[i + 1], points[min(i + 2, n - 1)], speed, cruise,
+                            radius, p)
+    return speed
+
+
+# --------------------------------------------------------------------------- VelocitySmoothing
+class _Axis:
+    """One axis of ``VelocitySmoothing``: plan (T1, T2, T3) to a velocity set-point, integrate."""
+
+    __slots__ = ("a", "v", "x", "a0", "v0", "x0", "T1", "T2", "T3", "t", "dir", "vel_sp",
+                 "jerk", "acc", "vmax")
+
+    def __init__(self, x: float, jerk: float, acc: float, vmax: float):
+        self.jerk, self.acc, self.vmax = jerk, acc, vmax
+        self.a = self.v = 0.0
+        self.x = x
+        self.a0 = self.v0 = 0.0
+        self.x0 = x
+        self.T1 = self.T2 = self.T3 = self.t = 0.0
+        self.dir = 0
+        self.vel_sp = 0.0
+
+    @property
+    def total(self) -> float:
+        return self.T1 + self.T2 + self.T3
+
+    def _sat_t1(self, jm: float, t1: float) -> float:
+        acc = self.a + jm * t1
+        if acc > self.acc:
+            return (self.acc - self.a) / jm
+        if acc < -self.acc:
+            return (-self.acc - self.a) / jm
+        return t1
+
+    def plan(self, vel_sp: float) -> None:
+        """``updateDurations`` (``updateDurationsMinimizeTotalTime``)."""
+        self.vel_sp = min(max(vel_sp, -self.vmax), self.vmax)
+        self.t = 0.0
+        self.a0, self.v0, self.x0 = self.a, self.v, self.x
+        a0, j = self.a, self.jerk
+        v_zero_acc = self.v
+        if abs(a0) > EPS:                           # computeVelAtZeroAcc
+            tz = abs(a0) / j
+            v_zero_acc = self.v + a0 * tz - 0.5 * math.copysign(j, a0) * tz * tz
+        diff = self.vel_sp - v_zero_acc
+        d = (diff > 0) - (diff < 0) or (a0 > 0) - (a0 < 0)
+        self.dir = d
+        if d == 0:
+            self.T1 = self.T2 = self.T3 = 0.0
+            return
+        jm = d * j
+        dv = self.vel_sp - self.v
+        delta = 2.0 * a0 * a0 + 4.0 * jm * dv       # computeT1 (minimum total time)
+        t1 = 0.0
+        if delta >= 0.0:
+            sd = math.sqrt(delta)
+            t1p, t1m = (-a0 + 0.5 * sd) / jm, (-a0 - 0.5 * sd) / jm
+            if t1p >= 0.0 and a0 / jm + t1p >= 0.0:
+                t1 = t1p
+            elif t1m >= 0.0 and a0 / jm + t1m >= 0.0:
+                t1 = t1m
+        self.T1 = T1 = max(self._sat_t1(jm, t1), 0.0)
+        self.T3 = T3 = max(a0 / jm + T1, 0.0)       # computeT3
+        den = a0 + jm * T1                          # computeT2
+        t2 = 0.0
+        if abs(den) > EPS:
+            t2 = (-0.5 * T1 * T1 * jm - T1 * T3 * jm - T1 * a0 + 0.5 * T3 * T3 * jm - T3 * a0 + dv) / den
+        self.T2 = max(t2, 0.0)
+
+    def plan_total(self, T: float) -> None:
+        """``updateDurationsGivenTotalTime``: the same set-point reached in exactly ``T``."""
+        if self.dir == 0:
+            return
+        jm = self.dir * self.jerk
+        a0 = self.a
+        dv = self.vel_sp - self.v
+        b = jm * T - a0
+        delta = T * T * jm * jm + 2.0 * T * a0 * jm - a0 * a0 - 4.0 * jm * dv
+        t1 = 0.0
+        if delta >= 0.0:
+            sd = math.sqrt(delta)
+            inv = 1.0 / (-2.0 * jm)
+            t1p, t1m = max((-b + sd) * inv, 0.0), max((-b - sd) * inv, 0.0)
+            if t1p + a0 / jm + t1p <= T and a0 / jm + t1p >= 0.0:
+                t1 = t1p
+            elif t1m + a0 / jm + t1m <= T and a0 / jm + t1m >= 0.0:
+                t1 = t1m
+        self.T1 = T1 = self._sat_t1(jm, t1)
+        self.T3 = T3 = max(a0 / jm + T1, 0.0)
+        self.T2 = max(T - T1 - T3, 0.0)
+
+    def advance(self, dt: float) -> None:
+        """``updateTraj``: the state ``t`` into the current plan."""
+        self.t += dt
+        r = self.t
+        jm = self.jerk * self.dir
+        a, v, x = self.a0, self.v0, self.x0
+        for dur, jj in ((self.T1, jm), (self.T2, 0.0), (self.T3, -jm)):
+            if r <= 0.0:
+                break
+            s = min(r, dur)
+            x += v * s + 0.5 * a * s * s + jj * s * s * s / 6.0
+            v += a * s + 0.5 * jj * s * s
+            a += jj * s
+            r -= s
+        if r > 0.0:
+            x += v * r
+            a = 0.0
+        self.a, self.v, self.x = a, v, x
+
+
+# --------------------------------------------------------------------------- the flight
+@dataclasses.dataclass(frozen=True)
+class MissionWaypoint:
+    """A NAV_WAYPOINT as the model flies it: local metres, param2 radius, param1 hold, and the
+    DO_CHANGE_SPEED before it (None = none)."""
+
+    east_m: float
+    north_m: float
+    radius_m: float
+    hold_s: float = 0.0
+    speed_before_mps: float | None = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ModelFlight:
+    """Times [s] from the first waypoint's MISSION_ITEM_REACHED, positions (L, 2) [m], speeds;
+    per waypoint the radius entry, the reach (acceptance plus hold) and the closest pass."""
+
+    times_s: np.ndarray
+    positions_m: np.ndarray
+    speeds_mps: np.ndarray
+    entry_s: np.ndarray
+    reached_s: np.ndarray
+    pass_s: np.ndarray
+    velocities_mps: np.ndarray
+
+    def at(self, t_s) -> np.ndarray:
+        """Positions (len(t), 2) [m] at times ``t_s``: cubic Hermite between the steps (from
+        positions and velocities; exact to O(jerk step^3)), held outside the flight."""
+        T = self.times_s
+        t = np.clip(np.asarray(t_s, dtype=float).reshape(-1), T[0], T[-1])
+        i = np.clip(np.searchsorted(T, t, side="right") - 1, 0, len(T) - 2)
+        h = T[i + 1] - T[i]
+        s = ((t - T[i]) / h)[:, None]
+        p0, p1 = self.positions_m[i], self.positions_m[i + 1]
+        m0, m1 = self.velocities_mps[i] * h[:, None], self.velocities_mps[i + 1] * h[:, None]
+        return ((2 * s**3 - 3 * s**2 + 1) * p0 + (s**3 - 2 * s**2 + s) * m0
+                + (-2 * s**3 + 3 * s**2) * p1 + (s**3 - s**2) * m1)
+
+
+def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None = None,
+        land_after: bool = True, step_s: float = STEP_S) -> ModelFlight:
+    """Fly the waypoints from the moment the first is reached (at rest on it) until the last is
+    reached and the vehicle stops there (or ``until_s``). ``land_after``: NAV_LAND at the last
+    waypoint's position follows (the last waypoint is a stop)."""
+    p = params
+    n = len(wps)
+    P = [(w.east_m, w.north_m) for w in wps]
+    ax = _Axis(P[0][0], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
+    ay = _Axis(P[0][1], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
+    cruise_cmd = -1.0                              # <= 0: MPC_XY_CRUISE
+
+    def nxt_of(k: int):
+        if k + 1 < n and wps[k].hold_s <= 0.0:
+            return P[k + 1]
+        return P[k]                                # a stop: next = target (land at its position)
+
+    entry = np.full(n, np.nan)
+    reached = np.full(n, np.nan)
+    entry[0] = reached[0] = 0.0
+    # navigator state: the active set-point k (its prev/next), a pending DO item
+    k = 0
+    prev = P[0]
+    pending_do = None                              # (speed) issued, applied next cycle
+    if n > 1 and wps[1].speed_before_mps is not None:
+        pending_do = wps[1].speed_before_mps
+    else:
+        k, prev = (1, P[0]) if n > 1 else (0, P[0])
+    done = n == 1
+    t_in = None if k > 0 else 0.0
+    ft_key, ft_state, ft_wps = None, None, None
+    max_prev = 0.0
+    ts, xs, ys, vs, vel = [0.0], [ax.x], [ay.x], [0.0], [(0.0, 0.0)]
+    t = 0.0
+    nav_t = NAV_CYCLE_S
+    limit = until_s if until_s is not None else 600.0
+    stopped_for = 0.0
+    while t < limit - 1e-9:
+        t += step_s
+        # ---- navigator (20 Hz)
+        if t >= nav_t - 1e-9:
+            nav_t = max(nav_t + NAV_CYCLE_S, t)
+            if pending_do is not None:             # applied, the DO item reached, next made current
+                cruise_cmd = pending_do
+                pending_do = None
+                prev, k, t_in = P[k], k + 1, None
+            for _ in range(n + 1):
+                if done:
+                    break
+                tgt = P[k]
+                if t_in is None:
+                    if math.hypot(tgt[0] - ax.x, tgt[1] - ay.x) <= wps[k].radius_m:
+                        t_in = t
+                        entry[k] = t
+                    else:
+                        break
+                if t - t_in < wps[k].hold_s - 1e-9:
+                    break
+                reached[k] = t
+                if k + 1 >= n:            # NAV_LAND: to the land point from here, then down
+                    done, prev = True, P[k]
+                    break
+                if wps[k + 1].speed_before_mps is not None:
+                    pending_do = wps[k + 1].speed_before_mps
+                    break
+                prev, k, t_in = P[k], k + 1, None
+        # ---- flight task: triplet, internal waypoints (FlightTaskAuto)
+        tgt, nxt = P[k], nxt_of(k) if not done else P[k]
+        R = wps[k].radius_m if not (done and land_after) else p.NAV_ACC_RAD
+        if done and land_after:
+            nxt = tgt
+        pe, pn = ax.x, ay.x
+        lx, ly = tgt[0] - prev[0], tgt[1] - prev[1]
+        ll = math.hypot(lx, ly)
+        state, closest = "none", None
+        if ll > EPS:
+            ux, uy = lx / ll, ly / ll
+            along = (pe - prev[0]) * ux + (pn - prev[1]) * uy
+            closest = (prev[0] + ux * along, prev[1] + uy * along)
+            if ux * (tgt[0] - pe) + uy * (tgt[1] - pn) < 0.0:
+                state = "target_behind"
+            elif along < 0.0 and math.hypot(pe - prev[0], pn - prev[1]) > R:
+                state = "previous_infront"
+            elif math.hypot(pe - closest[0], pn - closest[1]) > R:
+                state = "offtrack"
+        key = (k, done, prev)
+        if key != ft_key or state != ft_state or state == "offtrack":
+            here = (pe, pn)
+            ft_wps = {"target_behind": (here, tgt, nxt), "previous_infront": (here, prev, tgt),
+                      "offtrack": (here, closest, tgt)}.get(state, (prev, tgt, nxt))
+            ft_key, ft_state = key, state
+        w_prev, w_tgt, w_next = ft_wps
+        # ---- PositionSmoothing: velocity set-point
+        cruise = cruise_cmd if cruise_cmd > EPS else p.MPC_XY_CRUISE
+        cruise = min(cruise, p.MPC_XY_VEL_MAX)
+        dxt, dyt = w_tgt[0] - pe, w_tgt[1] - pn
+        vx, vy = ax.v, ay.v
+        turning = False
+        if math.hypot(vx, vy) > 0.2 and math.hypot(dxt, dyt) > R:
+            uvx, uvy = _unit(vx, vy)
+            utx, uty = _unit(dxt, dyt)
+            turning = uvx * utx + uvy * uty < 0.98
+        cp = w_tgt
+        if turning:                                # _getL1Point (v1.14-v1.16: no overshoot guard)
+            qx, qy = w_tgt[0] - w_prev[0], w_tgt[1] - w_prev[1]
+            ql = math.hypot(qx, qy)
+            if ql > EPS:
+                ux, uy = qx / ql, qy / ql
+                along = (pe - w_prev[0]) * ux + (pn - w_prev[1]) * uy
+                cx, cy = w_prev[0] + ux * along, w_prev[1] + uy * along
+                cross = math.hypot(cx - pe, cy - pn)
+                l1 = max(R, 5.0)
+                at = math.sqrt(l1 * l1 - cross * cross) if l1 > cross else 0.0
+                cp = (cx + at * ux, cy + at * uy)
+        speed = look_ahead_speed(((pe, pn), w_tgt, w_next), cruise, R, p)
+        if turning:
+            speed = min(max_prev, speed)
+        else:
+            max_prev = speed
+        ux, uy = _unit(cp[0] - pe, cp[1] - pn)
+        # ---- integrate along the previous plan, then re-plan (v1.14-v1.16 order)
+        ax.advance(step_s)
+        ay.advance(step_s)
+        ax.plan(ux * speed)
+        ay.plan(uy * speed)
+        longest, other = (ax, ay) if ax.total >= ay.total else (ay, ax)
+        if longest.total > EPS and other.total < longest.total:
+            other.plan_total(longest.total)
+        ts.append(t)
+        xs.append(ax.x)
+        ys.append(ay.x)
+        v = math.hypot(ax.v, ay.v)
+        vs.append(v)
+        vel.append((ax.v, ay.v))
+        if done and until_s is None:
+            stopped_for = stopped_for + step_s if v < 1e-3 else 0.0
+            if stopped_for >= 0.2:
+                break
+    T = np.array(ts)
+    Q = np.column_stack([xs, ys])
+    # closest pass of each waypoint while it (or the one after it) is the target
+    passed = np.full(n, np.nan)
+    passed[0] = 0.0
+    for i in range(1, n):
+        lo = reached[i - 1] if np.isfinite(reached[i - 1]) else 0.0
+        hi = reached[i + 1] if i + 1 < n and np.isfinite(reached[i + 1]) else T[-1]
+        sel = (T >= lo - 1e-9) & (T <= hi + 1e-9)
+        if sel.any():
+            d = np.hypot(Q[sel, 0] - P[i][0], Q[sel, 1] - P[i][1])
+            passed[i] = T[sel][int(np.argmin(d))]
+    return ModelFlight(T, Q, np.array(vs), entry, reached, passed, np.array(vel))
