@@ -167,6 +167,23 @@ def test_model_look_ahead_gives_the_corner_law_at_the_target():
         assert_allclose(got, at_radius, atol=0.02)
 
 
+@pytest.mark.parametrize("approach_m, entry_mps", [(200.0, 5.7), (30.0, 7.3)])
+def test_speed_at_radius_entry_depends_on_the_approach(approach_m, entry_mps):
+    """90 deg turn, R = 10, next leg 30 m: the set-point R out is 5.26 m/s whatever the approach
+    (test_model_look_ahead_gives_the_corner_law_at_the_target); the jerk-limited trajectory lags
+    it by what its history left: after a long braking
+    approach 5.7 m/s (the fact sheet's simulated value), 7.3 after a 30 m leg from rest (which
+    sitl-mock's zig-zag of 30 m legs also flies: tests/test_sitl_mock_px4.py)."""
+    pts = [(0.0, 0.0), (0.0, approach_m), (30.0, approach_m)]
+    wps = [M.MissionWaypoint(e, n, 10.0, 0.0, 20.0 if k == 1 else None) for k, (e, n) in enumerate(pts)]
+    f = M.fly(wps, M.Px4Params(MPC_XY_VEL_MAX=20.0))
+    at_entry = float(np.interp(f.entry_s[1], f.times_s, f.speeds_mps))
+    assert_allclose(at_entry, entry_mps, atol=0.1)
+    # the entry is seen on a 50 ms navigator cycle: at most a cycle of travel inside R
+    d = np.linalg.norm(f.at([f.entry_s[1]])[0] - pts[1])
+    assert 10.0 - entry_mps * M.NAV_CYCLE_S - 0.05 <= d <= 10.0
+
+
 def zigzag(turn_deg: float, n: int = 6, leg: float = 30.0):
     pts, h, e, nn = [(0.0, 0.0)], 0.0, 0.0, 0.0
     for k in range(n):

@@ -95,8 +95,27 @@ def test_plan_writes_the_parameters_and_predicts_the_px4_flight(px4_flight):
     rows = {ln.split("\t")[2]: float(ln.split("\t")[3]) for ln in text.splitlines()
             if ln and not ln.startswith("#")}
     assert rows["MPC_ACC_HOR"] == 3.0 and 12.0 < rows["MPC_XY_VEL_MAX"] <= 20.0
-    assert "PX4 mission mode (timing model): predicted delivered" in r.stderr
+    assert "the plan is its predicted flight" in r.stderr and "of the optimiser's schedule" in r.stderr
     assert "set and verified the parameters" in up.stderr
+
+
+def test_the_saved_plan_is_its_predicted_px4_flight(px4_flight):
+    """solution.npz is the schedule re-timed to the compiled mission's predicted flight: its
+    points are the model's positions at their instants, it meets PX4's limits, and compiling
+    it again gives the same items."""
+    from isac_mission.flight import compiler
+    from isac_mission.solution import Solution
+    d, _, _ = px4_flight
+    sol = Solution.load(d)
+    assert sol.diagnostics["flown_as"] == compiler.FLOWN_AS
+    assert sol.violations() == []
+    c = compiler.compile_mission(sol)
+    assert_allclose(c.prediction.flight.at(np.arange(sol.N) * sol.slot_s), sol.q, atol=1e-6)
+    assert c.prediction.ratio >= 0.99 and c.prediction.worst_margin_db >= -0.5
+    plan = json.loads((d / "mission.plan").read_text())["mission"]["items"]
+    again = compiler._items(sol, c.waypoints, "land")
+    assert [it["command"] for it in plan] == [it.command for it in again.items]
+    assert_allclose([it["params"][:2] for it in plan], [[it.param1, it.param2] for it in again.items])
 
 
 def test_loopback_flight_of_a_dynamics_aware_quick_plan_delivers_95_percent(px4_flight):
@@ -105,7 +124,7 @@ def test_loopback_flight_of_a_dynamics_aware_quick_plan_delivers_95_percent(px4_
     d, _, _ = px4_flight
     rep = review_flight(Solution.load(d), d / "flight.rrd")
     assert rep.ratio >= 0.95, rep
-    assert rep.worst_margin_db >= -2.0, rep
+    assert rep.worst_margin_db >= -1.0, rep
 
 
 def test_review_delivered_matches_the_recorded_rates(px4_flight):
