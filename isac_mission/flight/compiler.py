@@ -24,16 +24,13 @@ This module turns the plan into a mission PX4 flies on the plan's clock:
    (x :data:`RADIUS_MARGIN`), within [:data:`MIN_RADIUS_M`, :data:`RADIUS_LEG_FRACTION` x the
    shorter adjacent leg] (a next waypoint closer than R forces a stop). The first stop gets
    :data:`STOP_RADIUS_M`.
-5. **Speeds and holds from a PX4 timing model.** :func:`simulate` flies the items as PX4 does
-   (along the path, 1-D): the navigator at 20 Hz, acceptance within R, holds counted from
-   radius entry, a DO_CHANGE_SPEED applied one navigator cycle after the waypoint before it,
-   the speed set-point min(cruise, braking law to the target with the corner/exit speed there,
-   and to the previous waypoint while it is still in front: an early acceptance does not skip
-   its corner, FlightTaskAuto's "previous_infront" state),
-   tracked with |jerk| <= MPC_JERK_AUTO and per-axis |acceleration| <= MPC_ACC_HOR. The cruise
-   speed of each leg (its DO_CHANGE_SPEED) is iterated until the predicted arrival times match
+5. **Speeds and holds from PX4's mission mode.** :func:`simulate` flies the items in
+   :mod:`px4_model` (2-D: navigator at 20 Hz, acceptance within R, holds counted from radius
+   entry, DO_CHANGE_SPEED one cycle late, FlightTaskAuto's triplet, PositionSmoothing's
+   look-ahead, L1 point and speed freeze while turning, per-axis jerk-limited smoothing). The
+   cruise speed of each leg (its DO_CHANGE_SPEED) is iterated until the predicted passes match
    the plan's, and the hold of each stop ends at the plan's departure time (a late arrival is
-   absorbed by a shorter hold).
+   absorbed by a shorter hold; a stop keeps :data:`MIN_HOLD_S` so that PX4 stops there).
 6. **Parameters** the items assume (:func:`required_params`): MPC_XY_VEL_MAX >= the fastest
    leg, MPC_ACC_HOR = the plan's limit, MPC_JERK_AUTO (the default 4 or a higher one of
    :data:`JERKS` when its predicted flight is clearly better) and MPC_XY_TRAJ_P as modelled. Values
@@ -41,8 +38,10 @@ This module turns the plan into a mission PX4 flies on the plan's clock:
    They are written to ``mission.params`` (QGroundControl's parameter file format) and set and
    read back by ``isac-mission upload`` (:mod:`params`).
 
-The prediction (:class:`Prediction`) is the plan's beams along the simulated flight
-(:func:`analysis.delivered.along_path`): ``isac-mission plan`` reports it against the plan.
+The prediction (:class:`Prediction`) is the plan's beams along the predicted flight
+(:func:`analysis.delivered.along_path`). ``isac-mission plan`` then saves the plan *as PX4 flies
+it* (:func:`prepare`, :func:`fly_as_planned`): the beam schedule re-timed to the predicted flight
+with its beams re-optimised there, and reports what that keeps of the optimiser's schedule.
 Kinematic plans (no ``max_accel_mps2``) and hover plans keep the one-waypoint-per-slot mapping
 of :mod:`mission`.
 """
@@ -50,6 +49,7 @@ of :mod:`mission`.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from pathlib import Path
 from typing import Any
@@ -575,7 +575,6 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
     bounds = np.linspace(0, sol.N, n_chunks + 1).astype(int)
     items = [(q[a:b], segments[a:b], warms[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     design = sol.design if sol.design in ("isac", "comm-only", "sensing-only") else "isac"
-    import functools
     parts = pmap(functools.partial(_retime_chunk, sc=sol.scenario, design=design, method=method,
                                    max_iter=int(max_iter)), items, workers=workers,
                  description="beams along the PX4 flight")
