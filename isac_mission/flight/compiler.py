@@ -95,6 +95,9 @@ RADIUS_LEG_FRACTION = 0.4
 RADIUS_MARGIN = 1.2
 #: Shortest hold [s] of a stop waypoint (param1 > 0 makes PX4 stop there).
 MIN_HOLD_S = 0.05
+#: The timing fit stops when every leg's predicted time is within this of the plan's (or a
+#: leg at the speed cap is early/late by what the cap allows).
+FIT_RTOL = 0.005
 #: Cruise-speed iterations of the timing fit.
 FIT_ITERATIONS = 12
 #: Lowest commanded cruise [m/s] (DO_CHANGE_SPEED param2 must be > 0).
@@ -303,16 +306,21 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
     departure (counted from the predicted radius entry)."""
     for _ in range(iterations):
         flight = simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
+        worst = 0.0
         for k in range(1, len(wps)):
             w, p = wps[k], wps[k - 1]
             planned = w.plan_time_s - p.depart_s
             got = flight.pass_s[k] - flight.pass_s[k - 1] - (_hold_param(p) if p.stop and k > 1 else 0.0)
             if np.isfinite(got) and planned > 0 and got > 0:
+                if not (w.cruise_mps >= vel_max - 1e-9 and got > planned):  # late at the cap
+                    worst = max(worst, abs(got / planned - 1.0))
                 w.cruise_mps = float(np.clip(w.cruise_mps * (got / planned) ** 0.8,
                                              MIN_CRUISE_MPS, vel_max))
         for k, w in enumerate(wps):
             if w.stop and k > 0 and np.isfinite(flight.entry_s[k]):
                 w.hold_s = float(max(0.0, w.depart_s - flight.entry_s[k]))
+        if worst <= FIT_RTOL:
+            break
     return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
 
 
@@ -389,8 +397,6 @@ def compile_mission(sol: Any, *, end: str = "land",
 
 def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4_JERK_AUTO) -> Compiled:
     """Compile with one merge tolerance ``tol_m`` [m] and predict the flight."""
-    from ..analysis.delivered import along_path
-
     A = float(sol.max_accel_mps2)
     t, q = plan_path(sol)
     wps = waypoints_from_path(t, q, A, tol_m=tol_m)
@@ -398,14 +404,17 @@ def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4
     flight = fit_timing(wps, accel=A, vel_max=vel_max, jerk=jerk)
     params = required_params(sol, wps, jerk)
     mission = _items(sol, wps, end)
+    return Compiled(mission, params, wps, predict(sol, flight), tol_m)
+
+
+def predict(sol: Any, flight: px4_model.ModelFlight) -> Prediction:
+    """``sol``'s beams along ``flight`` against its reported average."""
+    from ..analysis.delivered import along_path
+
     d = along_path(sol, flight.times_s, flight.positions_m)
-    ts = np.arange(sol.N) * sol.slot_s
-    fq = np.column_stack([np.interp(ts, flight.times_s, flight.positions_m[:, 0]),
-                          np.interp(ts, flight.times_s, flight.positions_m[:, 1])])
-    err = float(np.linalg.norm(fq - sol.q, axis=1).max())
-    pred = Prediction(float(sol.avg_weighted_sum_rate), d.avg_weighted_sum_rate,
+    err = float(np.linalg.norm(flight.at(np.arange(sol.N) * sol.slot_s) - sol.q, axis=1).max())
+    return Prediction(float(sol.avg_weighted_sum_rate), d.avg_weighted_sum_rate,
                       d.worst_margin_db, err, flight)
-    return Compiled(mission, params, wps, pred, tol_m)
 
 
 def _items(sol: Any, wps: list[Waypoint], end: str) -> Mission:
@@ -481,7 +490,8 @@ def prepare(sol: Any, *, workers: int | None = None, method: str = "fast") -> tu
         return sol, None
     c = compile_mission(sol)
     flown = fly_as_planned(sol, c, workers=workers, method=method)
-    return flown, compile_mission(flown)
+    # compiling ``flown`` gives the same items (its plan_q and choice): only the prediction changes
+    return flown, dataclasses.replace(c, prediction=predict(flown, c.prediction.flight))
 
 
 def write_mission(sol: Any, directory: str | Path, *, end: str = "land",
@@ -511,6 +521,12 @@ FLOWN_AS = "px4-mission-model"
 #: the sensing rows per point's interval (as the schedule: beams/schedule.SEGMENT_POINTS).
 RETIME_MAX_ITER = 30
 RETIME_SEGMENT_POINTS = 3
+#: Largest distance [m] the predicted flight moves between two schedule points: the schedule is
+#: refined by an integer factor (at most RETIME_MAX_FACTOR) to keep to it. With beams held
+#: between points the continuous-time rate falls short of the points' average (interference
+#: nulls are sharp): 2.5 m at paper_px4's 20 m/s loses 2.2 %, half of it about 1.2 %.
+RETIME_SPACING_M = 1.25
+RETIME_MAX_FACTOR = 4
 
 
 def _retime_chunk(item, sc, design: str, method: str, max_iter: int):
@@ -554,7 +570,8 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
     the predicted position at that instant and its beams are re-optimised there (eq. 14,
     warm-started from ``sol``'s beams of the same instant), with the sensing constraint on the
     predicted positions over the interval in which they are in force (``segment_points``,
-    :func:`beams.schedule.segment_scenario`). The mission (``plan_q``, the optimiser's sparse
+    :func:`beams.schedule.segment_scenario`); the schedule is refined by an integer factor where
+    the flight moves more than :data:`RETIME_SPACING_M` per point. The mission (``plan_q``, the optimiser's sparse
     trajectory, from which the compiler places the waypoints) is unchanged, so compiling the
     result gives the same items. ``diagnostics`` keep what the optimiser's schedule promised
     (``optimiser_avg_weighted_sum_rate``) and the predicted flight's end (``flight_end_s``)."""
@@ -562,17 +579,22 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
     from ..solution import Solution
 
     f = compiled.prediction.flight
-    dt = float(sol.slot_s)
-    t = np.arange(sol.N) * dt
+    # denser than the optimiser's schedule where the flight moves more than SPACING_M per point
+    m = 1 if sol.N < 2 else int(min(max(math.ceil(
+        float(np.max(f.speeds_mps)) * sol.slot_s / RETIME_SPACING_M - 1e-9), 1), RETIME_MAX_FACTOR))
+    dt = float(sol.slot_s) / m
+    n_pts = (sol.N - 1) * m + 1
+    t = np.arange(n_pts) * dt
     q = f.at(t)
-    segments: list = [None] * sol.N
+    segments: list = [None] * n_pts
     if sol.gamma > 0 and segment_points > 0:
         frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
         ts = np.clip(t[:, None] + frac[None, :] * dt, t[0], t[-1])
-        segments = list(f.at(ts.reshape(-1)).reshape(sol.N, -1, 2))
-    warms = [(sol.w[i], sol.Rs[i]) for i in range(sol.N)]
-    n_chunks = max(1, min(sol.N, 4 * (default_workers() if workers is None else max(1, workers))))
-    bounds = np.linspace(0, sol.N, n_chunks + 1).astype(int)
+        segments = list(f.at(ts.reshape(-1)).reshape(n_pts, -1, 2))
+    near = np.clip(np.rint(np.arange(n_pts) / m).astype(int), 0, sol.N - 1)
+    warms = [(sol.w[i], sol.Rs[i]) for i in near]
+    n_chunks = max(1, min(n_pts, 4 * (default_workers() if workers is None else max(1, workers))))
+    bounds = np.linspace(0, n_pts, n_chunks + 1).astype(int)
     items = [(q[a:b], segments[a:b], warms[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     design = sol.design if sol.design in ("isac", "comm-only", "sensing-only") else "isac"
     parts = pmap(functools.partial(_retime_chunk, sc=sol.scenario, design=design, method=method,
@@ -584,7 +606,9 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
                  optimiser_avg_weighted_sum_rate=float(extra.get("optimiser_avg_weighted_sum_rate",
                                                                  sol.avg_weighted_sum_rate)),
                  flight_end_s=float(f.times_s[-1]), mission_tolerance_m=compiled.tolerance_m,
-                 mission_params=dict(compiled.params))
+                 mission_params=dict(compiled.params), retime_factor=m)
+    if "sub_slots" in extra:           # the schedule's points per optimiser slot
+        extra["sub_slots"] = int(extra["sub_slots"]) * m
     return Solution.build(sol.scenario, q, np.stack([b[0] for b in beams]),
                           np.stack([b[1] for b in beams]), design=sol.design, mode=sol.mode,
                           gamma=sol.gamma, slot_s=dt, iterations=sol.iterations,
