@@ -88,13 +88,17 @@ STRAIGHT_TOLS_M = (1.0, 2.0, 5.0, 12.0)
 JERKS = (4.0, 10.0, 20.0)
 #: Sensing margin [dB] a candidate must keep to be preferred.
 MARGIN_GOAL_DB = -1.0
-#: Acceptance radii [m].
-MIN_RADIUS_M = 1.0
-STOP_RADIUS_M = 1.0
+#: Acceptance radii [m]: at least PX4's multicopter NAV_ACC_RAD, 2 m. R is also
+#: FlightTaskAuto's off-track threshold (a vehicle more than R off the leg flies to the closest
+#: point on it first, braking), so a small R makes a leg's timing hang on centimetres.
+MIN_RADIUS_M = 2.0
+STOP_RADIUS_M = 2.0
 RADIUS_LEG_FRACTION = 0.4
 RADIUS_MARGIN = 1.2
-#: Shortest hold [s] of a stop waypoint (param1 > 0 makes PX4 stop there).
+#: Shortest hold [s] of a stop waypoint (param1 > 0 makes PX4 stop there); a stop's hold also
+#: lasts until the predicted speed is below REST_SPEED_MPS (rest-to-rest legs fly predictably).
 MIN_HOLD_S = 0.05
+REST_SPEED_MPS = 0.05
 #: The timing fit stops when every leg's predicted time is within this of the plan's (or a
 #: leg at the speed cap is early/late by what the cap allows).
 FIT_RTOL = 0.005
@@ -318,7 +322,13 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
                                              MIN_CRUISE_MPS, vel_max))
         for k, w in enumerate(wps):
             if w.stop and k > 0 and np.isfinite(flight.entry_s[k]):
-                w.hold_s = float(max(0.0, w.depart_s - flight.entry_s[k]))
+                # at least until the vehicle is at rest: the next leg then starts from rest
+                # and is flown straight (a departure while still moving curves the leg, and
+                # more than R off it FlightTaskAuto goes "offtrack" to the line and brakes)
+                after = flight.times_s >= flight.entry_s[k]
+                slow = np.flatnonzero(after & (flight.speeds_mps < REST_SPEED_MPS))
+                rest = float(flight.times_s[slow[0]]) if slow.size else w.depart_s
+                w.hold_s = float(max(w.depart_s, rest) - flight.entry_s[k])
         if worst <= FIT_RTOL:
             break
     return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
