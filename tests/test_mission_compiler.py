@@ -193,25 +193,23 @@ def zigzag(turn_deg: float, n: int = 6, leg: float = 30.0):
     return pts
 
 
-@pytest.mark.parametrize("turn, R", [(90.0, 10.0), (20.0, 2.0), (6.0, 10.0)])
-def test_model_and_sitl_mock_fly_the_same_mission(turn, R):
-    """Two implementations of PX4's mission mode written separately (the compiler's model and
-    sitl-mock's vehicle): the same zig-zag with DO_CHANGE_SPEED 20 flies the same track."""
+def _mock_track(pts, radius, holds, speed, params):
+    """sitl-mock (in process) flying takeoff, waypoints ``pts`` (DO_CHANGE_SPEED ``speed`` after
+    the first), NAV_LAND at the last: reached times and the track from the first waypoint."""
     from conftest_sitl import HOME, Item, offset
-    from sitl_mock._mavlink import mavlink
     from sitl_mock.geo import LocalFrame
     from sitl_mock.items import MissionItem
     from sitl_mock.params import Params
     from sitl_mock.vehicle import Vehicle
 
-    pts = zigzag(turn)
     nan = float("nan")
-    items = [Item(MAV.MAV_CMD_NAV_TAKEOFF, 3, (0, 0, 0, nan), *offset(0, 0), 30.0),
-             Item(MAV.MAV_CMD_NAV_WAYPOINT, 3, (0, R, 0, nan), *offset(0, 0), 30.0),
-             Item(MAV.MAV_CMD_DO_CHANGE_SPEED, 2, (1, 20.0, -1, 0), 0, 0, 0)]
-    items += [Item(MAV.MAV_CMD_NAV_WAYPOINT, 3, (0, R, 0, nan), *offset(*p), 30.0) for p in pts[1:]]
+    items = [Item(MAV.MAV_CMD_NAV_TAKEOFF, 3, (0, 0, 0, nan), *offset(*pts[0]), 30.0),
+             Item(MAV.MAV_CMD_NAV_WAYPOINT, 3, (0, radius, 0, nan), *offset(*pts[0]), 30.0),
+             Item(MAV.MAV_CMD_DO_CHANGE_SPEED, 2, (1, speed, -1, 0), 0, 0, 0)]
+    items += [Item(MAV.MAV_CMD_NAV_WAYPOINT, 3, (h, radius, 0, nan), *offset(*p), 30.0)
+              for p, h in zip(pts[1:], holds[1:])]
     items.append(Item(MAV.MAV_CMD_NAV_LAND, 3, (0, 0, 0, nan), *offset(*pts[-1]), 0.0))
-    v = Vehicle(LocalFrame(*HOME), Params(MPC_XY_VEL_MAX=20.0))
+    v = Vehicle(LocalFrame(*HOME), Params(**params))
     v.set_mission([MissionItem(i, it.frame, it.command, 0, 1, *it.params, it.x, it.y, it.z)
                    for i, it in enumerate(items)])
     v.arm()
@@ -225,14 +223,38 @@ def test_model_and_sitl_mock_fly_the_same_mission(turn, R):
                 reached[ev.seq] = ev.t
         log.append((v.t, v.pos[0], v.pos[1]))
     L = np.array(log)
+    return [reached[s] - t0 for s in range(3, 3 + len(pts) - 1)], L[:, 0] - t0, L[:, 1:]
+
+
+@pytest.mark.parametrize("turn, R", [(90.0, 10.0), (20.0, 2.0), (6.0, 10.0)])
+def test_model_and_sitl_mock_fly_the_same_mission(turn, R):
+    """Two implementations of PX4's mission mode written separately (the compiler's model and
+    sitl-mock's vehicle): the same zig-zag with DO_CHANGE_SPEED 20 flies the same track."""
+    pts = zigzag(turn)
+    mock_reached, t, track = _mock_track(pts, R, [0.0] * len(pts), 20.0, dict(MPC_XY_VEL_MAX=20.0))
     wps = [M.MissionWaypoint(e, n, R, 0.0, 20.0 if k == 1 else None) for k, (e, n) in enumerate(pts)]
     f = M.fly(wps, M.Px4Params(MPC_XY_VEL_MAX=20.0))
     # the navigator's 50 ms phase against the 20 ms steps may differ by a step: a waypoint
     # switch a step apart moves the track by at most the top speed times a step
-    mock_reached = [reached[s] - t0 for s in range(3, 3 + len(pts) - 1)]
     assert_allclose(f.reached_s[1:], mock_reached, atol=0.05 + 1e-9)
-    sel = (L[:, 0] - t0 >= 0) & (L[:, 0] - t0 <= f.reached_s[-1])
-    assert_allclose(f.at(L[sel, 0] - t0), L[sel, 1:], atol=20.0 * M.STEP_S)
+    sel = (t >= 0) & (t <= f.reached_s[-1])
+    assert_allclose(f.at(t[sel]), track[sel], atol=20.0 * M.STEP_S)
+
+
+def test_model_and_sitl_mock_fly_a_turnaround_stop_the_same():
+    """paper_px4's shape: out to a stop held until at rest, back on a diagonal leg at 20 m/s
+    (MPC_JERK_AUTO 20): rest-to-rest legs, the same track to centimetres."""
+    pts = [(0.0, 0.0), (-23.3, -78.9), (100.0, 0.0)]
+    params = dict(MPC_XY_VEL_MAX=20.0, MPC_JERK_AUTO=20.0)
+    holds = [0.0, 1.5, 0.05]
+    mock_reached, t, track = _mock_track(pts, 2.0, holds, 20.0, params)
+    wps = [M.MissionWaypoint(e, n, 2.0, h, 20.0 if k == 1 else None)
+           for k, ((e, n), h) in enumerate(zip(pts, holds))]
+    f = M.fly(wps, M.Px4Params(**params))
+    assert_allclose(f.reached_s[1:], mock_reached, atol=0.05 + 1e-9)
+    sel = (t >= 0) & (t <= f.reached_s[-1])
+    assert_allclose(f.at(t[sel]), track[sel], atol=0.1)
+
 
 
 def test_limits_px4_cannot_be_set_to_are_refused():

@@ -619,6 +619,8 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
                  mission_params=dict(compiled.params), retime_factor=m)
     if "sub_slots" in extra:           # the schedule's points per optimiser slot
         extra["sub_slots"] = int(extra["sub_slots"]) * m
+    if "rate_points" in extra:         # every point now has its own beams (no beam sets)
+        extra.update(rate_points=1, beam_sub_slots=extra.get("sub_slots"))
     return Solution.build(sol.scenario, q, np.stack([b[0] for b in beams]),
                           np.stack([b[1] for b in beams]), design=sol.design, mode=sol.mode,
                           gamma=sol.gamma, slot_s=dt, iterations=sol.iterations,
