@@ -151,3 +151,21 @@ def test_review_delivered_matches_the_recorded_rates(px4_flight):
     grid = np.linspace(lo, hi, 20001)
     independent = np.trapezoid(np.interp(grid, tv[:, 0], tv[:, 1]), grid) / (hi - lo)
     assert_allclose(delivered, independent, rtol=0.03)
+
+
+def test_hover_plan_with_an_acceleration_limit_writes_the_transit_parameters(tmp_path):
+    """A hover plan's transits (take-off -> hover point -> end) are flown by PX4 at MPC_ACC_HOR:
+    with max_accel_mps2 set, mission.params holds it (and the speed limit) for upload to set."""
+    from isac_mission.flight.params import read_params
+    from isac_mission.model.scenario import load_scenario
+
+    sc = load_scenario(QUICK_PX4)
+    out = tmp_path / "hover"
+    r = run_isac_mission("plan", QUICK_PX4, "--mode", "hover", "--out", out, timeout=600)
+    assert r.returncode == 0, r.stderr
+    params = read_params(out / "mission.params")
+    names = {k: float(v[0]) for k, v in params.items()}
+    assert_allclose(names["MPC_ACC_HOR"], sc.max_accel_mps2)
+    assert_allclose(names["MPC_XY_VEL_MAX"], min(sc.max_speed_mps, 20.0))
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert "mission.params" in json.dumps(manifest)

@@ -352,6 +352,15 @@ def required_params(sol: Any, wps: list[Waypoint], jerk: float = PX4_JERK_AUTO) 
             "MPC_XY_TRAJ_P": PX4_XY_TRAJ_P}
 
 
+def hover_params(sol: Any) -> dict:
+    """Parameters of a hover plan with ``max_accel_mps2``: its transits (take-off point -> hover
+    point -> end, each leg flown rest to rest by PX4's stop waypoints) must not accelerate harder
+    than the plan assumes, and cruise at most at the plan's speed limit."""
+    check_scenario(sol)
+    vel = min(float(sol.max_speed_mps), PX4_RANGES["MPC_XY_VEL_MAX"][1])
+    return {"MPC_XY_VEL_MAX": vel, "MPC_ACC_HOR": float(sol.max_accel_mps2)}
+
+
 def check_scenario(sc: Any) -> None:
     """Before planning: a dynamics-aware scenario PX4 cannot be set to fly (exit 2, one line)."""
     if getattr(sc, "max_accel_mps2", None) is None:
@@ -515,8 +524,12 @@ def write_mission(sol: Any, directory: str | Path, *, end: str = "land",
     d.mkdir(parents=True, exist_ok=True)
     params_path = d / "mission.params"
     if not is_dynamics_aware(sol):
+        paths = list(write_mission_files(mission_solution(sol), d, end=end))
+        if sol.mode == "hover" and getattr(sol, "max_accel_mps2", None) is not None:
+            params_path.write_text(params_text(hover_params(sol)), encoding="utf-8")
+            return paths + [params_path], None
         params_path.unlink(missing_ok=True)       # a stale file would be set by upload
-        return list(write_mission_files(mission_solution(sol), d, end=end)), None
+        return paths, None
     c = compiled if compiled is not None and end == "land" else compile_mission(sol, end=end)
     paths = [write_plan(c.mission, d / "mission.plan"), write_waypoints(c.mission, d / "mission.waypoints")]
     params_path.write_text(params_text(c.params), encoding="utf-8")
