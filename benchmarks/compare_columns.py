@@ -70,6 +70,8 @@ def main(argv=None) -> int:
                 row.update(sdr_obj=s.objective,
                            sdr_gap_pct=100 * (s.objective - c.objective) / s.objective)
             rows.append(row)
+            if args.json:      # after every row: a run stopped early keeps what it measured
+                args.json.write_text(json.dumps({"rows": rows, "load_now": load()}, indent=1))
             print(f"M={M} {i + 1:2d} q=({q[0]:6.1f},{q[1]:6.1f}) fast {f.objective:.5f} "
                   f"{row['fast_s']:.1f}s/{f.iterations}it columns {c.objective:.5f} "
                   f"{row['cols_s']:.1f}s/{c.iterations}it {c.status} gap {row['gap_pct']:+.4f}%"

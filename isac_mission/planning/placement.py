@@ -21,6 +21,15 @@
    reported: symmetric layouts give both mirror-image optima (``Solution.hover_optima``).
 
 ``exhaustive=True`` evaluates every point of the ``step_m`` grid instead.
+
+Large arrays (``screen_steps``; by default from :data:`SCREEN_FROM_M` antennas on): every
+location costs seconds there (benchmarks/RESULTS.md "Large arrays"), so step 1 becomes a
+screen: every coarse point gets only ``screen_steps`` SCA iterations from the same cold start
+(a deterministic prefix of the cold run, so the ranking still does not depend on the order),
+the best :data:`SCREEN_KEEP` are continued from there to ``COARSE_RTOL``, and on a symmetric
+layout a start (or an optimum to polish) whose mirror image ranks higher is left to the mirror
+evaluation at the end, which re-solves every optimum's image anyway. Measured against the full
+search at M = 12 in benchmarks/RESULTS.md ("Large arrays (issue 17)").
 """
 
 from __future__ import annotations
@@ -50,6 +59,14 @@ POLISH_TOL_M = 0.25
 POLISH_RTOL = 1e-6
 #: P1 plans every design the per-location beams know.
 HOVER_DESIGNS = BEAM_DESIGNS
+#: From this many antennas on, the coarse stage screens (see the module docstring) ...
+SCREEN_FROM_M = 24
+#: ... with this many SCA iterations per coarse point ...
+SCREEN_STEPS = 2
+#: ... and continues this many of the best screened points to COARSE_RTOL; the best
+#: SCREEN_CANDIDATES of those (one of each mirror pair) are refined.
+SCREEN_KEEP = 6
+SCREEN_CANDIDATES = 2
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -64,8 +81,9 @@ class Evaluation:
 
 def evaluate_location(sc: Scenario, q, design: Design, method: Method,
                       warm: tuple[np.ndarray, np.ndarray] | None = None,
-                      rtol: float | None = None) -> Evaluation:
-    """The (P3) optimum at q (or Gamma_max(q) for sensing-only); -inf when infeasible."""
+                      rtol: float | None = None, max_iter: int | None = None) -> Evaluation:
+    """The (P3) optimum at q (or Gamma_max(q) for sensing-only); -inf when infeasible.
+    ``max_iter`` caps the SCA iterations (the screen of large arrays)."""
     q = np.asarray(q, dtype=float)
     sens = None
     gmax = math.inf
@@ -75,21 +93,61 @@ def evaluate_location(sc: Scenario, q, design: Design, method: Method,
         if design == "isac" and gmax < sc.gamma:
             return Evaluation(q=q, objective=-math.inf, gamma_max=gmax, beams=None)
     kw = {} if rtol is None else {"rtol": rtol}
+    if max_iter is not None:
+        kw["max_iter"] = max_iter
     res = optimize_beams(sc, q, method=method, design=design, warm=warm, sensing=sens, **kw)
     return Evaluation(q=q, objective=res.objective, gamma_max=gmax, beams=res)
 
 
 def _evaluate_points(points: np.ndarray, sc: Scenario, design: Design, method: Method,
-                     rtol: float | None) -> list[Evaluation]:
-    return [evaluate_location(sc, p, design, method, rtol=rtol) for p in points]
+                     rtol: float | None, max_iter: int | None = None) -> list[Evaluation]:
+    return [evaluate_location(sc, p, design, method, rtol=rtol, max_iter=max_iter)
+            for p in points]
+
+
+def _continue(ev: Evaluation, sc: Scenario, design: Design, method: Method,
+              rtol: float | None) -> Evaluation:
+    """A screened point's SCA continued from its beams to ``rtol``."""
+    warm = (ev.beams.w, ev.beams.R) if design != "sensing-only" else None
+    return evaluate_location(sc, ev.q, design, method, warm, rtol=rtol)
+
+
+def _drop_mirrored(evals: list[Evaluation], axes: list[tuple[str, float]],
+                   sc: Scenario) -> list[Evaluation]:
+    """``evals`` (best first) without those whose mirror image (about any axis or both)
+    comes earlier in the list: the final mirror evaluation re-solves every image."""
+    if not axes:
+        return list(evals)
+    out: list[Evaluation] = []
+    for e in evals:
+        images = [p for p, _ in mirror_candidates(sc, [e], axes)]
+        if not any(np.linalg.norm(p - o.q) <= 1e-6 for p in images for o in out):
+            out.append(e)
+    return out
+
+
+def _evaluate_many(points: list, sc: Scenario, design: Design, method: Method, warm,
+                   rtol: float | None, workers) -> list[Evaluation]:
+    """evaluate_location at every point, across the worker processes."""
+    fn = functools.partial(evaluate_location, sc, design=design, method=method, warm=warm,
+                           rtol=rtol)
+    return pmap(fn, points, workers=workers, description="P1 neighbours")
 
 
 def _compass_search(start: Evaluation, sc: Scenario, design: Design, method: Method,
                     spacing_m: float, min_spacing_m: float,
                     within: Callable[[np.ndarray], np.ndarray] | None = None,
-                    warm_starts: bool = True) -> tuple[Evaluation, int]:
+                    warm_starts: bool = True, parallel: bool = False,
+                    workers: int | None = None) -> tuple[Evaluation, int]:
     """Compass search from ``start``: try the 8 neighbours at ``spacing_m``, move to a better
-    one, halve the spacing when none is better, stop below ``min_spacing_m``."""
+    one, halve the spacing when none is better, stop below ``min_spacing_m``.
+
+    ``parallel``: the 8 neighbours of the centre are evaluated at once across ``workers``
+    processes and the search moves to the best improving one (sequentially it moves to the
+    first improving one and carries on from there)."""
+    if parallel:
+        return _compass_parallel(start, sc, design, method, spacing_m, min_spacing_m, within,
+                                 warm_starts, workers)
     best = start
     h = spacing_m
     evaluated = 0
@@ -122,14 +180,60 @@ def _compass_search(start: Evaluation, sc: Scenario, design: Design, method: Met
     return best, evaluated
 
 
+def _neighbours(sc: Scenario, centre: np.ndarray, h: float, within, diagonal_unit: bool
+                ) -> list[np.ndarray]:
+    """The 8 compass/diagonal points at spacing h (diagonals at distance h if
+    ``diagonal_unit``, else at h sqrt 2) inside the search area and ``within``."""
+    lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
+    hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
+    out = []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            if dx == 0 and dy == 0:
+                continue
+            d = np.array([dx, dy], float)
+            p = centre + h * (d / np.linalg.norm(d) if diagonal_unit else d)
+            if np.any(p < lo - 1e-9) or np.any(p > hi + 1e-9):
+                continue
+            if within is not None and not within(p[None, :])[0]:
+                continue
+            out.append(p)
+    return out
+
+
+def _compass_parallel(start: Evaluation, sc: Scenario, design: Design, method: Method,
+                      spacing_m: float, min_spacing_m: float, within, warm_starts: bool,
+                      workers) -> tuple[Evaluation, int]:
+    best, h, evaluated = start, spacing_m, 0
+    seen: dict[tuple, Evaluation] = {}
+    while h >= min_spacing_m - 1e-9:
+        warm = ((best.beams.w, best.beams.R) if warm_starts and best.beams is not None
+                and design != "sensing-only" else None)
+        pts = _neighbours(sc, best.q, h, within, diagonal_unit=False)
+        new = [p for p in pts if (round(p[0], 6), round(p[1], 6)) not in seen]
+        for p, ev in zip(new, _evaluate_many(new, sc, design, method, warm, COARSE_RTOL,
+                                             workers)):
+            seen[(round(p[0], 6), round(p[1], 6))] = ev
+        evaluated += len(new)
+        cand = max((seen[(round(p[0], 6), round(p[1], 6))] for p in pts),
+                   key=lambda e: e.objective, default=None)
+        if cand is not None and cand.objective > best.objective * (1 + 1e-9) + 1e-12:
+            best = cand
+        else:
+            h /= 2.0
+    return best, evaluated
+
+
 def _refine(start: Evaluation, sc: Scenario, design: Design, method: Method,
-            spacing_m: float, within=None, warm_starts: bool = True) -> tuple[Evaluation, int]:
+            spacing_m: float, within=None, warm_starts: bool = True, parallel: bool = False,
+            workers: int | None = None) -> tuple[Evaluation, int]:
     return _compass_search(start, sc, design, method, spacing_m, sc.search_step_m, within,
-                           warm_starts)
+                           warm_starts, parallel, workers)
 
 
 def _polish(start: Evaluation, sc: Scenario, design: Design, method: Method, spacing_m: float,
-            within=None, tol_m: float | None = None) -> tuple[Evaluation, int, float]:
+            within=None, tol_m: float | None = None, parallel: bool = False,
+            workers: int | None = None) -> tuple[Evaluation, int, float]:
     """Continuous pattern search below the grid step: the 8 compass/diagonal neighbours at
     spacing h (not restricted to any lattice), solved to the full SCA tolerance and warm-started
     from the centre's beams (a sub-metre move keeps the served users); move to the best improving
@@ -137,11 +241,28 @@ def _polish(start: Evaluation, sc: Scenario, design: Design, method: Method, spa
     below ``tol_m`` (default :data:`POLISH_TOL_M`). Returns (best, evaluations, final h [m]).
 
     Infeasible neighbours (Gamma_max < Gamma, outside the search area or ``within``) are skipped.
+    ``parallel``: the neighbours are evaluated across ``workers`` processes (same result).
     """
     tol_m = POLISH_TOL_M if tol_m is None else tol_m
     best, h, n = start, float(spacing_m), 0
     if best.beams is None or not np.isfinite(best.objective):
         return best, 0, h
+    if parallel:
+        while h >= tol_m:
+            warm = (best.beams.w, best.beams.R) if design != "sensing-only" else None
+            pts = _neighbours(sc, best.q, h, within, diagonal_unit=True)
+            evs = _evaluate_many(pts, sc, design, method, warm, None, workers)
+            n += len(evs)
+            cand = None
+            for ev in evs:      # the first of equals, as the sequential loop
+                if ev.objective > best.objective * (1 + POLISH_RTOL) and (
+                        cand is None or ev.objective > cand.objective):
+                    cand = ev
+            if cand is not None:
+                best = cand
+            else:
+                h /= 2.0
+        return best, n, h * 2.0
     lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
     hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
     dirs = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy], float)
@@ -262,11 +383,13 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
                exhaustive: bool = False, coarse_factor: int = 4, candidates: int = 4,
                workers: int | None = None,
                within: Callable[[np.ndarray], np.ndarray] | None = None,
-               warm_refinement: bool = False) -> Solution:
+               warm_refinement: bool = False, screen_steps: int | None = None) -> Solution:
     """Solve (P1) by 2D search; returns a hover Solution (N = 1, ``mode="hover"``).
 
     ``within`` restricts the search to the points (P, 2) [m] it maps to True (picklable; the
-    mobile planner passes the region a trajectory can reach).
+    mobile planner passes the region a trajectory can reach). ``screen_steps``: SCA iterations
+    of the coarse screen (0: no screen; default :data:`SCREEN_STEPS` from
+    :data:`SCREEN_FROM_M` antennas on, else 0; never with ``exhaustive``).
 
     Raises
     ------
@@ -282,12 +405,30 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         if len(grid) == 0:
             raise InfeasibleProblem("the search region is empty: no grid point of search.area_m "
                                     "lies where the UAV can go")
+    if screen_steps is None:
+        screen_steps = SCREEN_STEPS if sc.M >= SCREEN_FROM_M else 0
+    screen = screen_steps > 0 and not exhaustive and design != "sensing-only"
     chunks = np.array_split(grid, max(1, min(len(grid), 8 * (workers or 2))))
     fn = functools.partial(_evaluate_points, sc=sc, design=design, method=method,
-                           rtol=None if exhaustive else COARSE_RTOL)
-    label = "P1 exhaustive search" if exhaustive else "P1 coarse search"
+                           rtol=None if exhaustive else COARSE_RTOL,
+                           max_iter=screen_steps if screen else None)
+    label = ("P1 exhaustive search" if exhaustive else
+             "P1 coarse screen" if screen else "P1 coarse search")
     evals = [e for part in pmap(fn, chunks, workers=workers, description=label) for e in part]
     n_eval = len(evals)
+    axes = [] if exhaustive else mirror_axes(sc)
+    n_continued = 0
+    if screen:
+        ranked = sorted([e for e in evals if np.isfinite(e.objective)], key=lambda e: -e.objective)
+        keep = _drop_mirrored(ranked, axes, sc)[:SCREEN_KEEP]
+        cont = functools.partial(_continue, sc=sc, design=design, method=method,
+                                 rtol=COARSE_RTOL)
+        done = {id(e): c for e, c in zip(keep, pmap(cont, keep, workers=workers,
+                                                        description="P1 screened points"))}
+        n_continued = len(keep)
+        # The points not kept stay in ``evals`` (for the infeasibility message) with their
+        # screened values, which rank below the kept ones.
+        evals = [done.get(id(e), e) for e in evals]
     feasible = [e for e in evals if np.isfinite(e.objective)]
     if not feasible:
         g = np.array([e.gamma_max for e in evals])
@@ -303,13 +444,21 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
     if exhaustive:
         finals = feasible
     else:
-        ranked = sorted(feasible, key=lambda e: -e.objective)
+        if screen:      # only the continued points compete; one of each mirror pair
+            ranked = sorted([done[k] for k in done], key=lambda e: -e.objective)
+            ranked = _drop_mirrored(ranked, axes, sc)
+        else:
+            ranked = sorted(feasible, key=lambda e: -e.objective)
         top = ranked[0].objective
         starts = ranked[:candidates] + [e for e in ranked[candidates:]
                                         if top - e.objective <= 1e-3 * abs(top)]
         ref = functools.partial(_refine, sc=sc, design=design, method=method, spacing_m=step / 2,
                                 within=within, warm_starts=warm_refinement)
-        results = pmap(ref, starts, workers=workers, description="P1 refinement")
+        if screen:      # few starts: the neighbours of each compass step in parallel instead
+            starts = starts[:SCREEN_CANDIDATES]
+            results = [ref(e, parallel=True, workers=workers) for e in starts]
+        else:
+            results = pmap(ref, starts, workers=workers, description="P1 refinement")
         finals = [r[0] for r in results]
         n_eval += sum(r[1] for r in results)
         # The search compared locations at the coarse tolerance; solve the winners fully.
@@ -326,11 +475,15 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
     # (``exhaustive`` is the grid search by definition: neither is done there.)
     n_polish = n_mirror = 0
     final_step = None
-    axes = [] if exhaustive else mirror_axes(sc)
     if not exhaustive:
+        if screen:
+            optima = _drop_mirrored(optima, axes, sc)
         polish = functools.partial(_polish, sc=sc, design=design, method=method,
                                    spacing_m=sc.search_step_m / 2, within=within)
-        polished = pmap(polish, optima, workers=workers, description="P1 polish")
+        if screen:
+            polished = [polish(e, parallel=True, workers=workers) for e in optima]
+        else:
+            polished = pmap(polish, optima, workers=workers, description="P1 polish")
         optima = [ev for ev, _, _ in polished]
         n_polish = sum(n for _, n, _ in polished)
         final_step = max(h for _, _, h in polished)
@@ -355,7 +508,8 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
                if np.isfinite(best.gamma_max) else None,
                "polish_final_step_m": final_step, "polish_tol_m": POLISH_TOL_M,
                "polish_evaluations": n_polish, "mirror_axes": [list(a) for a in axes],
-               "mirror_evaluations": n_mirror})
+               "mirror_evaluations": n_mirror, "screen_steps": screen_steps if screen else 0,
+               "screened_continued": n_continued})
 
 
 def solve_beams(sc: Scenario, q, design: Design = "isac", *, method: Method = "fast") -> Solution:
