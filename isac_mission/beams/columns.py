@@ -15,6 +15,11 @@ add for beam i is the top eigenvector of the M x M Hermitian matrix
 
 and lambda_max(Z_i) <= 0 for every i proves the restricted optimum optimal for the full step
 (Lagrange duality: the full step can beat it by at most max_i lambda_max(Z_i), power <= 1).
+The restricted problem itself has only one weight per atom: each atom goes to the beam where
+its linearised interference is smallest (exact, see :func:`_restricted_problem`), which made
+each solve ~3x cheaper at M = 32 and stopped a slow creep of the SCA at sensing-heavy
+locations (paper.toml q = (500, 700), M = 12: 5.13 bps/Hz after 200 steps before, 18.851 in
+30 steps after, fast 18.850), where the solver had spread near-tied atoms over all beams.
 The step stops adding atoms when that bound is below CG_RTOL (1e-6) of the objective or
 below a tenth of what the step has gained so far: early steps are inexact (still ascent steps,
 the driver checks), the last ones within a tenth of the SCA's stopping tolerance, so the method
@@ -98,26 +103,33 @@ def _atoms_of(X: np.ndarray, floor: float = 1e-14) -> tuple[np.ndarray, np.ndarr
 
 @functools.lru_cache(maxsize=None)
 def _restricted_problem(K: int, J: int, n: int, sensing: bool, alpha: tuple):
-    """SDR5.l over X_i = sum_n lam_in x_n x_n^H for a pool of n atoms (DPP, size free of M)."""
-    lam = cp.Variable((K + 1, n), nonneg=True)
-    # log(1 + U_k . w) = log(s_k) + log(1 / s_k + (U_k / s_k) . w): rows scaled by the current
+    """SDR5.l over X_i = sum_n lam_in x_n x_n^H for a pool of n atoms (DPP, size free of M).
+
+    Only the weight of each atom in the total covariance, x_n = sum_i lam_in (eq. 9), enters
+    the log terms, the power and the gains; the linearised interference (eq. 21) is linear in
+    lam with cost Lc[i, n] for atom n in beam i. For fixed x it is therefore minimised by
+    putting all of x_n into the beam with the smallest Lc[:, n], so the restricted step is,
+    exactly, a problem in x (n variables instead of (K + 1) n) with cost min_i Lc[i, n]
+    (``Cmin``); :meth:`AtomProgram.step` assigns the weights back.
+    """
+    x = cp.Variable(n, nonneg=True)
+    # log(1 + U_k . x) = log(s_k) + log(1 / s_k + (U_k / s_k) . x): rows scaled by the current
     # received power s_k keep the exponential cones' arguments ~1 (Clarabel failed without).
     Us = cp.Parameter((K, n))             # |g_k^H x_n|^2 / s_k
     c = cp.Parameter(K, pos=True)         # 1 / s_k
-    Lc = cp.Parameter((K + 1, n))         # linearised interference of atom n in beam i (eq. 21)
-    per_atom = cp.sum(lam, axis=0)        # weight of each atom in the total covariance (eq. 9)
-    objective = (channel.LOG2E * cp.sum(cp.multiply(np.asarray(alpha), cp.log(c + Us @ per_atom)))
-                 - cp.sum(cp.multiply(Lc, lam)))
-    power = cp.sum(lam) <= 1.0
+    Cmin = cp.Parameter(n)                # cheapest linearised interference of atom n
+    objective = (channel.LOG2E * cp.sum(cp.multiply(np.asarray(alpha), cp.log(c + Us @ x)))
+                 - Cmin @ x)
+    power = cp.sum(x) <= 1.0
     cons = [power]
-    params = {"Us": Us, "c": c, "Lc": Lc, "power": power}
+    params = {"Us": Us, "c": c, "Cmin": Cmin, "power": power}
     if sensing:
         T = cp.Parameter((J, n))
         t = cp.Parameter(J, nonneg=True)
-        gains = T @ per_atom >= t
+        gains = T @ x >= t
         cons.append(gains)
         params.update(T=T, t=t, gains=gains)
-    return cp.Problem(cp.Maximize(objective), cons), lam, params
+    return cp.Problem(cp.Maximize(objective), cons), x, params
 
 
 class AtomProgram:
@@ -215,7 +227,9 @@ class AtomProgram:
             U, T = _functionals(ld, pad)
             Lc = np.tile(b @ U, (K + 1, 1))
             Lc[:K] -= b[:, None] * U                       # beam k does not interfere with k
-            par["Us"].value, par["c"].value, par["Lc"].value = U / s_k[:, None], 1.0 / s_k, Lc
+            owner = np.argmin(Lc, axis=0)                  # the beam each atom goes to
+            par["Us"].value, par["c"].value = U / s_k[:, None], 1.0 / s_k
+            par["Cmin"].value = Lc[owner, np.arange(pool)]
             if ld.sensing:
                 par["T"].value = T
             try:
@@ -225,7 +239,8 @@ class AtomProgram:
                     raise
                 break            # the last restricted optimum is a valid (feasible) step
             self.restricted_solves += 1
-            L = np.maximum(np.asarray(lam.value), 0.0)
+            L = np.zeros((K + 1, pool))
+            L[owner, np.arange(pool)] = np.maximum(np.asarray(lam.value), 0.0)
             best = self._point(L, pad)
             # Pricing: the objective's gradient in each beam's user functionals, and the
             # multipliers of the power and gain constraints.
