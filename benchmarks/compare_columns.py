@@ -49,7 +49,15 @@ def main(argv=None) -> int:
     ap.add_argument("--sdr", type=int, default=0)
     ap.add_argument("--sdr-max-m", type=int, default=12, help="sdr only up to this M (slow)")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--starts-if-worse", type=int, default=4,
+                    help="re-run columns with this many starts (multi-start) where it ends "
+                         "more than 0.5 %% below fast")
+    ap.add_argument("--summary-of", type=Path,
+                    help="only print the summary of a JSON written by an earlier (stopped) run")
     args = ap.parse_args(argv)
+    if args.summary_of:
+        summarise(json.loads(args.summary_of.read_text())["rows"])
+        return 0
     sc0 = load_scenario(ROOT / "missions" / "paper.toml")
     print(f"# compare_columns: {os.cpu_count()} cores, load {load()}; {provenance()}", flush=True)
     rows = []
@@ -65,6 +73,12 @@ def main(argv=None) -> int:
                    "cols_iter": c.iterations, "cols_status": c.status,
                    "gap_pct": 100 * (f.objective - c.objective) / f.objective,
                    **violations(sc, q, c.w, c.R)}
+            if row["gap_pct"] > 0.5 and args.starts_if_worse > 1:
+                t3 = time.perf_counter()
+                c2 = bf.optimize_beams(sc, q, method="columns", starts=args.starts_if_worse)
+                row.update(ms_obj=c2.objective, ms_s=time.perf_counter() - t3,
+                           ms_gap_pct=100 * (f.objective - c2.objective) / f.objective,
+                           **{f"ms_{k}": v for k, v in violations(sc, q, c2.w, c2.R).items()})
             if i < args.sdr and M <= args.sdr_max_m:
                 s = bf.optimize_beams(sc, q, method="sdr")
                 row.update(sdr_obj=s.objective,
@@ -76,9 +90,17 @@ def main(argv=None) -> int:
                   f"{row['fast_s']:.1f}s/{f.iterations}it columns {c.objective:.5f} "
                   f"{row['cols_s']:.1f}s/{c.iterations}it {c.status} gap {row['gap_pct']:+.4f}%"
                   + (f" sdr gap {row['sdr_gap_pct']:+.4f}%" if "sdr_obj" in row else "")
+                  + (f" multi-start gap {row['ms_gap_pct']:+.4f}%" if "ms_obj" in row else "")
                   + f" power+{row['power_excess_w']:.1e} gain-{row['gain_shortfall_rel']:.1e} "
                   f"eig {row['min_eig_rel']:.1e} load {load()}", flush=True)
     print()
+    summarise(rows)
+    if args.json:
+        args.json.write_text(json.dumps({"rows": rows, "load_end": load()}, indent=1))
+    return 0
+
+
+def summarise(rows: list[dict]) -> None:
     for M in sorted({r["M"] for r in rows}):
         rs = [r for r in rows if r["M"] == M]
         gaps = [r["gap_pct"] for r in rs]
@@ -90,9 +112,13 @@ def main(argv=None) -> int:
               f"{min(r['min_eig_rel'] for r in rs):.1e}; median time fast "
               f"{statistics.median(r['fast_s'] for r in rs):.2f} s, columns "
               f"{statistics.median(r['cols_s'] for r in rs):.2f} s")
-    if args.json:
-        args.json.write_text(json.dumps({"rows": rows, "load_end": load()}, indent=1))
-    return 0
+        ms = [r for r in rs if "ms_gap_pct" in r]
+        if ms:
+            after = ", ".join(f"{r['ms_gap_pct']:+.4f}" for r in ms)
+            print(f"  multi-start on {len(ms)}: gap after [%] {after}")
+        sd = [r["sdr_gap_pct"] for r in rs if "sdr_gap_pct" in r]
+        if sd:
+            print(f"  vs sdr on {len(sd)}: gap [%] {', '.join(f'{g:+.4f}' for g in sd)}")
 
 
 if __name__ == "__main__":

@@ -147,3 +147,18 @@ def test_search_region_restriction(quick, hover_isac):
     # the western mirror image of the unrestricted optimum
     assert_allclose(sol.avg_weighted_sum_rate, hover_isac.avg_weighted_sum_rate, rtol=2e-3)
     assert sol.extra["locations_evaluated"] < hover_isac.extra["locations_evaluated"]
+
+
+def test_screened_search_finds_the_full_search_optimum_and_both_mirrors(quick, hover_isac):
+    """The large-array screen (2 SCA iterations per coarse point, the best few continued, one
+    of each mirror pair refined) ends at the full search's optimum on quick.toml."""
+    scr = plan_hover(quick, "isac", workers=2, screen_steps=2)
+    assert scr.extra["screen_steps"] == 2 and hover_isac.extra["screen_steps"] == 0
+    assert_allclose(scr.avg_weighted_sum_rate, hover_isac.avg_weighted_sum_rate, rtol=1e-4)
+    assert scr.violations() == []
+    optima = np.array(scr.extra["optima_m"])
+    mirrored = optima.copy()
+    mirrored[:, 0] = 1000.0 - mirrored[:, 0]
+    for p in mirrored:
+        assert np.min(np.linalg.norm(optima - p, axis=1)) < 1e-6, optima
+    assert scr.extra["locations_evaluated"] < hover_isac.extra["locations_evaluated"]
