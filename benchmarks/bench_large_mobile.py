@@ -63,7 +63,14 @@ def main(argv=None) -> int:
     res.update(plan_s=time.perf_counter() - t0, plan_cpu_s=cpu_s() - c0, load_before=lb,
                load_after=load(), objective=sol.avg_weighted_sum_rate,
                iterations=sol.iterations, hover_point_m=sol.extra.get("init", {}).get(
-                   "hover_point_m"))
+                   "hover_point_m"), history=list(sol.history), stopped=sol.extra.get("stopped"))
+    # Where the time went (the planner's own timers): Gamma_max map, P1, beams, trajectory.
+    tm = sol.extra.get("timing", {})
+    res["phases_s"] = {k: (float(sum(v)) if isinstance(v, list) else float(v))
+                       for k, v in tm.items()}
+    res["beam_rounds"] = len(tm.get("beams_s", []))
+    print("phases [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in res["phases_s"].items())
+          + f"; {res['beam_rounds']} beam rounds; stopped: {res['stopped']}", flush=True)
     line = (f"plan_mobile paper.toml M={args.antennas} method={args.method}: "
             f"{res['plan_s']:.1f} s wall, {res['plan_cpu_s']:.1f} s CPU, objective "
             f"{res['objective']:.5f} bps/Hz, {sol.iterations} iterations; load {lb} -> "
