@@ -67,9 +67,6 @@ SCREEN_STEPS = 2
 #: SCREEN_CANDIDATES of those (one of each mirror pair) are refined.
 SCREEN_KEEP = 6
 SCREEN_CANDIDATES = 2
-#: ... and the polish stops at this step [m] (POLISH_TOL_M otherwise): its evaluations are at
-#: the full tolerance, the largest part of a screened search.
-SCREEN_POLISH_TOL_M = 1.0
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -484,8 +481,7 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         polish = functools.partial(_polish, sc=sc, design=design, method=method,
                                    spacing_m=sc.search_step_m / 2, within=within)
         if screen:
-            polished = [polish(e, parallel=True, workers=workers, tol_m=SCREEN_POLISH_TOL_M)
-                        for e in optima]
+            polished = [polish(e, parallel=True, workers=workers) for e in optima]
         else:
             polished = pmap(polish, optima, workers=workers, description="P1 polish")
         optima = [ev for ev, _, _ in polished]
@@ -510,8 +506,7 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         diagnostics={"locations_evaluated": n_eval, "method": method, "exhaustive": exhaustive,
                "coarse_step_m": step, "gamma_max_db_at_hover": 10 * math.log10(best.gamma_max)
                if np.isfinite(best.gamma_max) else None,
-               "polish_final_step_m": final_step,
-               "polish_tol_m": SCREEN_POLISH_TOL_M if screen else POLISH_TOL_M,
+               "polish_final_step_m": final_step, "polish_tol_m": POLISH_TOL_M,
                "polish_evaluations": n_polish, "mirror_axes": [list(a) for a in axes],
                "mirror_evaluations": n_mirror, "screen_steps": screen_steps if screen else 0,
                "screened_continued": n_continued})
