@@ -114,3 +114,56 @@ def test_antennas_above_the_limit_are_refused(tmp_path):
     assert r.returncode == 2
     assert re.search(r"radio\.antennas: must be .*64", r.stderr), r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_one_weight_per_atom_is_the_full_restricted_step(paper):
+    """The restricted step in one weight per atom (each atom in its cheapest beam) has the optimum
+    of the restricted SDR5.l over all (K + 1) x n weights, written out here in cvxpy."""
+    import cvxpy as cp
+    from isac_mission.beams import columns as bc
+    from isac_mission.beams.location import _initial_point, location_data
+    sc, q = paper, np.array([500.0, 700.0])
+    ld = location_data(sc, q)
+    sens = bs.min_sensing_power(sc, q, "columns")
+    w, R = _initial_point(ld, sc.gamma * sens.R_unit / sc.max_power_w)
+    prog = bc.AtomProgram(ld, sens.full_power())
+    s0 = prog.theta(w, R)
+    K, M, J = sc.K, sc.M, sc.J
+    n = bc.pool_size(K)
+    rng = np.random.default_rng(3)
+    shape = (n - s0.atoms.shape[0], M)
+    extra = rng.normal(size=shape) + 1j * rng.normal(size=shape)
+    atoms = np.vstack([s0.atoms, extra / np.linalg.norm(extra, axis=1, keepdims=True)])
+    U, T = bc._functionals(ld, atoms)
+    P = s0.U @ s0.lam.T
+    y = 1.0 + P.sum(axis=1) - np.diag(P[:, :K])
+    b = ld.alpha * ch.LOG2E / y
+    s_k = 1.0 + P.sum(axis=1)
+    Lc = np.tile(b @ U, (K + 1, 1))
+    Lc[:K] -= b[:, None] * U
+    t = ld.t * (1.0 + bf.location.THRESHOLD_MARGIN)
+    prob, x, par = bc._restricted_problem(K, J, n, True, tuple(ld.alpha.tolist()))
+    par["Us"].value, par["c"].value = U / s_k[:, None], 1.0 / s_k
+    par["Cmin"].value = Lc.min(axis=0)
+    par["T"].value, par["t"].value = T, t
+    prob.solve(solver=cp.CLARABEL)
+    lam = cp.Variable((K + 1, n), nonneg=True)
+    tot = cp.sum(lam, axis=0)
+    full = cp.Problem(cp.Maximize(ch.LOG2E * cp.sum(cp.multiply(ld.alpha, cp.log(1 + U @ tot)))
+                                  - cp.sum(cp.multiply(Lc, lam))),
+                      [cp.sum(lam) <= 1, T @ tot >= t])
+    full.solve(solver=cp.CLARABEL)
+    assert prob.status == full.status == "optimal"
+    # the reduced objective drops the constant sum_k alpha_k log2(s_k) of the rescaled logs
+    assert_allclose(prob.value + ch.LOG2E * float(ld.alpha @ np.log(s_k)), full.value, rtol=1e-6)
+
+
+def test_columns_reaches_fast_at_a_sensing_heavy_location(paper):
+    """100 m from the sensing strip (paper.toml): the old columns step crept to 5.1 bps/Hz in
+    200 SCA steps here; it must reach fast's optimum (18.85 bps/Hz)."""
+    q = np.array([500.0, 700.0])
+    c = bf.optimize_beams(paper, q, method="columns")
+    f = bf.optimize_beams(paper, q, method="fast")
+    assert c.status == "converged"
+    assert c.objective >= f.objective * (1 - 1e-3)
+    _check_constraints(paper, q, c.w, c.R)
