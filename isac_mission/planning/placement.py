@@ -383,8 +383,12 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
                exhaustive: bool = False, coarse_factor: int = 4, candidates: int = 4,
                workers: int | None = None,
                within: Callable[[np.ndarray], np.ndarray] | None = None,
-               warm_refinement: bool = False, screen_steps: int | None = None) -> Solution:
+               warm_refinement: bool = False, polish: bool = True,
+               screen_steps: int | None = None) -> Solution:
     """Solve (P1) by 2D search; returns a hover Solution (N = 1, ``mode="hover"``).
+
+    ``polish=False`` skips the continuous pattern search below ``search.step_m`` (results on
+    the step_m lattice; the mobile planner's dynamics-aware start needs no more).
 
     ``within`` restricts the search to the points (P, 2) [m] it maps to True (picklable; the
     mobile planner passes the region a trajectory can reach). ``screen_steps``: SCA iterations
@@ -475,15 +479,15 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
     # (``exhaustive`` is the grid search by definition: neither is done there.)
     n_polish = n_mirror = 0
     final_step = None
-    if not exhaustive:
+    if screen:      # one of each mirror pair; the mirror evaluation below makes the other
+        optima = _drop_mirrored(optima, axes, sc)
+    if not exhaustive and polish:
+        polish_fn = functools.partial(_polish, sc=sc, design=design, method=method,
+                                      spacing_m=sc.search_step_m / 2, within=within)
         if screen:
-            optima = _drop_mirrored(optima, axes, sc)
-        polish = functools.partial(_polish, sc=sc, design=design, method=method,
-                                   spacing_m=sc.search_step_m / 2, within=within)
-        if screen:
-            polished = [polish(e, parallel=True, workers=workers) for e in optima]
+            polished = [polish_fn(e, parallel=True, workers=workers) for e in optima]
         else:
-            polished = pmap(polish, optima, workers=workers, description="P1 polish")
+            polished = pmap(polish_fn, optima, workers=workers, description="P1 polish")
         optima = [ev for ev, _, _ in polished]
         n_polish = sum(n for _, n, _ in polished)
         final_step = max(h for _, _, h in polished)
