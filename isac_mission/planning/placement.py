@@ -247,36 +247,16 @@ def _polish(start: Evaluation, sc: Scenario, design: Design, method: Method, spa
     best, h, n = start, float(spacing_m), 0
     if best.beams is None or not np.isfinite(best.objective):
         return best, 0, h
-    if parallel:
-        while h >= tol_m:
-            warm = (best.beams.w, best.beams.R) if design != "sensing-only" else None
-            pts = _neighbours(sc, best.q, h, within, diagonal_unit=True)
-            evs = _evaluate_many(pts, sc, design, method, warm, None, workers)
-            n += len(evs)
-            cand = None
-            for ev in evs:      # the first of equals, as the sequential loop
-                if ev.objective > best.objective * (1 + POLISH_RTOL) and (
-                        cand is None or ev.objective > cand.objective):
-                    cand = ev
-            if cand is not None:
-                best = cand
-            else:
-                h /= 2.0
-        return best, n, h * 2.0
-    lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
-    hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
-    dirs = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy], float)
     while h >= tol_m:
         warm = (best.beams.w, best.beams.R) if design != "sensing-only" else None
+        pts = _neighbours(sc, best.q, h, within, diagonal_unit=True)
+        if parallel:
+            evs = _evaluate_many(pts, sc, design, method, warm, None, workers)
+        else:
+            evs = [evaluate_location(sc, p, design, method, warm) for p in pts]
+        n += len(evs)
         cand = None
-        for d in dirs:
-            p = best.q + h * d / np.linalg.norm(d)
-            if np.any(p < lo - 1e-9) or np.any(p > hi + 1e-9):
-                continue
-            if within is not None and not within(p[None, :])[0]:
-                continue
-            ev = evaluate_location(sc, p, design, method, warm)
-            n += 1
+        for ev in evs:      # the first of equals wins
             if ev.objective > best.objective * (1 + POLISH_RTOL) and (
                     cand is None or ev.objective > cand.objective):
                 cand = ev
