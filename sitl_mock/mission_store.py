@@ -177,7 +177,7 @@ class MissionStore:
     """Mission lists by type and the vehicle side of the mission transfer protocol.
 
     ``on_change(mission_type, items)`` is called whenever a list is replaced (upload complete
-    or clear); ``get_current()`` gives the current mission seq for download answers.
+    or clear; :attr:`upload_current` is then the uploaded item flagged current); ``get_current()`` gives the current mission seq for download answers.
     Times are wall-clock seconds (``now`` arguments).
     """
 
@@ -197,6 +197,8 @@ class MissionStore:
         self.max_items = max_items
         self.upload: _Upload | None = None
         self._done: _Done | None = None
+        #: seq of the item flagged current = 1 in the last completed upload (-1: none, or a clear)
+        self.upload_current = -1
 
     # ---------------------------------------------------------------- helpers
     @staticmethod
@@ -328,6 +330,9 @@ class MissionStore:
         up.last_progress = now
         if up.next_seq < up.count:
             return [self._request(up, now)]
+        # PX4 (mavlink_mission.cpp): _transfer_current_seq = -1 on MISSION_COUNT, the seq of an
+        # item with current = 1 otherwise; the navigator picks its current item from it.
+        self.upload_current = next((i for i, it in enumerate(up.items) if it.current), -1)
         items = [it.with_seq(i, current=0) for i, it in enumerate(up.items)]
         self.upload = None
         self._done = _Done(peer, mtype, items[-1], now)
@@ -346,6 +351,8 @@ class MissionStore:
         return []
 
     def _replace(self, mtype: int, items: list) -> None:
+        if not items:
+            self.upload_current = -1
         self.lists[mtype] = items
         self.on_change(mtype, items)
 

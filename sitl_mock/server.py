@@ -285,7 +285,7 @@ class MockAutopilot:
 
     def _on_mission_change(self, mission_type: int, items: list) -> None:
         if mission_type == MISSION:
-            self.vehicle.set_mission(items)
+            self.vehicle.set_mission(items, current=self.store.upload_current)
 
     def _on_mission_set_current(self, msg, now: float) -> None:
         result, text = self.vehicle.set_current(int(msg.seq))

@@ -54,7 +54,9 @@ Takeoff, RTL, modes (PX4)
     / ... hold at the braking stop point; AUTO.TAKEOFF climbs to MIS_TAKEOFF_ALT then holds;
     AUTO.LAND lands here; AUTO.RTL returns.  Leaving AUTO.MISSION pauses the mission; coming
     back resumes the current item.  Starting a completed mission restarts it from item 0.
-    A mission upload or clear during a mission switches to AUTO.LOITER.  Items with
+    A mission upload during a mission continues at the item flagged current in the upload, else
+    at the same seq in the new list (PX4 v1.15+, :meth:`Vehicle.set_mission`); a clear during a
+    mission switches to AUTO.LOITER.  Items with
     lat = lon = 0 mean "the current position".
 """
 
@@ -363,19 +365,39 @@ class Vehicle:
         self._set_current(seq)
         return ACCEPTED, f"current item {seq}"
 
-    def set_mission(self, items: list[MissionItem]) -> None:
-        """Replace the mission (after a completed upload or a clear)."""
+    def set_mission(self, items: list[MissionItem], current: int = -1) -> None:
+        """Replace the mission (after a completed upload or a clear).
+
+        ``current`` is the seq of the uploaded item flagged ``current = 1`` (-1: none).  A new
+        mission while the mission runs is flown on as PX4 v1.15+ does
+        (``MissionBase::updateMavlinkMission`` / ``onMissionUpdate``): the current item becomes
+        the flagged one, else the old index constrained to the new list, the triplet is reset
+        (a direct flight to that item, its reached / hold state restarted) and the cruise speed
+        is kept; an empty mission while running holds (PX4: "No valid mission available,
+        loitering").  On the ground or paused, the mission starts at the flagged item or 0.
+        """
         running = self.mode == px4.MISSION and self._state == ACTIVE
+        old = self.current
         self.mission = list(items)
         self._jumps = {}
-        self._state = NOT_STARTED if self.mission else NO_MISSION
-        self.current = 0
+        n = len(self.mission)
+        if 0 <= current < n:
+            seq = current
+        elif running and n:
+            seq = min(max(old, 0), n - 1)
+        else:
+            seq = 0
+        self._state = (ACTIVE if running else NOT_STARTED) if n else NO_MISSION
+        self.current = seq
         self._works, self._works_item = [], None
         self._do_issued = None
-        self._emit("current", 0)
-        if running:
-            self._emit("warning", text="Mission replaced during flight: holding")
+        self._prev_valid = False
+        self._emit("current", seq)
+        if running and not n:
+            self._emit("warning", text="Mission cleared during flight: holding")
             self._change_mode(px4.LOITER)
+        elif running:
+            self._emit("info", seq, f"Mission updated during flight: continuing at item {seq}")
 
     def takeoff(self, alt_rel_m: float | None, en: tuple[float, float] | None = None) -> tuple[int, str]:
         """NAV_TAKEOFF command: climb to ``alt_rel_m`` above home (None = MIS_TAKEOFF_ALT), then hold."""

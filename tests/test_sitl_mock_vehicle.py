@@ -207,11 +207,30 @@ def test_do_jump_repeats():
     assert v.mission_state == mavlink.MISSION_STATE_COMPLETE
 
 
-def test_new_mission_during_flight_holds():
+def test_new_mission_during_flight_continues_at_the_same_seq_as_px4():
+    """PX4 v1.15+ MissionBase::onMissionUpdate: no item flagged current -> the old index
+    (constrained to the new list), still AUTO.MISSION, a direct flight to that item."""
     v = start(sample_mission())
     fly(v, until=lambda v: v.current >= 2)
+    seq = v.current
     v.set_mission(to_items(sample_mission()))
-    assert v.mode == px4.LOITER and v.current == 0
-    assert v.mission_state == mavlink.MISSION_STATE_NOT_STARTED
+    assert v.mode == px4.MISSION and v.current == seq
+    assert v.mission_state == mavlink.MISSION_STATE_ACTIVE
+    fly(v)
+    assert v.mission_state == mavlink.MISSION_STATE_COMPLETE and v.on_ground
+
+
+def test_new_mission_during_flight_starts_at_the_flagged_item():
+    v = start(sample_mission())
+    fly(v, until=lambda v: v.current >= 2)
+    v.set_mission(to_items(sample_mission()), current=1)
+    assert v.mode == px4.MISSION and v.current == 1
+
+
+def test_cleared_mission_during_flight_holds():
+    v = start(sample_mission())
+    fly(v, until=lambda v: v.current >= 2)
+    v.set_mission([])
+    assert v.mode == px4.LOITER
     assert v.disarm()[0] == DENIED  # in air
     assert v.disarm(force=True)[0] == ACCEPTED and v.on_ground

@@ -1,0 +1,432 @@
+"""Re-planning the rest of a flight from the vehicle's current state (issue 18, item 4).
+
+In flight the vehicle is rarely where the plan is (wind, tracking lag). :func:`replan_rest`
+plans the remaining slots of the current plan again from the current plan time, position and
+velocity, with the same dynamics-aware P2 (Algorithm 1, re-optimised acceptance) on a shorter
+horizon, warm-started from the current plan, under a time budget.
+
+The remaining horizon
+---------------------
+Let the plan (sparse, N slots of dt) be at plan time t (slot instants n dt) and R = (N - 1) dt - t
+the time left. The rest is m = round(R / dt) steps of dt' = R / m (so it ends when the plan ends),
+points q'[0..m] at t + k dt', with
+
+* q'[0] = p, the vehicle's position now, and q'[m] = q^F (eq. 12);
+* speed ||q'[k+1] - q'[k]|| <= V_max dt' (eq. 13);
+* with ``max_accel_mps2``, ||v'[k] - v'[k-1]|| <= A dt' for k = 0 .. m with v'[-1] = v, the
+  vehicle's velocity now (in place of the plan's rest at departure), and the rest at the end
+  v'[m] = 0 (:mod:`~isac_mission.model.dynamics`): :class:`AccelerationFromState`;
+* the sensing constraints (14a) at every slot (beams by P3 per slot, as in P6).
+
+Start (warm start): the *rejoin* trajectory -- the feasible trajectory closest to the plan
+(min sum_k ||q'[k] - q_plan(t + k dt')||, one small SOCP): the first steps rejoin the plan within
+the acceleration limit from the current state, then it follows the plan. Its beams are P3 per
+slot warm-started from the plan's beams in force at that time. "Continuing the current plan" is
+this trajectory with these beams; the re-plan improves on it with Algorithm 1's trust-region
+steps (P8.l, re-optimised acceptance, :func:`trust_region.reoptimising_loop`), so the re-planned
+rest is never worse than continuing (the loop only accepts improvements; checked).
+
+Budget: before each trust-region round, the elapsed time plus the last round's duration is
+compared with ``budget_s``; when it would not fit, the loop ends with the best iterate so far
+(feasible by construction). Objectives are the mean over the future slots k = 1 .. m of the
+weighted sum rate (eq. 8) [bps/Hz]; the slot at "now" is the same in every candidate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import time
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+
+from ..analysis import delivered
+from ..conic import solve_checked
+from ..errors import InfeasibleProblem, SolverFailed
+from ..model import dynamics, vehicle
+from ..model.scenario import Scenario
+from ..solution import Solution
+from .trajectory import gradients
+from .trajectory.gradients import (sensing_multiplier_grad, slot_objective_and_grad,
+                                   slot_objectives, slot_sensing_ok)
+from .trajectory.slots import FullPowerSensing, beam_round
+from .trajectory.subproblems import p8_trial
+from .trajectory.trust_region import reoptimising_loop
+
+#: Default time budget of one re-plan [s] (the loop returns its best iterate when it runs out).
+BUDGET_S = 2.0
+#: Fewest steps a re-plan is made for (a shorter rest is flown as planned).
+MIN_STEPS = 3
+#: At most this many plan slots late when the end cannot be reached on time from the state.
+MAX_LATE_STEPS = 3
+#: Relative tightening of the rejoin trajectory's speed / acceleration bounds, so that solver
+#: round-off never shows up as a violation of the exact checks (CHECK_RTOL = 1e-9).
+REJOIN_MARGIN = 1e-5
+#: Statuses of :class:`ReplanResult`: a re-plan is worth applying only when "improved".
+STATUSES = ("improved", "no gain", "too late", "infeasible", "failed")
+
+
+# ---------------------------------------------------------------------------------------------
+# The acceleration limit with the current velocity instead of the rest at departure
+# ---------------------------------------------------------------------------------------------
+
+class AccelerationFromState(vehicle.AccelerationLimit):
+    """||v[n] - v[n-1]|| <= A dt for n = 0 .. N-1 with v[-1] = ``v0_mps`` (the vehicle's velocity
+    now) and v[N-1] = 0 (rest at the end): ||(D2 q)[n] - c[n]|| <= A dt^2 with c[0] = v0 dt.
+
+    Compiled like :class:`vehicle.AccelerationLimit` (same cvxpy form, its ``base`` Parameter
+    = D2 q^l - c), so the convex trajectory step is unchanged.
+    """
+
+    def __init__(self, max_accel_mps2: float, slot_s: float, v0_mps) -> None:
+        super().__init__(max_accel_mps2, slot_s)
+        self.v0_mps = np.asarray(v0_mps, dtype=float).reshape(2)
+
+    def _shifted(self, q: np.ndarray) -> np.ndarray:
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        d2 = dynamics.second_difference_matrix(q.shape[0]) @ q
+        d2[0] -= self.v0_mps * self.slot_s
+        return d2
+
+    def second_differences_m(self, q: np.ndarray) -> np.ndarray:   # type: ignore[override]
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        if q.shape[0] < 2:
+            return np.zeros(q.shape[0])
+        return np.linalg.norm(self._shifted(q), axis=1)
+
+    def violations(self, q: np.ndarray, rtol: float) -> list[str]:
+        a = self.second_differences_m(q) / self.slot_s ** 2
+        return [f"point {n}: acceleration {a[n]:.6g} m/s^2 > max_accel_mps2 "
+                f"{self.max_accel_mps2:g}" for n in np.flatnonzero(
+                    a > self.max_accel_mps2 * (1 + rtol))]
+
+    def set_parameters(self, params: dict, q: np.ndarray) -> None:
+        d2 = self._shifted(q)
+        params["base"].value = d2
+        params["amax"].value = max(self.max_d2_m * (1.0 - vehicle.ACCEL_MARGIN),
+                                   float(np.linalg.norm(d2, axis=1).max()))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RestScenario(Scenario):
+    """The scenario of the remaining horizon: ``start_m`` = the position now, the slots of the
+    rest, and the vehicle's velocity now as the state the first step leaves from."""
+
+    initial_velocity_mps: tuple = (0.0, 0.0)
+
+    @functools.cached_property
+    def vehicle_limits(self) -> tuple:
+        if self.max_accel_mps2 is None:
+            return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),)
+        return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),
+                AccelerationFromState(self.max_accel_mps2, self.slot_s,
+                                      self.initial_velocity_mps))
+
+
+def rest_scenario(sc: Scenario, position_m, velocity_mps, steps: int,
+                  remaining_s: float) -> RestScenario:
+    """The :class:`RestScenario` of ``steps`` steps over ``remaining_s`` from ``position_m``."""
+    dt = float(remaining_s) / int(steps)
+    base = sc.replace(slots=int(steps) + 1, duration_s=dt * (int(steps) + 1))
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Scenario)}
+    fields["start_m"] = np.asarray(position_m, dtype=float).reshape(2).copy()
+    return RestScenario(**fields, initial_velocity_mps=tuple(
+        float(x) for x in np.asarray(velocity_mps, dtype=float).reshape(2)))
+
+
+# ---------------------------------------------------------------------------------------------
+# The plan being flown
+# ---------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FlownPlan:
+    """The solution being flown on its own clock (``sol.q[i]`` at ``i sol.slot_s``) and its
+    sparse optimiser plan (``q`` at ``n dt``); ``offset_s`` = sparse time - flown time."""
+
+    sol: Solution
+    q: np.ndarray
+    dt: float
+    offset_s: float
+
+    @classmethod
+    def of(cls, sol: Solution) -> "FlownPlan":
+        d = sol.diagnostics
+        if "plan_q" in d:                       # a beam schedule (beams.schedule.with_schedule)
+            return cls(sol, np.asarray(d["plan_q"], dtype=float), float(d["plan_slot_s"]),
+                       float(d.get("plan_time_offset_s", -0.5 * float(d["plan_slot_s"]))))
+        return cls(sol, np.asarray(sol.q, dtype=float), float(sol.slot_s), 0.0)
+
+    @property
+    def end_s(self) -> float:
+        """Sparse plan time of the last slot, (N - 1) dt."""
+        return (self.q.shape[0] - 1) * self.dt
+
+    def position(self, t_s) -> np.ndarray:
+        """The sparse plan's positions at sparse times ``t_s`` (linear, held at the ends)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=float))
+        tn = np.arange(self.q.shape[0]) * self.dt
+        return np.column_stack([np.interp(t, tn, self.q[:, 0]), np.interp(t, tn, self.q[:, 1])])
+
+    def beams_index(self, t_s) -> np.ndarray:
+        """Index of the flown solution's beams in force at sparse times ``t_s``."""
+        return delivered.beams_in_force(self.sol, np.asarray(t_s, dtype=float) - self.offset_s)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rejoin trajectory (the warm start and the "continue" baseline)
+# ---------------------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def _rejoin_problem(n_points: int, accel: bool):
+    """min sum_k ||q[k] - target[k]|| s.t. q[0] = p, q[-1] = end, speed, acceleration (DPP)."""
+    q = cp.Variable((n_points, 2), name="q")
+    par = {"target": cp.Parameter((n_points, 2), name="target"),
+           "p0": cp.Parameter(2, name="p0"), "end": cp.Parameter(2, name="end"),
+           "vstep": cp.Parameter(nonneg=True, name="vstep")}
+    cons = [q[0] == par["p0"], q[n_points - 1] == par["end"],
+            cp.norm(q[1:] - q[:-1], 2, axis=1) <= par["vstep"]]
+    if accel:
+        par["v0dt"] = cp.Parameter(2, name="v0dt")
+        par["amax"] = cp.Parameter(nonneg=True, name="amax")
+        d2 = dynamics.second_difference_matrix(n_points) @ q
+        cons += [cp.norm(d2[0] - par["v0dt"], 2) <= par["amax"],
+                 cp.norm(d2[1:], 2, axis=1) <= par["amax"]]
+    prob = cp.Problem(cp.Minimize(cp.sum(cp.norm(q[1:] - par["target"][1:], 2, axis=1))), cons)
+    return prob, q, par
+
+
+def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
+    """The trajectory of ``sub`` closest to ``target_m`` (the plan at the rest's instants).
+
+    Raises InfeasibleProblem when no trajectory meets the limits from this state (e.g. the end
+    is out of reach at the acceleration limit).
+    """
+    n = sub.slots
+    accel = sub.max_accel_mps2 is not None
+    prob, q, par = _rejoin_problem(n, accel)
+    par["target"].value = np.asarray(target_m, dtype=float)
+    par["p0"].value = sub.start_m
+    par["end"].value = sub.end_m
+    par["vstep"].value = sub.max_step_m * (1 - REJOIN_MARGIN)
+    if accel:
+        par["v0dt"].value = np.asarray(sub.initial_velocity_mps) * sub.slot_s
+        par["amax"].value = sub.max_accel_mps2 * sub.slot_s ** 2 * (1 - REJOIN_MARGIN)
+    try:
+        solve_checked(prob, "rejoin trajectory")
+    except SolverFailed as exc:
+        raise InfeasibleProblem(f"no trajectory from the current state meets the vehicle "
+                                f"limits over the rest ({exc})") from None
+    out = np.asarray(q.value, dtype=float).copy()
+    out[0], out[-1] = sub.start_m, sub.end_m
+    bad = [m for lim in sub.vehicle_limits for m in lim.violations(out, vehicle.CHECK_RTOL)]
+    if bad:
+        raise InfeasibleProblem(f"rejoin trajectory breaks a vehicle limit: {bad[0]}")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The re-plan
+# ---------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ReplanResult:
+    """Outcome of :func:`replan_rest`.
+
+    status : one of :data:`STATUSES`; only "improved" is worth applying
+    reason : one line (why it failed, or how the loop stopped)
+    plan_time_s : the flown solution's clock at "now" (where the rest starts)
+    solution : the re-planned rest (``mode="mobile"``, points at ``k slot_s`` after now,
+        q[0] = the position now), None unless status is "improved" or "no gain"
+    continued : the rejoin trajectory with its beams ("continue the current plan"), or None
+    predicted_rate, continue_rate : mean weighted sum rate over the future slots [bps/Hz]
+    plan_rate : the plan's own rate over the same instants at its own positions and beams
+    predicted_gain : predicted_rate - continue_rate [bps/Hz] (>= 0)
+    solve_s : wall time of the call [s]; rounds : trust-region rounds; budget_hit : the loop
+        ended on the time budget
+    """
+
+    status: str
+    reason: str
+    plan_time_s: float
+    solution: Solution | None = None
+    continued: Solution | None = None
+    predicted_rate: float = math.nan
+    continue_rate: float = math.nan
+    plan_rate: float = math.nan
+    predicted_gain: float = 0.0
+    solve_s: float = 0.0
+    rounds: int = 0
+    budget_hit: bool = False
+
+    @property
+    def improved(self) -> bool:
+        return self.status == "improved"
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"status": self.status, "reason": self.reason, "plan_time_s": self.plan_time_s,
+                "predicted_rate": self.predicted_rate, "continue_rate": self.continue_rate,
+                "plan_rate": self.plan_rate, "predicted_gain": self.predicted_gain,
+                "solve_s": self.solve_s, "rounds": self.rounds, "budget_hit": self.budget_hit}
+
+
+def rest_instants(flown: FlownPlan, time_s: float) -> tuple[int, float, float] | None:
+    """(steps m, step dt', sparse time now) of the rest at flown time ``time_s``; None when
+    fewer than :data:`MIN_STEPS` steps are left."""
+    t = float(time_s) + flown.offset_s
+    remaining = flown.end_s - t
+    m = int(round(remaining / flown.dt)) if remaining > 0 else 0
+    if m < MIN_STEPS:
+        return None
+    return m, remaining / m, t
+
+
+def plan_rest_rate(flown: FlownPlan, times_s: np.ndarray) -> np.ndarray:
+    """The plan's weighted sum rate at sparse times ``times_s`` (its positions, its beams)."""
+    return delivered.evaluate(flown.sol, flown.beams_index(times_s), flown.position(times_s))[0]
+
+
+def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
+                budget_s: float = BUDGET_S, method: str = "fast", workers: int | None = None,
+                max_rounds: int = 30, min_gain: float = 0.0) -> ReplanResult:
+    """Re-plan the rest of ``plan`` from the state now (module docstring). Never raises for a
+    problem of the re-plan itself: failures come back as a status.
+
+    time_s : the flown solution's clock now (``plan.q[i]`` is at ``i plan.slot_s``: the offboard
+        plan clock and the recording's plan clock)
+    position_m, velocity_mps : horizontal state now, (2,) in the scenario's local frame (east,
+        north) [m], [m/s]
+    budget_s : time budget [s]; the best iterate is returned when it runs out
+    min_gain : a re-plan gaining no more than this [bps/Hz] is "no gain"
+    """
+    t0 = time.perf_counter()
+    deadline = t0 + float(budget_s)
+    p = np.asarray(position_m, dtype=float).reshape(2)
+    v = np.asarray(velocity_mps, dtype=float).reshape(2)
+
+    def done(status: str, reason: str, **kw) -> ReplanResult:
+        return ReplanResult(status=status, reason=reason, plan_time_s=float(time_s),
+                            solve_s=time.perf_counter() - t0, **kw)
+
+    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and math.isfinite(time_s)):
+        return done("failed", "the vehicle state is not finite")
+    if plan.mode != "mobile":
+        return done("failed", "only a mobile plan can be re-planned")
+    flown = FlownPlan.of(plan)
+    rest = rest_instants(flown, time_s)
+    if rest is None:
+        return done("too late", f"fewer than {MIN_STEPS} slots left")
+    m, dt2, t_now = rest
+    times = t_now + np.arange(m + 1) * dt2
+    sc = plan.scenario
+    try:
+        sub = rest_scenario(sc, p, v, m, m * dt2)
+        plan_rate = float(plan_rest_rate(flown, times[1:]).mean())
+        late = 0
+        while True:
+            try:
+                q0 = rejoin_trajectory(sub, flown.position(times))
+                break
+            except InfeasibleProblem:
+                # the end cannot be reached on time from this state: arrive up to MAX_LATE
+                # plan slots late (as a mission would), rather than not re-plan at all
+                if late >= MAX_LATE_STEPS:
+                    raise
+                late += 1
+                m, dt2 = m + 1, flown.dt
+                times = t_now + np.arange(m + 1) * dt2
+                sub = rest_scenario(sc, p, v, m, m * dt2)
+        warm_idx = flown.beams_index(times)
+        warm = (plan.w[warm_idx], plan.Rs[warm_idx])
+        gamma = plan.gamma if plan.design != "comm-only" else 0.0
+        design = "comm-only" if gamma <= 0 else "isac"
+        subd = sub if gamma == sub.gamma else sub.replace(gamma=gamma)
+        b = beam_round(subd, q0, design, method=method, workers=workers, warm=warm,
+                       description="re-plan beams")
+        if not np.all(b.feasible[1:]):
+            bad = np.flatnonzero(~b.feasible[1:]) + 1
+            return done("infeasible", f"the rejoin trajectory leaves the sensing-feasible set "
+                        f"at rest slots {bad.tolist()}", plan_rate=plan_rate)
+        ok = slot_sensing_ok(subd, q0, b.w, b.R, gamma)
+        if not np.all(ok[1:]):
+            return done("infeasible", "beams at the rejoin trajectory miss the sensing "
+                        "threshold", plan_rate=plan_rate)
+        values = slot_objectives(subd, q0, b.w, b.R)
+        cont_rate = float(values[1:].mean())
+        continued = Solution.build(subd, q0, b.w, b.R, design=plan.design, mode="mobile",
+                                   gamma=gamma, diagnostics={"replan": "rejoin"})
+        full = FullPowerSensing(subd, method) if gamma > 0 else None
+        state = {"round_s": b.seconds, "budget_hit": False, "rounds": 0}
+
+        def solve_trial(ql, st, psi):
+            now = time.perf_counter()
+            if now + state["round_s"] > deadline:       # the next round would not fit
+                state["budget_hit"] = True
+                return ql.copy(), np.zeros(len(ql))
+            state["rounds"] += 1
+            _, g = slot_objective_and_grad(subd, ql, st[0], st[1])
+            if gradients.MULTIPLIER_GRADIENT and gamma > 0:
+                g = g + sensing_multiplier_grad(subd, ql, *st, gamma)
+            sb = (np.zeros((len(ql), subd.K, subd.M), complex), full(ql)) if full else None
+            qt = p8_trial(subd, ql, g, psi, gamma, sb)
+            state["t_trial"] = now
+            return qt, np.einsum("nx,nx->n", g, qt - ql)
+
+        def reoptimise(qt, moved, st):
+            br = beam_round(subd, qt, design, method=method, workers=workers, warm=st,
+                            only=moved, description="re-plan beams at the trial")
+            state["round_s"] = time.perf_counter() - state["t_trial"]
+            return (br.w, br.R, br.sensing_dual), slot_objectives(subd, qt, br.w, br.R), \
+                br.feasible
+
+        res = reoptimising_loop(subd, q0, (b.w, b.R, b.sensing_dual), values, solve_trial,
+                                reoptimise, max_outer=int(max_rounds), outer_rtol=1e-4,
+                                what="re-plan")
+    except (InfeasibleProblem, SolverFailed, ValueError) as exc:   # ScenarioError is one
+        return done("infeasible" if isinstance(exc, InfeasibleProblem) else "failed",
+                    str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
+                    plan_rate=locals().get("plan_rate", math.nan))
+    q, (w, R, _) = res.q, res.state
+    vals = slot_objectives(subd, q, w, R)
+    rate = float(vals[1:].mean())
+    if rate < cont_rate:        # cannot happen: the loop only accepts improvements
+        raise AssertionError(f"re-plan lowered the objective {cont_rate} -> {rate}")
+    stopped = "time budget" if state["budget_hit"] else res.stopped
+    sol = Solution.build(subd, q, w, R, design=plan.design, mode="mobile", gamma=gamma,
+                         iterations=len(res.history) - 1, history=res.history,
+                         solve_s=time.perf_counter() - t0,
+                         diagnostics={"replan": {"plan_time_s": float(time_s),
+                                                 "sparse_time_s": t_now, "steps": m,
+                                                 "slot_s": dt2, "stopped": stopped,
+                                                 "late_steps": late,
+                                                 "velocity_mps": v.tolist()}})
+    gain = rate - cont_rate
+    status = "improved" if gain > float(min_gain) else "no gain"
+    why = f"{len(res.history) - 1} rounds; {stopped}" + (f"; ends {late} slot(s) late" if late
+                                                          else "")
+    return done(status, why,
+                solution=sol, continued=continued, predicted_rate=rate,
+                continue_rate=cont_rate, plan_rate=plan_rate, predicted_gain=gain,
+                rounds=state["rounds"], budget_hit=state["budget_hit"])
+
+
+def flight_positions(result_solution: Solution, sub_slots: int) -> tuple[np.ndarray, np.ndarray]:
+    """The flyable path of a re-planned rest, sampled ``sub_slots`` times per slot from now:
+    (times (m S + 1,) [s] after now, positions (m S + 1, 2) [m]).
+
+    The one-slot moving average of :func:`dynamics.smooth_positions` with the virtual point
+    q[-1] = q[0] - v dt' (the velocity now), so the path leaves with the vehicle's velocity
+    ramped toward the first step's, and ends at rest at q^F; exact at the last point.
+    """
+    sc = result_solution.scenario
+    v0 = np.asarray(getattr(sc, "initial_velocity_mps", (0.0, 0.0)), dtype=float)
+    q = np.asarray(result_solution.q, dtype=float)
+    dt = float(result_solution.slot_s)
+    ext = np.vstack([q[:1] - v0 * dt, q])
+    S = max(int(sub_slots), 1)
+    t = np.arange((q.shape[0] - 1) * S + 1) * (dt / S)
+    pos = dynamics.smooth_positions(ext, dt, t + dt)
+    pos[-1] = q[-1]
+    return t, pos
