@@ -387,10 +387,21 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
         timeout: Optional[float] = typer.Option(None, help="bound on each wait [s]"),
         heartbeat_timeout: float = typer.Option(10.0, help="wait this long for a heartbeat [s]"),
         source_system: int = _SOURCE_SYSTEM, source_component: int = _SOURCE_COMPONENT,
+        replan: bool = typer.Option(False, help="re-plan the rest in flight (with --offboard)"),
+        replan_threshold: float = typer.Option(0.02, help="re-plan when the predicted rate of the "
+                                                          "rest is this far below the plan's (relative; 0 = off)"),
+        replan_cadence: Optional[float] = typer.Option(None, help="also re-plan every this many "
+                                                                  "seconds of plan time"),
+        replan_budget: float = typer.Option(2.0, help="time budget of one re-plan [s, wall]"),
+        replan_timeout: Optional[float] = typer.Option(None, help="give up waiting for a re-plan "
+                                                                  "after this long [s, wall] (default 2 x budget + 5)"),
         verbose: bool = typer.Option(False, "--verbose", "-v", help="print each step")) -> None:
     """Fly a plan: mission mode (upload, verify, start) or, with --offboard, PX4 OFFBOARD on the plan's clock."""
     _check_link_options(retries=5, source_system=source_system, source_component=source_component,
                         timeout=timeout, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout)
+    if replan:
+        _check_replan_options(offboard, replan_threshold, replan_cadence, replan_budget,
+                              replan_timeout)
     if not offboard:
         upload(plan_dir / "mission.plan", connect=connect, start=True, record=record, timeout=timeout,
                retries=5, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout, on_interrupt=OnInterrupt.rtl,
@@ -417,16 +428,44 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
         with link_connect(connect, heartbeat_timeout_s=heartbeat_timeout, console=err,
                           source_system=source_system, source_component=source_component,
                           tlog=record.with_suffix(".tlog") if record is not None else None) as client:
+            loop = None
+            if replan:
+                from .flight.replan_loop import ReplanLoop
+                loop = ReplanLoop(sol, threshold=replan_threshold or None, cadence_s=replan_cadence,
+                                  budget_s=replan_budget, timeout_s=replan_timeout,
+                                  recorder=recorder, say=phase)
             res = fly_offboard(client, sol, rate_hz=rate_hz, timeout_s=timeout, on_phase=phase,
                                on_sample=recorder.log_sample if recorder else None,
-                               on_plan_start=recorder.mark_mission_start if recorder else None)
+                               on_plan_start=recorder.mark_mission_start if recorder else None,
+                               replan=loop)
         if recorder is not None:
             recorder.log_truth_from_tlog(record.with_suffix(".tlog"))
     err.print(f"offboard flight completed in {res.flight_time_s or 0:.1f} s (autopilot time), "
               f"{res.samples} telemetry samples", highlight=False)
+    if replan:
+        n_applied = sum(ev["applied"] for ev in loop.events)
+        err.print(f"re-plans: {len(loop.events)}, applied {n_applied}", highlight=False)
     if record is not None:
         err.print(f"flight recorded to {record} (raw MAVLink: {record.with_suffix('.tlog')})",
                   markup=False, highlight=False)
+
+
+def _check_replan_options(offboard: bool, threshold: float, cadence: float | None,
+                          budget: float, timeout: float | None) -> None:
+    """One-line errors (exit 2) for the --replan options."""
+    if not offboard:
+        raise ScenarioError("--replan: re-planning in flight needs --offboard (mission mode "
+                            "re-planning is not implemented)")
+    if not (math.isfinite(threshold) and 0.0 <= threshold < 1.0):
+        raise ScenarioError(f"--replan-threshold: must be in [0, 1), got {threshold:g}")
+    if cadence is not None and not (math.isfinite(cadence) and cadence > 0):
+        raise ScenarioError(f"--replan-cadence: must be > 0 s, got {cadence:g}")
+    if threshold == 0 and cadence is None:
+        raise ScenarioError("--replan: needs --replan-threshold > 0 or --replan-cadence")
+    if not (math.isfinite(budget) and budget > 0):
+        raise ScenarioError(f"--replan-budget: must be > 0 s, got {budget:g}")
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        raise ScenarioError(f"--replan-timeout: must be > 0 s, got {timeout:g}")
 
 
 @app.command()

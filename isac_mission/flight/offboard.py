@@ -131,6 +131,7 @@ class _Telemetry:
         self.client, self.on_sample = client, on_sample
         self.state = _FlightState(0, client.target_component)
         self.ned: np.ndarray | None = None
+        self.vel_ned = np.zeros(3)
         self.time_s: float | None = None
         self.armed: bool | None = None
         self.landed_state: int | None = None
@@ -143,6 +144,7 @@ class _Telemetry:
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
             self.ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+            self.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
             self.time_s = msg.time_boot_ms / 1000.0
             return
         event = self.state.update(msg)
@@ -174,14 +176,20 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
                  on_sample: Callable[[TelemetrySample], None] | None = None,
                  on_plan_start: Callable[[float], None] | None = None,
                  timeout_s: float | None = None,
-                 on_phase: Callable[[str], None] | None = None) -> FlightResult:
+                 on_phase: Callable[[str], None] | None = None,
+                 replan=None) -> FlightResult:
     """Fly ``sol`` (a :class:`~isac_mission.solution.Solution`) in OFFBOARD; see the module doc.
 
     ``on_plan_start(time_s)`` is called with the autopilot time at which the plan clock starts.
     ``timeout_s`` bounds every wait (default: the plan's duration + 120 s, wall clock).
-    An interrupt or a failure after arming makes the vehicle safe (RTL) first."""
+    An interrupt or a failure after arming makes the vehicle safe (RTL) first.
+
+    ``replan`` (re-planning in flight, :class:`~isac_mission.flight.replan_loop.ReplanLoop`) is
+    a hook: ``start(plan, home, t0)`` when the plan clock starts, ``setpoint(tau, ned, vel_ned)`` ->
+    (p, v, a) in place of ``plan.at(tau)``, ``stop()`` at the end."""
     say = on_phase or (lambda text: None)
-    plan = OffboardPlan.from_solution(sol, home_position(client))
+    home = home_position(client)
+    plan = OffboardPlan.from_solution(sol, home)
     wait_s = plan.duration_s + 120.0 if timeout_s is None else float(timeout_s)
     tel = _Telemetry(client, on_sample)
     tel.until(lambda: tel.ned is not None, 10.0, "LOCAL_POSITION_NED")
@@ -208,6 +216,8 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
             if on_plan_start is not None:
                 on_plan_start(t0)
             say(f"flying the plan ({plan.duration_s:g} s on the autopilot's clock)")
+            if replan is not None:
+                replan.start(plan, home, t0)
             deadline = time.monotonic() + wait_s
             last_t = None
             while True:
@@ -215,7 +225,8 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
                 tau = tel.time_s - t0
                 if tel.time_s != last_t:
                     last_t = tel.time_s
-                    p, v, a = plan.at(tau)
+                    p, v, a = plan.at(tau) if replan is None else \
+                        replan.setpoint(tau, tel.ned, tel.vel_ned)
                     stream.set(p, v, a)
                 if tau > plan.duration_s + 1.0:
                     break
@@ -237,6 +248,8 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
             raise LinkError(f"{exc}; {client.make_safe('rtl')}") from None
     finally:
         stream.stop()
+        if replan is not None:
+            replan.stop()
     st = tel.state
     r = st.result()
     return dataclasses.replace(r, items_uploaded=0, verified=False, started=True, flight_completed=True)

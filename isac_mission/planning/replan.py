@@ -227,6 +227,46 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
     return out
 
 
+def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: int, dt2: float,
+            t_now: float):
+    """(rest scenario, its sparse times, rejoin trajectory, slots late). When the end cannot be
+    reached on time from this state, the rest arrives up to MAX_LATE_STEPS plan slots late (as a
+    mission would) rather than not at all."""
+    late = 0
+    while True:
+        times = t_now + np.arange(m + 1) * dt2
+        sub = rest_scenario(sc, p, v, m, m * dt2)
+        try:
+            return sub, times, rejoin_trajectory(sub, flown.position(times)), late
+        except InfeasibleProblem:
+            if late >= MAX_LATE_STEPS:
+                raise
+            late += 1
+            m, dt2 = m + 1, flown.dt
+
+
+def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps
+                        ) -> tuple[float, float]:
+    """(rate of continuing the plan from this state, the plan's own rate) over the rest
+    [bps/Hz]: the rejoin trajectory flown with the plan's beams in force at each instant, vs the
+    plan at its own positions. (nan, nan) when too little is left; (-inf, plan) when no
+    trajectory from this state meets the limits. Cheap (one small SOCP): the trigger."""
+    flown = FlownPlan.of(plan)
+    rest = rest_instants(flown, time_s)
+    if rest is None:
+        return math.nan, math.nan
+    m, dt2, t_now = rest
+    plan_rate = float(plan_rest_rate(flown, t_now + np.arange(1, m + 1) * dt2).mean())
+    p = np.asarray(position_m, dtype=float).reshape(2)
+    v = np.asarray(velocity_mps, dtype=float).reshape(2)
+    try:
+        sub, times, q0, _ = _rejoin(flown, plan.scenario, p, v, m, dt2, t_now)
+    except InfeasibleProblem:
+        return -math.inf, plan_rate
+    idx = flown.beams_index(times[1:])
+    return float(delivered.evaluate(plan, idx, q0[1:])[0].mean()), plan_rate
+
+
 # ---------------------------------------------------------------------------------------------
 # The re-plan
 # ---------------------------------------------------------------------------------------------
@@ -322,22 +362,9 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
     times = t_now + np.arange(m + 1) * dt2
     sc = plan.scenario
     try:
-        sub = rest_scenario(sc, p, v, m, m * dt2)
         plan_rate = float(plan_rest_rate(flown, times[1:]).mean())
-        late = 0
-        while True:
-            try:
-                q0 = rejoin_trajectory(sub, flown.position(times))
-                break
-            except InfeasibleProblem:
-                # the end cannot be reached on time from this state: arrive up to MAX_LATE
-                # plan slots late (as a mission would), rather than not re-plan at all
-                if late >= MAX_LATE_STEPS:
-                    raise
-                late += 1
-                m, dt2 = m + 1, flown.dt
-                times = t_now + np.arange(m + 1) * dt2
-                sub = rest_scenario(sc, p, v, m, m * dt2)
+        sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now)
+        m, dt2 = sub.slots - 1, sub.slot_s
         warm_idx = flown.beams_index(times)
         warm = (plan.w[warm_idx], plan.Rs[warm_idx])
         gamma = plan.gamma if plan.design != "comm-only" else 0.0

@@ -1,0 +1,138 @@
+"""Re-planning the rest of a flight (issue 18, item 4): solve time vs the reference job, predicted gain.
+
+For each row: the plan (``isac-mission plan`` into ``--plans DIR/<row>``, reused when there), the
+state at the middle of the horizon perturbed to ``--behind`` metres behind the plan (the vehicle is
+where the plan was a moment ago, with the plan's velocity of then: a tracking lag), and
+:func:`isac_mission.planning.replan.replan_rest` from it with ``--budget`` seconds and
+``--workers`` processes: wall time (first call in the process = cold, then warm), trust-region
+rounds, predicted rate of the re-planned rest vs continuing the plan from that state (the
+rejoin trajectory with re-optimised beams) and vs the plan's own rest. The reference job is
+``benchmarks/baseline_sca.py`` at one location of paper.toml (480, 520), timed in the same run
+(before the rows, and again after them with ``--baseline-twice``). Goal: re-plan of the remaining
+half of paper.toml's horizon <= 0.1 x the reference job, on 2 cores.
+
+    python benchmarks/bench_replan.py [--rows paper_px4,paper,quick_px4] [--behind 15] [--budget 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+BIN = Path(sys.executable).parent
+
+ROWS = {"paper_px4": "missions/paper_px4.toml", "paper": "missions/paper.toml",
+        "quick_px4": "missions/quick_px4.toml"}
+
+
+def ensure_plan(row: str, plans: Path, workers: int) -> Path:
+    out = plans / row
+    if not (out / "solution.npz").exists():
+        subprocess.run([str(BIN / "isac-mission"), "plan", str(ROOT / ROWS[row]), "--out", str(out),
+                        "--workers", str(workers)], check=True)
+    return out
+
+
+def perturbed_state(flown, time_s: float, behind_m: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(position, velocity, lag [s]) of a vehicle ``behind_m`` behind the plan along its path at
+    flown time ``time_s``: the plan's position and velocity ``lag`` seconds earlier."""
+    t = time_s + flown.offset_s
+    here = flown.position([t])[0]
+    lags = np.linspace(0.0, t, 2001)
+    pts = flown.position(t - lags)
+    d = np.linalg.norm(pts - here, axis=1)
+    k = int(np.argmax(d >= behind_m)) if np.any(d >= behind_m) else len(lags) - 1
+    lag = float(lags[k])
+    h = 0.05
+    vel = (flown.position([t - lag + h])[0] - flown.position([t - lag - h])[0]) / (2 * h)
+    return pts[k], vel, lag
+
+
+def reference_job() -> float:
+    from baseline_sca import baseline_sca
+    from isac_mission import load_scenario
+    sc = load_scenario(ROOT / "missions" / "paper.toml")
+    t0 = time.perf_counter()
+    baseline_sca(sc, (480.0, 520.0))
+    return time.perf_counter() - t0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rows", default="paper_px4,paper,quick_px4")
+    ap.add_argument("--plans", default=str(ROOT / "out" / "bench_replan"))
+    ap.add_argument("--behind", type=float, default=15.0, help="metres behind the plan")
+    ap.add_argument("--budget", type=float, default=2.0, help="re-plan time budget [s]")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--baseline-twice", action="store_true")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_replan.json"))
+    args = ap.parse_args(argv)
+    from common import load, provenance
+    from isac_mission.planning.replan import FlownPlan, replan_rest
+    from isac_mission.solution import Solution
+
+    plans = Path(args.plans)
+    plans.mkdir(parents=True, exist_ok=True)
+    rows = [r.strip() for r in args.rows.split(",") if r.strip()]
+    dirs = {r: ensure_plan(r, plans, args.workers) for r in rows}
+    rec: dict = {"provenance": provenance(), "cores": os.cpu_count(), "budget_s": args.budget,
+                 "workers": args.workers, "behind_m": args.behind, "load_start": load(), "rows": []}
+    ref = [reference_job()]
+    print(f"reference job (baseline_sca, paper.toml at (480, 520)): {ref[0]:.1f} s, load {load()}")
+    for row in rows:
+        sol = Solution.load(dirs[row])
+        flown = FlownPlan.of(sol)
+        t_half = 0.5 * flown.end_s - flown.offset_s          # the middle, on the flown clock
+        runs = []
+        for label, behind in (("cold", args.behind), ("warm", args.behind + 2.0)):
+            p, v, lag = perturbed_state(flown, t_half, behind)
+            t0 = time.perf_counter()
+            r = replan_rest(sol, t_half, p, v, budget_s=args.budget, workers=args.workers)
+            wall = time.perf_counter() - t0
+            runs.append({"call": label, "behind_m": behind, "lag_s": lag, "wall_s": wall,
+                         "load": load(), **r.as_dict(),
+                         "rest_steps": None if r.solution is None else r.solution.N - 1})
+            print(f"{row} {label}: {behind:g} m behind (lag {lag:.2f} s), {r.status} in {wall:.2f} s, "
+                  f"{r.rounds} rounds{' (budget)' if r.budget_hit else ''}; rest "
+                  f"{r.predicted_rate:.4f} vs continue {r.continue_rate:.4f} vs plan "
+                  f"{r.plan_rate:.4f} bps/Hz; {r.reason}", flush=True)
+        rec["rows"].append({"row": row, "scenario": ROWS[row], "runs": runs})
+    if args.baseline_twice:
+        ref.append(reference_job())
+        print(f"reference job again: {ref[-1]:.1f} s, load {load()}")
+    rec["reference_s"] = ref
+    ref_s = float(np.mean(ref))
+    for row in rec["rows"]:
+        for run in row["runs"]:
+            run["ratio_to_reference"] = run["wall_s"] / ref_s
+    rec["load_end"] = load()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(rec, indent=2, default=float))
+    print("\n| row | call | behind [m] | status | wall [s] | / reference | rounds | rest [bps/Hz] "
+          "| continue | plan's rest | gain vs continue |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for row in rec["rows"]:
+        for run in row["runs"]:
+            print(f"| {row['row']} | {run['call']} | {run['behind_m']:g} | {run['status']} | "
+                  f"{run['wall_s']:.2f} | {run['ratio_to_reference']:.3f} | {run['rounds']}"
+                  f"{' (budget)' if run['budget_hit'] else ''} | {run['predicted_rate']:.4f} | "
+                  f"{run['continue_rate']:.4f} | {run['plan_rate']:.4f} | "
+                  f"{run['predicted_gain']:+.4f} |")
+    print(f"\nreference job {', '.join(f'{x:.1f}' for x in ref)} s; load {rec['load_start']} .. "
+          f"{rec['load_end']}; {rec['provenance']}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

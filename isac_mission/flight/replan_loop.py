@@ -1,0 +1,231 @@
+"""Re-planning in flight (``isac-mission fly --offboard --replan``): a worker thread that re-plans
+the rest of the plan while the flight goes on, and the hook that switches the streamed trajectory.
+
+:class:`ReplanLoop` is the ``replan=`` hook of :func:`~isac_mission.flight.offboard.fly_offboard`:
+
+* the flight loop calls :meth:`ReplanLoop.setpoint` with the plan clock and the vehicle's local
+  position and velocity at every telemetry sample; it returns the set-point of the trajectory in
+  force (the plan, or the last applied re-plan) and hands the state to the worker;
+* the worker thread checks every ``check_period_s`` (wall clock) whether to re-plan: at the
+  ``cadence_s`` (plan clock), or when the predicted delivered rate of the rest -- the plan's
+  beams along the trajectory that rejoins the plan from this state within the acceleration
+  limit (:func:`~isac_mission.planning.replan.continue_prediction`) -- falls more than
+  ``threshold`` (relative) below the plan's own rate over the same instants; then it runs
+  :func:`~isac_mission.planning.replan.replan_rest` (time budget ``budget_s``) in a second
+  thread and waits at most ``timeout_s`` for it;
+* an "improved" re-plan is applied by the flight loop at the next sample: the stream switches to
+  the re-planned rest on its own clock (from the instant whose state it was planned for),
+  unless the set-point would jump more than ``max_jump_m`` from the vehicle (the re-plan came
+  back too late: "stale", not applied);
+* a re-plan that fails, raises or times out is logged and the flight continues on the
+  trajectory in force. Nothing here ever raises into the flight loop.
+
+Every decision is an event (:func:`~isac_mission.flight.recording.replan.replan_event`) in
+:attr:`ReplanLoop.events` and, with a recorder, in ``flight.rrd`` (``replan/...``).
+Re-plans are at least ``min_gap_s`` of plan time apart (default two plan slots).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import logging
+import math
+import threading
+import time
+import types
+from typing import Callable
+
+import numpy as np
+import pymap3d
+
+from ..planning import replan as rp
+from .offboard import OffboardPlan
+from .recording.replan import log_replan, replan_event
+
+log = logging.getLogger(__name__)
+
+#: Default trigger: the predicted rate of the rest this far (relative) below the plan's.
+DEFAULT_THRESHOLD = 0.02
+#: A re-plan is applied only if the switched set-point is this close to the vehicle [m].
+MAX_JUMP_M = 5.0
+#: Points per slot of the streamed re-planned trajectory (its flyable smooth path).
+STREAM_SUB_SLOTS = 8
+
+
+@dataclasses.dataclass
+class _Active:
+    plan: OffboardPlan          # in the vehicle's LOCAL_NED
+    offset_s: float             # plan clock at its t = 0
+    solution: object            # the Solution it flies (for the next re-plan)
+
+
+class ReplanLoop:
+    """Re-planning in flight for :func:`~isac_mission.flight.offboard.fly_offboard` (module doc).
+
+    ``replan_fn`` is :func:`~isac_mission.planning.replan.replan_rest` (a parameter so that a
+    test can make it slow or failing); ``recorder`` a :class:`FlightRecorder` or None;
+    ``say`` prints a line.
+    """
+
+    def __init__(self, sol, *, threshold: float | None = DEFAULT_THRESHOLD,
+                 cadence_s: float | None = None, budget_s: float = rp.BUDGET_S,
+                 timeout_s: float | None = None, check_period_s: float = 0.25,
+                 workers: int | None = None, max_jump_m: float = MAX_JUMP_M,
+                 min_gap_s: float | None = None, recorder=None,
+                 say: Callable[[str], None] | None = None,
+                 replan_fn: Callable = rp.replan_rest) -> None:
+        if threshold is None and cadence_s is None:
+            raise ValueError("re-planning needs a threshold or a cadence")
+        self.sol = sol
+        self.threshold = threshold
+        self.cadence_s = cadence_s
+        self.budget_s = float(budget_s)
+        self.timeout_s = 2.0 * float(budget_s) + 5.0 if timeout_s is None else float(timeout_s)
+        self.check_period_s = float(check_period_s)
+        self.workers = workers
+        self.max_jump_m = float(max_jump_m)
+        flown = rp.FlownPlan.of(sol)
+        self.min_gap_s = 2.0 * flown.dt if min_gap_s is None else float(min_gap_s)
+        self.recorder = recorder
+        self.say = say or (lambda text: None)
+        self.replan_fn = replan_fn
+        self.events: list[dict] = []
+        self._lock = threading.Lock()
+        self._latest: tuple | None = None
+        self._pending: tuple | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="replan")
+        self._active: _Active | None = None
+        self._home = None
+        self._t0 = 0.0
+        self._last_tau = -math.inf
+
+    # ----------------------------------------------------------------- the hook
+    def start(self, plan: OffboardPlan, home, t0_s: float = 0.0) -> None:
+        """The plan clock starts (``t0_s``: the autopilot time of tau = 0)."""
+        self._home = tuple(float(x) for x in home)
+        self._t0 = float(t0_s)
+        self._active = _Active(plan, 0.0, self.sol)
+        self._thread = threading.Thread(target=self._run, name="replan-loop", daemon=True)
+        self._thread.start()
+
+    def setpoint(self, tau: float, ned, vel_ned):
+        """(position, velocity, acceleration) NED at plan clock ``tau``; hands the state over."""
+        ned = np.asarray(ned, dtype=float).copy()
+        vel = np.asarray(vel_ned, dtype=float).copy()
+        with self._lock:
+            self._latest = (float(tau), ned, vel)
+            pending, self._pending = self._pending, None
+        if pending is not None:
+            self._decide(tau, ned, pending)
+        a = self._active
+        return a.plan.at(tau - a.offset_s)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(1.0)
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    # ----------------------------------------------------------------- frames
+    def _local(self, ned: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """LOCAL_NED around home -> the scenario's local east / north (and velocity)."""
+        lat, lon, h = pymap3d.ned2geodetic(ned[0], ned[1], 0.0, *self._home)
+        o = np.asarray(self.sol.origin, dtype=float)
+        e, n, _ = pymap3d.geodetic2enu(lat, lon, h, o[0], o[1], o[2])
+        return np.array([float(e), float(n)]), np.array([vel[1], vel[0]], dtype=float)
+
+    def _offboard_plan(self, res, vel_ned: np.ndarray) -> OffboardPlan:
+        t, pos = rp.flight_positions(res.solution, STREAM_SUB_SLOTS)
+        shim = types.SimpleNamespace(q=pos, origin=self.sol.origin, altitude_m=self.sol.altitude_m,
+                                     slot_s=float(t[1] - t[0]) if len(t) > 1 else 1.0)
+        plan = OffboardPlan.from_solution(shim, self._home)
+        vel = plan.vel_ned.copy()
+        vel[0, :2] = vel_ned[:2]            # it leaves with the vehicle's velocity, not at rest
+        return dataclasses.replace(plan, vel_ned=vel)
+
+    # ----------------------------------------------------------------- events
+    def _event(self, tau: float, reason: str, res, applied: bool, note: str = "",
+               rest_q=None) -> None:
+        ev = replan_event(self._t0 + tau, reason, res, applied, note)
+        ev["plan_clock_s"] = float(tau)
+        self.events.append(ev)
+        self.say(f"re-plan at t = {tau:.1f} s ({reason}): {ev.get('status')}, "
+                 f"{'applied' if applied else 'not applied'}"
+                 f"{': ' + note if note else ''}")
+        if self.recorder is not None:
+            try:
+                log_replan(self.recorder, ev, rest_q)
+            except Exception as exc:         # a recording problem never stops the flight
+                log.warning("could not record a re-plan: %s", exc)
+
+    def _decide(self, tau: float, ned: np.ndarray, pending: tuple) -> None:
+        """Apply a finished re-plan at the flight loop's sample (or say why not)."""
+        res, plan, tau_r, reason = pending
+        p, _, _ = plan.at(tau - tau_r)
+        jump = float(np.linalg.norm(p[:2] - ned[:2]))
+        if jump > self.max_jump_m:
+            self._event(tau, reason, res, False, f"stale: the set-point would jump {jump:.1f} m "
+                        f"(> {self.max_jump_m:g} m)")
+            return
+        self._active = _Active(plan, tau_r, res.solution)
+        self._event(tau, reason, res, True, f"planned for t = {tau_r:.1f} s, set-point "
+                    f"{jump:.1f} m from the vehicle", rest_q=res.solution.q)
+
+    # ----------------------------------------------------------------- the worker
+    def _trigger(self, tau: float, p: np.ndarray, v: np.ndarray, a: _Active) -> str | None:
+        if tau - self._last_tau < self.min_gap_s:
+            return None
+        if self.cadence_s is not None and tau - max(self._last_tau, 0.0) >= self.cadence_s:
+            return f"cadence {self.cadence_s:g} s"
+        if self.threshold is None:
+            return None
+        pred, plan_rate = rp.continue_prediction(a.solution, tau - a.offset_s, p, v)
+        if not (math.isfinite(plan_rate) and plan_rate > 0):
+            return None
+        short = 1.0 - pred / plan_rate if math.isfinite(pred) else 1.0
+        if short > self.threshold:
+            return (f"predicted rest {pred:.4g} bps/Hz, {100 * short:.1f} % below the plan's "
+                    f"{plan_rate:.4g}")
+        return None
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.check_period_s):
+            try:
+                self._check()
+            except Exception as exc:          # never into the flight: log and go on
+                log.warning("re-plan check failed: %s", exc)
+
+    def _check(self) -> None:
+        with self._lock:
+            st = self._latest
+        if st is None or self._pending is not None:
+            return
+        tau, ned, vel = st
+        a = self._active
+        p, v = self._local(ned, vel)
+        reason = self._trigger(tau, p, v, a)
+        if reason is None:
+            return
+        self._last_tau = tau
+        fut = self._pool.submit(self.replan_fn, a.solution, tau - a.offset_s, p, v,
+                                budget_s=self.budget_s, workers=self.workers)
+        t_wall = time.perf_counter()
+        try:
+            res = fut.result(timeout=self.timeout_s)
+        except concurrent.futures.TimeoutError:
+            self._event(tau, reason, None, False, f"timeout: no result within "
+                        f"{self.timeout_s:g} s; flying on")
+            return
+        except Exception as exc:
+            self._event(tau, reason, None, False, f"failed: {type(exc).__name__}: "
+                        f"{str(exc).splitlines()[0] if str(exc) else ''}; flying on")
+            return
+        if res.improved:
+            plan = self._offboard_plan(res, vel)
+            with self._lock:
+                self._pending = (res, plan, tau, reason)
+        else:
+            self._event(tau, reason, res, False, f"{res.reason} ({time.perf_counter() - t_wall:.2f} s)")

@@ -1,0 +1,155 @@
+"""Re-planning the rest from the vehicle's state (planning/replan.py): the re-planned rest keeps
+every vehicle and sensing constraint (recomputed here from the positions and beams with numpy
+and channel.py, not with the planner's own checks), and is never worse than continuing."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from conftest import MISSIONS
+from isac_mission.model import channel
+from isac_mission.planning.replan import (AccelerationFromState, FlownPlan, continue_prediction,
+                                          flight_positions, replan_rest)
+
+RTOL = 1e-6
+
+
+@pytest.fixture(scope="module")
+def straight_px4():
+    """quick_px4.toml flown straight (accelerate-cruise-brake), beams by P6: a plan that a
+    re-plan can improve, made in seconds."""
+    from isac_mission import load_scenario
+    from isac_mission.planning.trajectory import plan_mobile
+    sc = load_scenario(MISSIONS / "quick_px4.toml")
+    return plan_mobile(sc, "straight", workers=1, sub_slots=0)
+
+
+def _behind(plan, time_s: float, behind_m: float):
+    """Where the plan was when it was ``behind_m`` back along its path, with its velocity then."""
+    f = FlownPlan.of(plan)
+    t = time_s + f.offset_s
+    here = f.position([t])[0]
+    lags = np.linspace(0.0, t, 4001)
+    d = np.linalg.norm(f.position(t - lags) - here, axis=1)
+    lag = lags[int(np.argmax(d >= behind_m))]
+    v = (f.position([t - lag + 0.01])[0] - f.position([t - lag - 0.01])[0]) / 0.02
+    return f.position([t - lag])[0], v
+
+
+@pytest.fixture(scope="module")
+def replanned(straight_px4):
+    t = 0.5 * FlownPlan.of(straight_px4).end_s
+    p, v = _behind(straight_px4, t, 12.0)
+    r = replan_rest(straight_px4, t, p, v, budget_s=120.0, workers=1)
+    return straight_px4, t, p, v, r
+
+
+def test_acceleration_from_state_uses_the_current_velocity_and_the_rest_at_the_end():
+    dt, v0 = 2.0, np.array([3.0, -1.0])
+    q = np.array([[0.0, 0.0], [8.0, 0.0], [12.0, 2.0], [12.0, 2.0]])
+    lim = AccelerationFromState(3.0, dt, v0)
+    # by hand: v[-1] = v0, v = steps / dt, v[N-1] = 0
+    v = np.vstack([v0, np.diff(q, axis=0) / dt, [0.0, 0.0]])
+    assert_allclose(lim.second_differences_m(q) / dt**2, np.linalg.norm(np.diff(v, axis=0), axis=1) / dt)
+    assert lim.holds(q) == bool(np.all(np.linalg.norm(np.diff(v, axis=0), axis=1) / dt <= 3.0 * (1 + 1e-9)))
+    assert not AccelerationFromState(0.5, dt, v0).holds(q)
+
+
+def test_replanned_rest_meets_speed_acceleration_rest_and_sensing(replanned):
+    plan, t, p, v, r = replanned
+    assert r.status in ("improved", "no gain"), r.reason
+    sol, sc = r.solution, r.solution.scenario
+    q, dt = sol.q, sol.slot_s
+    f = FlownPlan.of(plan)
+    # on the plan's clock: from now to the plan's end
+    assert_allclose((sol.N - 1) * dt, f.end_s - t, rtol=1e-12)
+    assert_allclose(q[0], p, atol=1e-9)
+    assert_allclose(q[-1], plan.scenario.end_m, atol=1e-9)
+    vel = np.vstack([v, np.diff(q, axis=0) / dt, [0.0, 0.0]])      # v[-1] = now, rest at the end
+    speed = np.linalg.norm(vel[1:-1], axis=1)
+    acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / dt
+    assert speed.max() <= plan.scenario.max_speed_mps * (1 + RTOL)
+    assert acc.max() <= plan.scenario.max_accel_mps2 * (1 + RTOL)
+    # sensing (eq. 14a) at every future slot, from the steering vectors and the beams
+    a = channel.steering(q[1:], sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
+    G = np.einsum("nkm,nkl->nml", sol.w[1:], sol.w[1:].conj()) + sol.Rs[1:]
+    gain = np.einsum("njm,nml,njl->nj", a.conj(), G, a).real
+    d2 = sc.altitude_m**2 + np.sum((q[1:, None, :] - sc.targets_m[None]) ** 2, axis=-1)
+    assert np.all(gain >= plan.gamma * d2 * (1 - RTOL))
+    power = np.einsum("nkm,nkm->n", sol.w, sol.w.conj()).real + np.trace(sol.Rs, axis1=1, axis2=2).real
+    assert power.max() <= sc.max_power_w * (1 + RTOL)
+
+
+def test_replanned_rest_is_never_worse_than_continuing_the_plan(replanned):
+    plan, t, p, v, r = replanned
+    cont, sol = r.continued, r.solution
+    # the two rates recomputed from positions and beams (eq. 8), future slots only
+    def rate(s):
+        h = channel.channels(s.q, s.users, s.antennas, s.spacing_wavelengths, s.altitude_m, s.ref_gain)
+        return float((channel.rates(h, s.w, s.Rs, s.noise_w) @ s.alpha)[1:].mean())
+    assert_allclose(rate(cont), r.continue_rate, rtol=1e-9)
+    assert_allclose(rate(sol), r.predicted_rate, rtol=1e-9)
+    assert r.predicted_rate >= r.continue_rate
+    assert_allclose(r.predicted_gain, r.predicted_rate - r.continue_rate, rtol=1e-12, atol=1e-15)
+    # the straight plan leaves room: the re-plan finds it
+    assert r.status == "improved" and r.predicted_gain > 0
+    # "continue" is the plan rejoined from this state within the limits, then followed
+    vel = np.vstack([v, np.diff(cont.q, axis=0) / cont.slot_s, [0.0, 0.0]])
+    acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / cont.slot_s
+    assert acc.max() <= plan.scenario.max_accel_mps2 * (1 + RTOL)
+    f = FlownPlan.of(plan)
+    target = f.position(t + np.arange(cont.N) * cont.slot_s)
+    assert np.linalg.norm(cont.q[-2] - target[-2]) < np.linalg.norm(cont.q[1] - target[1]) + 1e-9
+
+
+def test_flight_path_of_the_rest_starts_here_ends_at_rest_and_keeps_the_limits(replanned):
+    plan, t, p, v, r = replanned
+    S = 8
+    tt, pos = flight_positions(r.solution, S)
+    assert_allclose(tt[-1], (r.solution.N - 1) * r.solution.slot_s)
+    assert np.linalg.norm(pos[0] - p) <= plan.scenario.max_accel_mps2 * r.solution.slot_s**2 / 8 + \
+        np.linalg.norm(v) * r.solution.slot_s / 2 + 1e-9
+    assert_allclose(pos[-1], plan.scenario.end_m)
+    step = np.linalg.norm(np.diff(pos, axis=0), axis=1) / (tt[1] - tt[0])
+    assert step.max() <= plan.scenario.max_speed_mps * (1 + 1e-6)
+
+
+def test_continue_prediction_is_the_plan_on_the_plan(straight_px4):
+    f = FlownPlan.of(straight_px4)
+    t = 0.5 * f.end_s
+    here = f.position([t])[0]
+    vel = (f.position([t + 0.01])[0] - f.position([t - 0.01])[0]) / 0.02
+    on, plan_rate = continue_prediction(straight_px4, t, here, vel)
+    assert on == pytest.approx(plan_rate, rel=1e-3)
+    # the plan's own rate is the plan's beams at its positions, at the rest's instants (eq. 8)
+    m = round((f.end_s - t) / f.dt)
+    times = t + np.arange(1, m + 1) * (f.end_s - t) / m
+    q = f.position(times)
+    idx = np.clip(np.floor(times / f.dt + 0.5).astype(int), 0, straight_px4.N - 1)
+    s = straight_px4
+    h = channel.channels(q, s.users, s.antennas, s.spacing_wavelengths, s.altitude_m, s.ref_gain)
+    r = np.einsum("nk,k->n", channel.rates(h, s.w[idx], s.Rs[idx], s.noise_w), s.alpha)
+    assert_allclose(plan_rate, r.mean(), rtol=1e-9)
+    far, _ = continue_prediction(straight_px4, t, (5000.0, 5000.0), (0.0, 0.0))
+    assert far == -math.inf
+
+
+@pytest.mark.parametrize("state, status", [
+    (((5000.0, 5000.0), (0.0, 0.0)), "infeasible"),       # the end is out of reach
+    (((math.nan, 0.0), (0.0, 0.0)), "failed"),
+])
+def test_replan_from_a_bad_state_returns_a_status_never_raises(straight_px4, state, status):
+    t = 0.5 * FlownPlan.of(straight_px4).end_s
+    r = replan_rest(straight_px4, t, *state, budget_s=10.0, workers=1)
+    assert r.status == status and r.solution is None and not r.improved
+    assert r.reason
+
+
+def test_replan_too_close_to_the_end_is_too_late(straight_px4):
+    f = FlownPlan.of(straight_px4)
+    r = replan_rest(straight_px4, f.end_s - f.dt, straight_px4.end_m, (0.0, 0.0), workers=1)
+    assert r.status == "too late"
