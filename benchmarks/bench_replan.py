@@ -46,7 +46,8 @@ def ensure_plan(row: str, plans: Path, workers: int) -> Path:
 
 def perturbed_state(flown, time_s: float, behind_m: float) -> tuple[np.ndarray, np.ndarray, float]:
     """(position, velocity, lag [s]) of a vehicle ``behind_m`` behind the plan along its path at
-    flown time ``time_s``: the plan's position and velocity ``lag`` seconds earlier."""
+    flown time ``time_s``: the plan's position ``lag`` seconds earlier, with the plan's velocity
+    now (a steady tracking lag)."""
     t = time_s + flown.offset_s
     here = flown.position([t])[0]
     lags = np.linspace(0.0, t, 2001)
@@ -55,8 +56,21 @@ def perturbed_state(flown, time_s: float, behind_m: float) -> tuple[np.ndarray, 
     k = int(np.argmax(d >= behind_m)) if np.any(d >= behind_m) else len(lags) - 1
     lag = float(lags[k])
     h = 0.05
-    vel = (flown.position([t - lag + h])[0] - flown.position([t - lag - h])[0]) / (2 * h)
+    vel = (flown.position([t + h])[0] - flown.position([t - h])[0]) / (2 * h)
     return pts[k], vel, lag
+
+
+def converged_rates(r, workers: int) -> dict:
+    """Untimed check of where the gain comes from: the beams re-optimised to convergence (P6 at
+    the planner's tolerance) at the re-planned and at the rejoin ("continue") trajectory."""
+    from isac_mission.planning.trajectory import beam_round, slot_objectives
+    out = {}
+    for key, s in (("replan_converged_rate", r.solution), ("continue_converged_rate", r.continued)):
+        b = beam_round(s.scenario, s.q, "isac" if s.gamma > 0 else "comm-only", workers=workers,
+                       warm=(s.w, s.Rs), description="converged beams")
+        out[key] = float(slot_objectives(s.scenario, s.q, b.w, b.R)[1:].mean())
+    out["converged_gain"] = out["replan_converged_rate"] - out["continue_converged_rate"]
+    return out
 
 
 def reference_job() -> float:
@@ -73,7 +87,10 @@ def main(argv=None) -> int:
     ap.add_argument("--rows", default="paper_px4,paper,quick_px4")
     ap.add_argument("--plans", default=str(ROOT / "out" / "bench_replan"))
     ap.add_argument("--behind", type=float, default=15.0, help="metres behind the plan")
-    ap.add_argument("--budget", type=float, default=2.0, help="re-plan time budget [s]")
+    ap.add_argument("--budget", type=float, default=None,
+                    help="re-plan time budget [s] (default: --budget-frac x the reference job)")
+    ap.add_argument("--budget-frac", type=float, default=0.08,
+                    help="budget as a fraction of the reference job timed in this run")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--baseline-twice", action="store_true")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_replan.json"))
@@ -86,10 +103,13 @@ def main(argv=None) -> int:
     plans.mkdir(parents=True, exist_ok=True)
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
     dirs = {r: ensure_plan(r, plans, args.workers) for r in rows}
-    rec: dict = {"provenance": provenance(), "cores": os.cpu_count(), "budget_s": args.budget,
+    rec: dict = {"provenance": provenance(), "cores": os.cpu_count(),
                  "workers": args.workers, "behind_m": args.behind, "load_start": load(), "rows": []}
     ref = [reference_job()]
-    print(f"reference job (baseline_sca, paper.toml at (480, 520)): {ref[0]:.1f} s, load {load()}")
+    budget = args.budget if args.budget is not None else args.budget_frac * ref[0]
+    rec["budget_s"] = budget
+    print(f"reference job (baseline_sca, paper.toml at (480, 520)): {ref[0]:.1f} s, load {load()}; "
+          f"re-plan budget {budget:.2f} s")
     for row in rows:
         sol = Solution.load(dirs[row])
         flown = FlownPlan.of(sol)
@@ -98,10 +118,11 @@ def main(argv=None) -> int:
         for label, behind in (("cold", args.behind), ("warm", args.behind + 2.0)):
             p, v, lag = perturbed_state(flown, t_half, behind)
             t0 = time.perf_counter()
-            r = replan_rest(sol, t_half, p, v, budget_s=args.budget, workers=args.workers)
+            r = replan_rest(sol, t_half, p, v, budget_s=budget, workers=args.workers)
             wall = time.perf_counter() - t0
+            conv = converged_rates(r, args.workers) if r.solution is not None else {}
             runs.append({"call": label, "behind_m": behind, "lag_s": lag, "wall_s": wall,
-                         "load": load(), **r.as_dict(),
+                         "load": load(), **r.as_dict(), **conv,
                          "rest_steps": None if r.solution is None else r.solution.N - 1})
             print(f"{row} {label}: {behind:g} m behind (lag {lag:.2f} s), {r.status} in {wall:.2f} s, "
                   f"{r.rounds} rounds{' (budget)' if r.budget_hit else ''}; rest "
@@ -120,16 +141,18 @@ def main(argv=None) -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(rec, indent=2, default=float))
     print("\n| row | call | behind [m] | status | wall [s] | / reference | rounds | rest [bps/Hz] "
-          "| continue | plan's rest | gain vs continue |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| continue | continue, plan's beams | plan's rest | gain vs continue | gain, converged beams |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rec["rows"]:
         for run in row["runs"]:
             print(f"| {row['row']} | {run['call']} | {run['behind_m']:g} | {run['status']} | "
                   f"{run['wall_s']:.2f} | {run['ratio_to_reference']:.3f} | {run['rounds']}"
                   f"{' (budget)' if run['budget_hit'] else ''} | {run['predicted_rate']:.4f} | "
-                  f"{run['continue_rate']:.4f} | {run['plan_rate']:.4f} | "
-                  f"{run['predicted_gain']:+.4f} |")
-    print(f"\nreference job {', '.join(f'{x:.1f}' for x in ref)} s; load {rec['load_start']} .. "
+                  f"{run['continue_rate']:.4f} | {run['continue_plan_beams_rate']:.4f} | "
+                  f"{run['plan_rate']:.4f} | {run['predicted_gain']:+.4f} | "
+                  f"{run.get('converged_gain', float('nan')):+.4f} |")
+    print(f"\nreference job {', '.join(f'{x:.1f}' for x in ref)} s; budget {budget:.2f} s; "
+          f"load {rec['load_start']} .. "
           f"{rec['load_end']}; {rec['provenance']}")
     return 0
 

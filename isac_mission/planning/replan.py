@@ -52,12 +52,17 @@ from ..solution import Solution
 from .trajectory import gradients
 from .trajectory.gradients import (sensing_multiplier_grad, slot_objective_and_grad,
                                    slot_objectives, slot_sensing_ok)
-from .trajectory.slots import FullPowerSensing, beam_round
+from ..beams import min_sensing_power, optimize_beams
+from ..parallel import pmap
+from .trajectory.slots import BEAM_RTOL, BeamRound, FullPowerSensing, _key
 from .trajectory.subproblems import p8_trial
 from .trajectory.trust_region import reoptimising_loop
 
 #: Default time budget of one re-plan [s] (the loop returns its best iterate when it runs out).
 BUDGET_S = 2.0
+#: SCA iterations per slot beam solve in a re-plan (warm-started: a few steps track the optimum;
+#: one step is ~0.03 s on paper.toml at M = 12 on an idle core).
+BEAM_ITERS = 2
 #: Fewest steps a re-plan is made for (a shorter rest is flown as planned).
 MIN_STEPS = 3
 #: At most this many plan slots late when the end cannot be reached on time from the state.
@@ -268,6 +273,64 @@ def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps
 
 
 # ---------------------------------------------------------------------------------------------
+# Per-slot beams with a capped number of SCA iterations (P6 for the re-plan)
+# ---------------------------------------------------------------------------------------------
+
+def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: int):
+    """P3 at one slot, warm-started, at most ``max_iter`` SCA iterations (as slots._slot_beams)."""
+    q, warm = item
+    full = None
+    try:
+        sens = None
+        if sc.gamma > 0:
+            # the sensing SDP here, once: P3 needs it, and its full-power covariance is the
+            # sensing row of the next trajectory step (FullPowerSensing), so it goes back too
+            sens = min_sensing_power(sc, q, method)
+            full = sens.full_power(sc.max_power_w)
+        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=BEAM_RTOL,
+                           max_iter=max_iter, sensing=sens)
+    except (InfeasibleProblem, SolverFailed) as exc:
+        return None, None, 0, type(exc).__name__, None, full
+    return r.w, r.R, r.iterations, r.status, r.sensing_dual, full
+
+
+def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
+                      only: np.ndarray | None = None, method: str = "fast",
+                      workers: int | None = None, max_iter: int = 2,
+                      full: FullPowerSensing | None = None) -> BeamRound:
+    """P6 at ``q`` warm-started from ``warm`` = (w, R[, sensing_dual]) per slot, each slot capped
+    at ``max_iter`` SCA iterations (the warm beams are the plan's or the previous round's, a
+    few steps track them), across processes; slots outside ``only`` keep ``warm``. A slot whose
+    problem is infeasible (Gamma_max(q) < Gamma) or fails keeps its warm beams and is marked not
+    feasible. The full-power sensing covariances computed on the way seed ``full``'s cache."""
+    t0 = time.perf_counter()
+    N = q.shape[0]
+    todo = np.ones(N, bool) if only is None else np.asarray(only, bool)
+    idx = np.flatnonzero(todo)
+    fn = functools.partial(_slot_beams_capped, sc=sc, method=method, design=design,
+                           max_iter=int(max_iter))
+    res = pmap(fn, [(q[n], (warm[0][n], warm[1][n])) for n in idx], workers=workers,
+               description="re-plan beams") if idx.size else []
+    w, R = np.array(warm[0], dtype=complex), np.array(warm[1], dtype=complex)
+    lam = np.zeros((N, sc.J)) if len(warm) < 3 or warm[2] is None else np.array(warm[2], float)
+    its = np.zeros(N, int)
+    feasible = np.ones(N, bool)
+    statuses: dict[str, int] = {}
+    for n, (wn, Rn, itn, st, dn, fp) in zip(idx, res):
+        if full is not None and fp is not None:
+            full.cache[_key(q[n], None)] = fp
+        statuses[st] = statuses.get(st, 0) + 1
+        its[n] = itn
+        if wn is None:
+            feasible[n] = False
+            continue
+        w[n], R[n] = wn, Rn
+        lam[n] = 0.0 if dn is None else dn
+    return BeamRound(w=w, R=R, iterations=its, feasible=feasible, statuses=statuses,
+                     solved=int(idx.size), seconds=time.perf_counter() - t0, sensing_dual=lam)
+
+
+# ---------------------------------------------------------------------------------------------
 # The re-plan
 # ---------------------------------------------------------------------------------------------
 
@@ -283,6 +346,8 @@ class ReplanResult:
     continued : the rejoin trajectory with its beams ("continue the current plan"), or None
     predicted_rate, continue_rate : mean weighted sum rate over the future slots [bps/Hz]
     plan_rate : the plan's own rate over the same instants at its own positions and beams
+    continue_plan_beams_rate : the rejoin trajectory flown with the plan's beams in force (what
+        continuing delivers without re-optimising any beam)
     predicted_gain : predicted_rate - continue_rate [bps/Hz] (>= 0)
     solve_s : wall time of the call [s]; rounds : trust-region rounds; budget_hit : the loop
         ended on the time budget
@@ -296,6 +361,7 @@ class ReplanResult:
     predicted_rate: float = math.nan
     continue_rate: float = math.nan
     plan_rate: float = math.nan
+    continue_plan_beams_rate: float = math.nan
     predicted_gain: float = 0.0
     solve_s: float = 0.0
     rounds: int = 0
@@ -308,7 +374,9 @@ class ReplanResult:
     def as_dict(self) -> dict[str, Any]:
         return {"status": self.status, "reason": self.reason, "plan_time_s": self.plan_time_s,
                 "predicted_rate": self.predicted_rate, "continue_rate": self.continue_rate,
-                "plan_rate": self.plan_rate, "predicted_gain": self.predicted_gain,
+                "plan_rate": self.plan_rate,
+                "continue_plan_beams_rate": self.continue_plan_beams_rate,
+                "predicted_gain": self.predicted_gain,
                 "solve_s": self.solve_s, "rounds": self.rounds, "budget_hit": self.budget_hit}
 
 
@@ -330,7 +398,8 @@ def plan_rest_rate(flown: FlownPlan, times_s: np.ndarray) -> np.ndarray:
 
 def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                 budget_s: float = BUDGET_S, method: str = "fast", workers: int | None = None,
-                max_rounds: int = 30, min_gain: float = 0.0) -> ReplanResult:
+                max_rounds: int = 30, min_gain: float = 0.0,
+                beam_iters: int = BEAM_ITERS) -> ReplanResult:
     """Re-plan the rest of ``plan`` from the state now (module docstring). Never raises for a
     problem of the re-plan itself: failures come back as a status.
 
@@ -340,6 +409,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         north) [m], [m/s]
     budget_s : time budget [s]; the best iterate is returned when it runs out
     min_gain : a re-plan gaining no more than this [bps/Hz] is "no gain"
+    beam_iters : SCA iterations per slot and round (every solve warm-starts from the plan's or
+        the last round's beams; the same cap for "continue" and the re-plan)
     """
     t0 = time.perf_counter()
     deadline = t0 + float(budget_s)
@@ -366,12 +437,14 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now)
         m, dt2 = sub.slots - 1, sub.slot_s
         warm_idx = flown.beams_index(times)
+        cont_plan_beams = float(delivered.evaluate(plan, warm_idx[1:], q0[1:])[0].mean())
         warm = (plan.w[warm_idx], plan.Rs[warm_idx])
         gamma = plan.gamma if plan.design != "comm-only" else 0.0
         design = "comm-only" if gamma <= 0 else "isac"
         subd = sub if gamma == sub.gamma else sub.replace(gamma=gamma)
-        b = beam_round(subd, q0, design, method=method, workers=workers, warm=warm,
-                       description="re-plan beams")
+        full = FullPowerSensing(subd, method) if gamma > 0 else None
+        b = capped_beam_round(subd, q0, design, warm, method=method, workers=workers,
+                              max_iter=beam_iters, full=full)
         if not np.all(b.feasible[1:]):
             bad = np.flatnonzero(~b.feasible[1:]) + 1
             return done("infeasible", f"the rejoin trajectory leaves the sensing-feasible set "
@@ -384,7 +457,6 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         cont_rate = float(values[1:].mean())
         continued = Solution.build(subd, q0, b.w, b.R, design=plan.design, mode="mobile",
                                    gamma=gamma, diagnostics={"replan": "rejoin"})
-        full = FullPowerSensing(subd, method) if gamma > 0 else None
         state = {"round_s": b.seconds, "budget_hit": False, "rounds": 0}
 
         def solve_trial(ql, st, psi):
@@ -402,8 +474,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
             return qt, np.einsum("nx,nx->n", g, qt - ql)
 
         def reoptimise(qt, moved, st):
-            br = beam_round(subd, qt, design, method=method, workers=workers, warm=st,
-                            only=moved, description="re-plan beams at the trial")
+            br = capped_beam_round(subd, qt, design, st, only=moved, method=method,
+                                   workers=workers, max_iter=beam_iters, full=full)
             state["round_s"] = time.perf_counter() - state["t_trial"]
             return (br.w, br.R, br.sensing_dual), slot_objectives(subd, qt, br.w, br.R), \
                 br.feasible
@@ -436,6 +508,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
     return done(status, why,
                 solution=sol, continued=continued, predicted_rate=rate,
                 continue_rate=cont_rate, plan_rate=plan_rate, predicted_gain=gain,
+                continue_plan_beams_rate=cont_plan_beams,
                 rounds=state["rounds"], budget_hit=state["budget_hit"])
 
 
