@@ -101,6 +101,11 @@ class ReplanLoop:
         self._home = None
         self._t0 = 0.0
         self._last_tau = -math.inf
+        # the beam workers are forked now, before the flight's threads exist (fork-safe)
+        from ..parallel import default_workers, pmap
+        n = default_workers() if workers is None else int(workers)
+        if n > 1:
+            pmap(abs, [0] * n, workers=n, description="re-plan workers")
 
     # ----------------------------------------------------------------- the hook
     def start(self, plan: OffboardPlan, home, t0_s: float = 0.0) -> None:

@@ -63,6 +63,8 @@ BUDGET_S = 2.0
 #: SCA iterations per slot beam solve in a re-plan (warm-started: a few steps track the optimum;
 #: one step is ~0.03 s on paper.toml at M = 12 on an idle core).
 BEAM_ITERS = 2
+#: ... and for the start (the rejoin trajectory: "continue"), to the planner's tolerance.
+START_BEAM_ITERS = 50
 #: Fewest steps a re-plan is made for (a shorter rest is flown as planned).
 MIN_STEPS = 3
 #: At most this many plan slots late when the end cannot be reached on time from the state.
@@ -443,8 +445,10 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         design = "comm-only" if gamma <= 0 else "isac"
         subd = sub if gamma == sub.gamma else sub.replace(gamma=gamma)
         full = FullPowerSensing(subd, method) if gamma > 0 else None
+        # the start's beams to the planner's tolerance: a trial's few warm steps are then judged
+        # against converged values (else a capped trial "gains" the start's missing iterations)
         b = capped_beam_round(subd, q0, design, warm, method=method, workers=workers,
-                              max_iter=beam_iters, full=full)
+                              max_iter=START_BEAM_ITERS, full=full)
         if not np.all(b.feasible[1:]):
             bad = np.flatnonzero(~b.feasible[1:]) + 1
             return done("infeasible", f"the rejoin trajectory leaves the sensing-feasible set "
@@ -457,7 +461,11 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         cont_rate = float(values[1:].mean())
         continued = Solution.build(subd, q0, b.w, b.R, design=plan.design, mode="mobile",
                                    gamma=gamma, diagnostics={"replan": "rejoin"})
-        state = {"round_s": b.seconds, "budget_hit": False, "rounds": 0}
+        # a trial round re-solves the moved slots at BEAM_ITERS iterations: estimate its cost
+        # from the start's round by the iteration count
+        its0 = b.iterations[b.iterations > 0]
+        frac = min(1.0, beam_iters / max(float(its0.mean()) if its0.size else 1.0, 1.0))
+        state = {"round_s": b.seconds * frac, "budget_hit": False, "rounds": 0}
 
         def solve_trial(ql, st, psi):
             now = time.perf_counter()
