@@ -447,10 +447,14 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         full = FullPowerSensing(subd, method) if gamma > 0 else None
         # the start's beams to the planner's tolerance: a trial's few warm steps are then judged
         # against converged values (else a capped trial "gains" the start's missing iterations)
-        b = capped_beam_round(subd, q0, design, warm, method=method, workers=workers,
-                              max_iter=START_BEAM_ITERS, full=full)
-        if not np.all(b.feasible[1:]):
-            bad = np.flatnonzero(~b.feasible[1:]) + 1
+        # Slots 0 (now) and m (the end) never move: their values are the same constant in
+        # every candidate, so they keep the plan's beams (slot 0 is outside the reported rates)
+        inner = np.zeros(m + 1, bool)
+        inner[1:m] = True
+        b = capped_beam_round(subd, q0, design, warm, only=inner, method=method,
+                              workers=workers, max_iter=START_BEAM_ITERS, full=full)
+        if not np.all(b.feasible[1:m]):
+            bad = np.flatnonzero(~b.feasible[1:m]) + 1
             return done("infeasible", f"the rejoin trajectory leaves the sensing-feasible set "
                         f"at rest slots {bad.tolist()}", plan_rate=plan_rate)
         ok = slot_sensing_ok(subd, q0, b.w, b.R, gamma)

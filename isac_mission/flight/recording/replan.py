@@ -29,12 +29,15 @@ _REPLAN_RGB = (255, 120, 0)
 
 
 def replan_event(time_s: float, reason: str, result: Any, applied: bool, note: str = "") -> dict:
-    """The record of one re-plan (``result``: a :class:`~isac_mission.planning.replan.ReplanResult`
-    or None when it never came back, e.g. a timeout)."""
+    """The record of one re-plan: ``reason`` (the trigger), ``applied``, ``note`` and, from
+    ``result`` (a :class:`~isac_mission.planning.replan.ReplanResult`, or None when it never came
+    back, e.g. a timeout), its fields with its own reason as ``result``."""
     rec = {"time_s": float(time_s), "reason": str(reason), "applied": bool(applied),
            "note": str(note)}
     if result is not None:
-        rec.update(result.as_dict())
+        d = result.as_dict()
+        d["result"] = d.pop("reason")          # how the re-plan ended; "reason" is the trigger
+        rec.update(d)
     else:
         rec.update(status="no result", predicted_gain=math.nan, solve_s=math.nan)
     return rec
