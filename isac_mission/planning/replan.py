@@ -439,6 +439,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now)
         m, dt2 = sub.slots - 1, sub.slot_s
         warm_idx = flown.beams_index(times)
+        warm_idx[-1] = plan.N - 1        # the flown solution's last point is exactly the end
         cont_plan_beams = float(delivered.evaluate(plan, warm_idx[1:], q0[1:])[0].mean())
         warm = (plan.w[warm_idx], plan.Rs[warm_idx])
         gamma = plan.gamma if plan.design != "comm-only" else 0.0
