@@ -97,6 +97,7 @@ def test_replan_loop_timeout_is_logged_and_the_stream_stays_on_the_plan(straight
     finally:
         loop.stop()
     assert loop.events, "no re-plan was attempted"
+    assert loop.end_s == plan.duration_s            # nothing applied: the plan's own end
     ev = loop.events[0]
     assert not ev["applied"] and ev["note"].startswith("timeout") and ev["status"] == "no result"
 

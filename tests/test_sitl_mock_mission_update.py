@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 
-from conftest_sitl import Gcs, offset, sample_mission, sitl  # noqa: F401
+from conftest_sitl import Gcs, sample_mission, sitl  # noqa: F401
 from sitl_mock._mavlink import mavlink
 
 PX4_MISSION = (4, 4)

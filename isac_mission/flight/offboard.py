@@ -186,7 +186,8 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
 
     ``replan`` (re-planning in flight, :class:`~isac_mission.flight.replan_loop.ReplanLoop`) is
     a hook: ``start(plan, home, t0)`` when the plan clock starts, ``setpoint(tau, ned, vel_ned)`` ->
-    (p, v, a) in place of ``plan.at(tau)``, ``stop()`` at the end."""
+    (p, v, a) in place of ``plan.at(tau)``, ``end_s`` (plan clock) in place of the plan's
+    duration, ``stop()`` at the end."""
     say = on_phase or (lambda text: None)
     home = home_position(client)
     plan = OffboardPlan.from_solution(sol, home)
@@ -228,7 +229,7 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
                     p, v, a = plan.at(tau) if replan is None else \
                         replan.setpoint(tau, tel.ned, tel.vel_ned)
                     stream.set(p, v, a)
-                if tau > plan.duration_s + 1.0:
+                if tau > (plan.duration_s if replan is None else replan.end_s) + 1.0:
                     break
                 if time.monotonic() > deadline:
                     raise LinkError(f"offboard: the plan did not finish within {wait_s:g} s")

@@ -128,6 +128,12 @@ class ReplanLoop:
         a = self._active
         return a.plan.at(tau - a.offset_s)
 
+    @property
+    def end_s(self) -> float:
+        """Plan clock at which the trajectory in force ends (a late re-plan ends later)."""
+        a = self._active
+        return a.offset_s + a.plan.duration_s
+
     def stop(self) -> None:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():

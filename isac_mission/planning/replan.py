@@ -18,18 +18,24 @@ points q'[0..m] at t + k dt', with
   v'[m] = 0 (:mod:`~isac_mission.model.dynamics`): :class:`AccelerationFromState`;
 * the sensing constraints (14a) at every slot (beams by P3 per slot, as in P6).
 
+When the end cannot be reached on time from this state, the rest takes up to MAX_LATE_STEPS more
+plan slots (as a mission would arrive late).
+
 Start (warm start): the *rejoin* trajectory -- the feasible trajectory closest to the plan
 (min sum_k ||q'[k] - q_plan(t + k dt')||, one small SOCP): the first steps rejoin the plan within
 the acceleration limit from the current state, then it follows the plan. Its beams are P3 per
-slot warm-started from the plan's beams in force at that time. "Continuing the current plan" is
+inner slot warm-started from the plan's beams in force at that time, to the planner's tolerance
+(slot 0 and the end never move and keep the plan's beams). "Continuing the current plan" is
 this trajectory with these beams; the re-plan improves on it with Algorithm 1's trust-region
-steps (P8.l, re-optimised acceptance, :func:`trust_region.reoptimising_loop`), so the re-planned
-rest is never worse than continuing (the loop only accepts improvements; checked).
+steps (P8.l, re-optimised acceptance, :func:`trust_region.reoptimising_loop`; the trial beams
+capped at BEAM_ITERS warm SCA iterations per slot), so the re-planned rest is never worse than
+continuing (the loop only accepts improvements; checked).
 
-Budget: before each trust-region round, the elapsed time plus the last round's duration is
-compared with ``budget_s``; when it would not fit, the loop ends with the best iterate so far
-(feasible by construction). Objectives are the mean over the future slots k = 1 .. m of the
-weighted sum rate (eq. 8) [bps/Hz]; the slot at "now" is the same in every candidate.
+Budget: before each trust-region round, the elapsed time plus the last round's duration (the
+first: the start's, scaled by the iteration count) is compared with ``budget_s``; when it would
+not fit, the loop ends with the best iterate so far (feasible by construction). The start always
+runs. Objectives are the mean over the future slots k = 1 .. m of the weighted sum rate (eq. 8)
+[bps/Hz]; the slot at "now" is the same in every candidate.
 """
 
 from __future__ import annotations
