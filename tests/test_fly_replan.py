@@ -40,8 +40,9 @@ def _events(rec):
 def _fly(sitl, plan_dir, rec, *extra):
     from isac_mission.solution import Solution
     lat, lon, alt = np.asarray(Solution.load(plan_dir).origin, dtype=float)[:3]
-    mock = sitl("--speedup", "4", f"--home={lat:.7f},{lon:.7f},{alt:.2f}", "--max-speed-mps", "20",
-                "--wind-mps", "8", "--wind-dir-deg", "90", "--seed", "1")
+    # still air: with wind the offboard approach to the plan's start (within 1 m, fly_offboard)
+    # can stall on the mock's steady tracking error, which is not what these tests are about
+    mock = sitl("--speedup", "4", f"--home={lat:.7f},{lon:.7f},{alt:.2f}", "--max-speed-mps", "20")
     return run_isac_mission("fly", plan_dir, "--connect", f"udpout:127.0.0.1:{mock.port}",
                             "--offboard", "--replan", "--record", rec, "-v", "--timeout", "400", *extra,
                             timeout=900)
