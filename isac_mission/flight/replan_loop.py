@@ -11,9 +11,8 @@ the rest of the plan while the flight goes on, and the hook that switches the st
   beams along the trajectory that rejoins the plan from this state within the acceleration
   limit (:func:`~isac_mission.planning.replan.continue_prediction`) -- falls more than
   ``threshold`` (relative) below the plan's own rate over the same instants; then it runs
-  :func:`~isac_mission.planning.replan.replan_rest` (time budget ``budget_s``) in a separate
-  process (its own beam workers; the GIL of the flight stays free) and waits at most
-  ``timeout_s`` for it;
+  :func:`~isac_mission.planning.replan.replan_rest` (time budget ``budget_s``) in a second
+  thread and waits at most ``timeout_s`` for it;
 * an "improved" re-plan is applied by the flight loop at the next sample: the stream switches to
   the re-planned rest on its own clock (from the instant whose state it was planned for),
   unless the set-point would jump more than ``max_jump_m`` from the vehicle (the re-plan came
@@ -61,15 +60,6 @@ class _Active:
     solution: object            # the Solution it flies (for the next re-plan)
 
 
-def _replan_process() -> concurrent.futures.ProcessPoolExecutor:
-    """One process for the re-plans: the planner's Python work never holds this process's GIL,
-    so the set-point stream keeps its rate (at a mock speed-up of 4, COM_OF_LOSS_T = 1 s is
-    0.25 s of wall time). Its beam workers are its own pool."""
-    import multiprocessing as mp
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    return concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx)
-
-
 class ReplanLoop:
     """Re-planning in flight for :func:`~isac_mission.flight.offboard.fly_offboard` (module doc).
 
@@ -106,12 +96,16 @@ class ReplanLoop:
         self._pending: tuple | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._pool = _replan_process()
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="replan")
         self._active: _Active | None = None
         self._home = None
         self._t0 = 0.0
         self._last_tau = -math.inf
-        self._pool.submit(abs, 0).result()     # forked now, before the flight's threads exist
+        # the beam workers are forked now, before the flight's threads exist (fork-safe)
+        from ..parallel import default_workers, pmap
+        n = default_workers() if workers is None else int(workers)
+        if n > 1:
+            pmap(abs, [0] * n, workers=n, description="re-plan workers")
 
     # ----------------------------------------------------------------- the hook
     def start(self, plan: OffboardPlan, home, t0_s: float = 0.0) -> None:
@@ -144,11 +138,7 @@ class ReplanLoop:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(1.0)
-        procs = list((getattr(self._pool, "_processes", None) or {}).values())
         self._pool.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:             # a re-plan still running is of no use any more
-            if proc.is_alive():
-                proc.terminate()
 
     # ----------------------------------------------------------------- frames
     def _local(self, ned: np.ndarray, vel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
