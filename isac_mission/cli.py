@@ -410,15 +410,29 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
         beams_rate_hz: float = typer.Option(4.0, help="--beams online: solves per second of plan time"),
         robust_m: float = typer.Option(0.0, help="--beams online: sensing held over a circle of this "
                                                  "radius [m] around the estimate"),
+        replan: bool = typer.Option(False, help="re-plan the rest in flight (with --offboard)"),
+        replan_threshold: float = typer.Option(0.02, help="re-plan when the predicted rate of the "
+                                                          "rest is this far below the plan's (relative; 0 = off)"),
+        replan_cadence: Optional[float] = typer.Option(None, help="also re-plan every this many "
+                                                                  "seconds of plan time"),
+        replan_budget: float = typer.Option(2.0, help="time budget of one re-plan [s, wall]"),
+        replan_timeout: Optional[float] = typer.Option(None, help="give up waiting for a re-plan "
+                                                                  "after this long [s, wall] (default 2 x budget + 5)"),
         verbose: bool = typer.Option(False, "--verbose", "-v", help="print each step")) -> None:
     """Fly a plan: mission mode (upload, verify, start) or, with --offboard, PX4 OFFBOARD on the plan's clock."""
     _check_link_options(retries=5, source_system=source_system, source_component=source_component,
                         timeout=timeout, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout)
     if offboard and not (math.isfinite(rate_hz) and 20.0 <= rate_hz <= 200.0):
         raise ScenarioError(f"--rate-hz: must be in [20, 200] Hz, got {rate_hz:g}")
+    replan_opts = None
+    if replan:
+        _check_replan_options(offboard, replan_threshold, replan_cadence, replan_budget,
+                              replan_timeout)
+        replan_opts = dict(threshold=replan_threshold or None, cadence_s=replan_cadence,
+                           budget_s=replan_budget, timeout_s=replan_timeout)
     with _online_beams(plan_dir, beams.value, beams_rate_hz, robust_m, record, verbose) as online:
         _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
-             source_component, verbose, online)
+             source_component, verbose, online, replan_opts)
     if online is not None:
         s = online.summary()
         err.print(f"online beams: {s['solves']} solves (median {1e3 * (s['solve_s_median'] or 0):.0f} ms "
@@ -452,7 +466,7 @@ def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, r
 
 
 def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
-         source_component, verbose, online) -> None:
+         source_component, verbose, online, replan_opts=None) -> None:
     if not offboard and online is not None:
         plan_file = plan_dir / "mission.plan"
         res = fly_mission(plan_file, connect, start=True, record=record, timeout_s=timeout,
@@ -483,6 +497,7 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
         if verbose:
             err.print(text, markup=False, highlight=False, soft_wrap=True)
 
+    loop = None
     with sigterm_as_interrupt(), recorder if recorder is not None else contextlib.nullcontext():
         with link_connect(connect, heartbeat_timeout_s=heartbeat_timeout, console=err,
                           source_system=source_system, source_component=source_component,
@@ -490,16 +505,41 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
             if params is not None:   # the plan's speed and acceleration limits hold in OFFBOARD too
                 phase(f"setting {len(params)} parameters: {', '.join(params)}")
                 set_and_verify(client, params)
+            if replan_opts is not None:
+                from .flight.replan_loop import ReplanLoop
+                loop = ReplanLoop(sol, **replan_opts, recorder=recorder, say=phase)
             res = fly_offboard(client, sol, rate_hz=rate_hz, timeout_s=timeout, on_phase=phase,
                                on_sample=recorder.log_sample if recorder else None,
-                               on_plan_start=recorder.mark_mission_start if recorder else None)
+                               on_plan_start=recorder.mark_mission_start if recorder else None,
+                               replan=loop)
         if recorder is not None:
             recorder.log_truth_from_tlog(record.with_suffix(".tlog"))
     err.print(f"offboard flight completed in {res.flight_time_s or 0:.1f} s (autopilot time), "
               f"{res.samples} telemetry samples", highlight=False)
+    if loop is not None:
+        n_applied = sum(ev["applied"] for ev in loop.events)
+        err.print(f"re-plans: {len(loop.events)}, applied {n_applied}", highlight=False)
     if record is not None:
         err.print(f"flight recorded to {record} (raw MAVLink: {record.with_suffix('.tlog')})",
                   markup=False, highlight=False)
+
+
+def _check_replan_options(offboard: bool, threshold: float, cadence: float | None,
+                          budget: float, timeout: float | None) -> None:
+    """One-line errors (exit 2) for the --replan options."""
+    if not offboard:
+        raise ScenarioError("--replan: re-planning in flight needs --offboard (mission mode "
+                            "re-planning is not implemented)")
+    if not (math.isfinite(threshold) and 0.0 <= threshold < 1.0):
+        raise ScenarioError(f"--replan-threshold: must be in [0, 1), got {threshold:g}")
+    if cadence is not None and not (math.isfinite(cadence) and cadence > 0):
+        raise ScenarioError(f"--replan-cadence: must be > 0 s, got {cadence:g}")
+    if threshold == 0 and cadence is None:
+        raise ScenarioError("--replan: needs --replan-threshold > 0 or --replan-cadence")
+    if not (math.isfinite(budget) and budget > 0):
+        raise ScenarioError(f"--replan-budget: must be > 0 s, got {budget:g}")
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        raise ScenarioError(f"--replan-timeout: must be > 0 s, got {timeout:g}")
 
 
 @app.command()

@@ -24,7 +24,6 @@ set-points trailed the plan by tens of metres).
 from __future__ import annotations
 
 import dataclasses
-import math
 import threading
 import time
 from typing import Callable
@@ -176,6 +175,7 @@ class _Telemetry:
         self.client, self.on_sample = client, on_sample
         self.state = _FlightState(0, client.target_component)
         self.ned: np.ndarray | None = None
+        self.vel_ned = np.zeros(3)
         self.time_s: float | None = None
         self.armed: bool | None = None
         self.landed_state: int | None = None
@@ -188,6 +188,7 @@ class _Telemetry:
         kind = msg.get_type()
         if kind == "LOCAL_POSITION_NED":
             self.ned = np.array([msg.x, msg.y, msg.z], dtype=float)
+            self.vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
             self.time_s = msg.time_boot_ms / 1000.0
             return
         event = self.state.update(msg)
@@ -219,26 +220,34 @@ def fly_offboard(client: MavlinkClient, sol, *, rate_hz: float = DEFAULT_RATE_HZ
                  on_sample: Callable[[TelemetrySample], None] | None = None,
                  on_plan_start: Callable[[float], None] | None = None,
                  timeout_s: float | None = None,
-                 on_phase: Callable[[str], None] | None = None) -> FlightResult:
+                 on_phase: Callable[[str], None] | None = None,
+                 replan=None) -> FlightResult:
     """Fly ``sol`` (a :class:`~isac_mission.solution.Solution`) in OFFBOARD; see the module doc.
 
     ``on_plan_start(time_s)`` is called with the autopilot time at which the plan clock starts.
     ``timeout_s`` bounds every wait (default: the plan's duration + 120 s, wall clock).
-    An interrupt or a failure after arming makes the vehicle safe (RTL) first."""
+    An interrupt or a failure after arming makes the vehicle safe (RTL) first.
+
+    ``replan`` (re-planning in flight, :class:`~isac_mission.flight.replan_loop.ReplanLoop`) is
+    a hook: ``start(plan, home, t0)`` when the plan clock starts, ``setpoint(tau, ned, vel_ned)`` ->
+    (p, v, a) in place of ``plan.at(tau)``, ``end_s`` (plan clock) in place of the plan's
+    duration, ``stop()`` at the end."""
     say = on_phase or (lambda text: None)
-    plan = OffboardPlan.from_solution(sol, home_position(client))
+    home = home_position(client)
+    plan = OffboardPlan.from_solution(sol, home)
     wait_s = plan.duration_s + 120.0 if timeout_s is None else float(timeout_s)
     sink = _Sink(on_sample) if on_sample is not None else None
     tel = _Telemetry(client, sink.put if sink is not None else None)
     try:
-        return _fly(client, plan, tel, rate_hz, wait_s, say, on_plan_start)
+        return _fly(client, plan, tel, rate_hz, wait_s, say, on_plan_start, replan, home)
     finally:
         if sink is not None:
             sink.close()
 
 
 def _fly(client: MavlinkClient, plan: OffboardPlan, tel: "_Telemetry", rate_hz: float, wait_s: float,
-         say: Callable[[str], None], on_plan_start: Callable[[float], None] | None) -> FlightResult:
+         say: Callable[[str], None], on_plan_start: Callable[[float], None] | None,
+         replan=None, home=None) -> FlightResult:
     tel.until(lambda: tel.ned is not None, 10.0, "LOCAL_POSITION_NED")
     alt = float(-plan.pos_ned[0, 2])
     stream = _Stream(client, rate_hz)
@@ -263,6 +272,8 @@ def _fly(client: MavlinkClient, plan: OffboardPlan, tel: "_Telemetry", rate_hz: 
             if on_plan_start is not None:
                 on_plan_start(t0)
             say(f"flying the plan ({plan.duration_s:g} s on the autopilot's clock)")
+            if replan is not None:
+                replan.start(plan, home, t0)
             deadline = time.monotonic() + wait_s
             last_t = None
             while True:
@@ -270,9 +281,10 @@ def _fly(client: MavlinkClient, plan: OffboardPlan, tel: "_Telemetry", rate_hz: 
                 tau = tel.time_s - t0
                 if tel.time_s != last_t:
                     last_t = tel.time_s
-                    p, v, a = plan.at(tau)
+                    p, v, a = plan.at(tau) if replan is None else \
+                        replan.setpoint(tau, tel.ned, tel.vel_ned)
                     stream.set(p, v, a)
-                if tau > plan.duration_s + 1.0:
+                if tau > (plan.duration_s if replan is None else replan.end_s) + 1.0:
                     break
                 if time.monotonic() > deadline:
                     raise LinkError(f"offboard: the plan did not finish within {wait_s:g} s")
@@ -292,6 +304,8 @@ def _fly(client: MavlinkClient, plan: OffboardPlan, tel: "_Telemetry", rate_hz: 
             raise LinkError(f"{exc}; {client.make_safe('rtl')}") from None
     finally:
         stream.stop()
+        if replan is not None:
+            replan.stop()
     st = tel.state
     r = st.result()
     return dataclasses.replace(r, items_uploaded=0, verified=False, started=True, flight_completed=True)
