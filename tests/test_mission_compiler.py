@@ -19,7 +19,7 @@ A, J = 3.0, 4.0
 
 
 def test_braking_speed_reproduces_px4_look_ahead_caps():
-    # the fact sheet's table (PX4 computeMaxSpeedFromDistance, a = 3, j = 4, stop at next)
+    # issue 14's PX4 timing notes' table (PX4 computeMaxSpeedFromDistance, a = 3, j = 4, stop at next)
     caps = [C.braking_speed(d, 0.0, A, J) for d in (10, 20, 30, 45, 60, 100)]
     assert_allclose(caps, [4.5, 7.3, 9.7, 12.5, 15.0, 20.4], atol=0.06)
     # and it solves d = (v^2 - v_end^2) / 2a + 2 a v / j
@@ -28,7 +28,7 @@ def test_braking_speed_reproduces_px4_look_ahead_caps():
 
 
 def test_corner_speed_follows_px4_law():
-    # 90 degree turn, R = 10: sqrt(0.5 * 3 * 10 * tan 45) = 3.87 (fact sheet worked example)
+    # 90 degree turn, R = 10: sqrt(0.5 * 3 * 10 * tan 45) = 3.87 (worked example in issue 14's PX4 timing notes)
     assert_allclose(C.corner_speed(10.0, math.pi / 2, A, 0.5), 3.873, atol=1e-3)
     assert C.corner_speed(2.0, 0.0, A, 0.5) == 0.0                    # U-turn
     assert C.corner_speed(2.0, math.pi, A, 0.5) > 100.0                # straight on: no limit
@@ -154,7 +154,7 @@ def test_model_reaches_cruise_in_the_closed_form_s_curve_time_and_distance():
 
 
 def test_model_look_ahead_gives_the_corner_law_at_the_target():
-    """Fact sheet worked example (30 m legs at 20 m/s, a 3, j 4, P 0.5): the set-point R before a
+    """Worked example of issue 14's PX4 timing notes (30 m legs at 20 m/s, a 3, j 4, P 0.5): the set-point R before a
     pass-through waypoint is the braking law to min(corner law, stop-at-next exit speed)."""
     p = M.Px4Params(MPC_XY_VEL_MAX=20.0)
     for turn, R, at_radius in [(6.0, 2.0, 4.96), (20.0, 2.0, 2.52), (90.0, 2.0, 1.44),
@@ -172,7 +172,7 @@ def test_speed_at_radius_entry_depends_on_the_approach(approach_m, entry_mps):
     """90 deg turn, R = 10, next leg 30 m: the set-point R out is 5.26 m/s whatever the approach
     (test_model_look_ahead_gives_the_corner_law_at_the_target); the jerk-limited trajectory lags
     it by what its history left: after a long braking
-    approach 5.7 m/s (the fact sheet's simulated value), 7.3 after a 30 m leg from rest (which
+    approach 5.7 m/s (issue 14's PX4 timing notes' simulated value), 7.3 after a 30 m leg from rest (which
     sitl-mock's zig-zag of 30 m legs also flies: tests/test_sitl_mock_px4.py)."""
     pts = [(0.0, 0.0), (0.0, approach_m), (30.0, approach_m)]
     wps = [M.MissionWaypoint(e, n, 10.0, 0.0, 20.0 if k == 1 else None) for k, (e, n) in enumerate(pts)]
