@@ -60,7 +60,7 @@ from .trajectory.gradients import (sensing_multiplier_grad, slot_objective_and_g
                                    slot_objectives, slot_sensing_ok)
 from ..beams import min_sensing_power, optimize_beams
 from ..parallel import pmap
-from .trajectory.slots import BEAM_RTOL, BeamRound, FullPowerSensing, _key
+from .trajectory.slots import BEAM_RTOL, BeamRound, FullPowerSensing, _key, assemble_round
 from .trajectory.subproblems import p8_trial
 from .trajectory.trust_region import reoptimising_loop
 
@@ -319,23 +319,12 @@ def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
                            max_iter=int(max_iter))
     res = pmap(fn, [(q[n], (warm[0][n], warm[1][n])) for n in idx], workers=workers,
                description="re-plan beams") if idx.size else []
-    w, R = np.array(warm[0], dtype=complex), np.array(warm[1], dtype=complex)
-    lam = np.zeros((N, sc.J)) if len(warm) < 3 or warm[2] is None else np.array(warm[2], float)
-    its = np.zeros(N, int)
-    feasible = np.ones(N, bool)
-    statuses: dict[str, int] = {}
-    for n, (wn, Rn, itn, st, dn, fp) in zip(idx, res):
-        if full is not None and fp is not None:
-            full.cache[_key(q[n], None)] = fp
-        statuses[st] = statuses.get(st, 0) + 1
-        its[n] = itn
-        if wn is None:
-            feasible[n] = False
-            continue
-        w[n], R[n] = wn, Rn
-        lam[n] = 0.0 if dn is None else dn
-    return BeamRound(w=w, R=R, iterations=its, feasible=feasible, statuses=statuses,
-                     solved=int(idx.size), seconds=time.perf_counter() - t0, sensing_dual=lam)
+    if full is not None:
+        for n, r in zip(idx, res):
+            if r[5] is not None:
+                full.cache[_key(q[n], None)] = r[5]
+    return assemble_round(sc, N, warm, ((n, r[:5]) for n, r in zip(idx, res)),
+                          solved=int(idx.size), t0=t0)
 
 
 # ---------------------------------------------------------------------------------------------

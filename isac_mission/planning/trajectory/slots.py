@@ -95,6 +95,15 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
         which[n] = keys[k]
     fn = functools.partial(_slot_beams, sc=sc, method=method, design=design)
     res = pmap(fn, items, workers=workers, description=description) if items else []
+    slots = ((n, res[which[n]] if which[n] >= 0 else None) for n in range(N))
+    return assemble_round(sc, N, warm, slots, solved=len(items), t0=t0)
+
+
+def assemble_round(sc: Scenario, N: int, warm, slots, *, solved: int, t0: float) -> BeamRound:
+    """The BeamRound of ``slots`` = (n, (w, R, iterations, status, sensing_dual) or None), one
+    per slot solved (None: not solved, counted "unchanged"); every other slot keeps ``warm`` =
+    (w, R[, sensing_dual]) (zeros without). A slot whose w is None (infeasible or failed)
+    keeps its warm beams and is marked not feasible."""
     if warm is not None:
         w, R = np.array(warm[0], dtype=complex), np.array(warm[1], dtype=complex)
     else:
@@ -106,11 +115,11 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
         lam[:] = warm[2]
     feasible = np.ones(N, bool)
     statuses: dict[str, int] = {}
-    for n in range(N):
-        if which[n] < 0:
+    for n, r in slots:
+        if r is None:
             statuses["unchanged"] = statuses.get("unchanged", 0) + 1
             continue
-        wn, Rn, itn, st, dn = res[which[n]]
+        wn, Rn, itn, st, dn = r
         statuses[st] = statuses.get(st, 0) + 1
         its[n] = itn
         if wn is None:
@@ -119,7 +128,7 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
         w[n], R[n] = wn, Rn
         lam[n] = 0.0 if dn is None else dn
     return BeamRound(w=w, R=R, iterations=its, feasible=feasible, statuses=statuses,
-                     solved=len(items), seconds=time.perf_counter() - t0, sensing_dual=lam)
+                     solved=solved, seconds=time.perf_counter() - t0, sensing_dual=lam)
 
 
 class FullPowerSensing:
