@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import socket
 import subprocess
 import sys
@@ -84,6 +83,20 @@ def ensure_plan(row: str, plans: Path, workers: int | None) -> tuple[Path, float
     return d, time.perf_counter() - t0
 
 
+def _run_on_mock(mock_cmd: list, cmd: list, log_path: Path):
+    """Run the ground-station ``cmd`` against a fresh sitl-mock started with ``mock_cmd`` (its
+    output to ``log_path``), stopped after; returns (CompletedProcess, wall time of cmd [s])."""
+    with open(log_path, "w") as log:
+        mock = subprocess.Popen(mock_cmd, stdout=log, stderr=subprocess.STDOUT)
+        try:
+            t0 = time.perf_counter()
+            up = subprocess.run(cmd, capture_output=True, text=True)
+            return up, time.perf_counter() - t0
+        finally:
+            mock.terminate()
+            mock.wait(10)
+
+
 def fly(d: Path, speedup: float) -> dict:
     """Fly ``d/mission.plan`` on a fresh sitl-mock (PX4 defaults) and review the recording."""
     from isac_mission.analysis.flown import review_flight
@@ -93,19 +106,12 @@ def fly(d: Path, speedup: float) -> dict:
     port = _free_port()
     rrd = d / "flight.rrd"
     rrd.unlink(missing_ok=True)
-    with open(d / "sitl-mock.log", "w") as log:
-        mock = subprocess.Popen([sys.executable, "-m", "sitl_mock", "--connect",
-                                 f"udpin:127.0.0.1:{port}", f"--home={lat},{lon},{alt}",
-                                 "--speedup", str(speedup)], stdout=log, stderr=subprocess.STDOUT)
-        try:
-            t0 = time.perf_counter()
-            up = subprocess.run([str(BIN / "isac-mission"), "upload", str(d / "mission.plan"),
-                                 "--connect", f"udpout:127.0.0.1:{port}", "--start", "--record",
-                                 str(rrd)], capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-        finally:
-            mock.terminate()
-            mock.wait(10)
+    up, wall = _run_on_mock(
+        [sys.executable, "-m", "sitl_mock", "--connect", f"udpin:127.0.0.1:{port}",
+         f"--home={lat},{lon},{alt}", "--speedup", str(speedup)],
+        [str(BIN / "isac-mission"), "upload", str(d / "mission.plan"), "--connect",
+         f"udpout:127.0.0.1:{port}", "--start", "--record", str(rrd)],
+        d / "sitl-mock.log")
     if up.returncode != 0:
         raise RuntimeError(f"upload of {d} failed ({up.returncode}): {up.stderr[-2000:]}")
     sol = Solution.load(d)
@@ -161,15 +167,7 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
         cmd += ["--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
     if mode == "robust":
         cmd += ["--robust-m", str(robust_m)]
-    with open(rrd.with_suffix(".mock.log"), "w") as log:
-        mock = subprocess.Popen(mock_cmd, stdout=log, stderr=subprocess.STDOUT)
-        try:
-            t0 = time.perf_counter()
-            up = subprocess.run(cmd, capture_output=True, text=True)
-            wall = time.perf_counter() - t0
-        finally:
-            mock.terminate()
-            mock.wait(10)
+    up, wall = _run_on_mock(mock_cmd, cmd, rrd.with_suffix(".mock.log"))
     if up.returncode != 0:
         raise RuntimeError(f"fly {mode} of {d} failed ({up.returncode}): {up.stderr[-2000:]}")
     sol = Solution.load(d)
