@@ -467,17 +467,12 @@ def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, r
 
 def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
          source_component, verbose, online, replan_opts=None) -> None:
-    if not offboard and online is not None:
+    if not offboard:     # mission mode, as `upload --start` (the link options are checked by fly)
         plan_file = plan_dir / "mission.plan"
         res = fly_mission(plan_file, connect, start=True, record=record, timeout_s=timeout,
                           heartbeat_timeout_s=heartbeat_timeout, source_system=source_system,
                           source_component=source_component, verbose=verbose, beams=online)
         _report_upload(plan_file, connect, res, start=True, record=record)
-        return
-    if not offboard:
-        upload(plan_dir / "mission.plan", connect=connect, start=True, record=record, timeout=timeout,
-               retries=5, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout, on_interrupt=OnInterrupt.rtl,
-               source_system=source_system, source_component=source_component, verbose=verbose)
         return
     from .flight.link import connect as link_connect, sigterm_as_interrupt
     from .flight.offboard import fly_offboard
