@@ -16,11 +16,16 @@ from pathlib import Path
 import numpy as np
 
 from . import outputs
-from .model import channel, vehicle
+from .model import channel, dynamics, vehicle
 from .model.scenario import Scenario, from_jsonable, parse_scenario, to_jsonable
 
 #: Relative tolerance of the constraint checks (power, beampattern gain) on stored solutions.
 CONSTRAINT_RTOL = 1e-6
+#: A plan that is its predicted PX4 flight: how close [m] its last point must be to the end
+#: (PX4 approaches the last waypoint exponentially; the compiler requires 0.02 m by T), and the
+#: relative slack of its acceleration (positions interpolated between the model's 20 ms steps).
+FLOWN_END_TOL_M = 0.05
+FLOWN_ACCEL_RTOL = 1e-3
 
 _ARRAYS = ("q", "w", "Rs", "rates", "gains", "thresholds", "users", "targets", "alpha",
            "origin", "start_m", "end_m")
@@ -217,22 +222,16 @@ class Solution:
         return out
 
     def _px4_flight_violations(self, rtol: float) -> list[str]:
-        """A plan that is its predicted PX4 flight (flight/compiler.fly_as_planned): PX4 limits
-        the acceleration per axis (MPC_ACC_HOR = max_accel_mps2 on x and on y), the speed to
-        the plan's, and stops within its last waypoint's acceptance radius (1 m) of the end."""
-        out = []
-        dt = self.slot_s
-        step = np.linalg.norm(np.diff(self.q, axis=0), axis=1)
-        for n in np.flatnonzero(step > self.max_speed_mps * dt * (1 + rtol) + 1e-9):
-            out.append(f"point {n}: speed {step[n] / dt:.6g} m/s > max_speed_mps {self.max_speed_mps:g}")
-        if self.max_accel_mps2 is not None and self.N > 2:
-            acc = np.abs(np.diff(self.q, 2, axis=0)).max(axis=1) / (dt * dt)
-            for n in np.flatnonzero(acc > self.max_accel_mps2 * (1 + 1e-3) + 1e-9):
-                out.append(f"point {n + 1}: acceleration on one axis {acc[n]:.6g} m/s^2 > "
-                           f"max_accel_mps2 {self.max_accel_mps2:g} (PX4's per-axis limit)")
+        """A plan that is its predicted PX4 flight (flight/compiler.fly_as_planned): the same
+        limits as any dynamics-aware plan, recomputed from q at slot_s (speed, acceleration
+        norm <= max_accel_mps2 with rest at both ends: PX4 is set to MPC_ACC_HOR =
+        max_accel_mps2 / sqrt(2) per axis), with :data:`FLOWN_ACCEL_RTOL` of slack, and the last
+        point within :data:`FLOWN_END_TOL_M` of the end."""
+        out = dynamics.violations(self.q, self.slot_s, self.max_speed_mps * (1 + rtol),
+                                  self.max_accel_mps2, FLOWN_ACCEL_RTOL)
         gap = float(np.linalg.norm(self.q[-1] - self.end_m))
-        if gap > 1.0 + 1e-6:
-            out.append(f"q[N] = {self.q[-1]} is {gap:.2f} m from the end {self.end_m}")
+        if gap > FLOWN_END_TOL_M:
+            out.append(f"q[N] = {self.q[-1]} is {gap:.3f} m from the end {self.end_m}")
         return out
 
     # ------------------------------------------------------------------ files

@@ -68,7 +68,9 @@ def test_acceleration_limit_checks_the_rests_and_names_the_slots():
 
 def test_sf_and_fhf_are_acb_profiles_with_the_closed_form_times():
     sc = im.load_scenario(QUICK).replace(max_accel_mps2=3.0, slots=100, duration_s=40.0)  # dt 0.4 s
-    dt, V, A = sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2
+    # the optimiser plans at 0.85 PX4's per-axis MPC_ACC_HOR = 3 / sqrt(2) (vehicle.py)
+    assert_allclose(sc.plan_accel_mps2, 0.85 * 3.0 / math.sqrt(2.0))
+    dt, V, A = sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2
     for q in (straight_trajectory(sc),
               fly_hover_fly_trajectory(sc, np.array([500.0, 600.0]))[0]):
         assert second_differences_by_hand(q).max() <= A * dt * dt * (1 + 1e-9)
@@ -93,7 +95,7 @@ def test_sf_and_fhf_are_acb_profiles_with_the_closed_form_times():
 
 @pytest.fixture(scope="module")
 def accel_plan(tmp_path_factory):
-    sc = im.load_scenario(QUICK).replace(max_accel_mps2=3.0)
+    sc = im.load_scenario(QUICK).replace(max_accel_mps2=5.0)     # planned at 3.005 m/s^2
     sol = im.plan_mobile(sc, workers=1, max_outer=4)
     out = tmp_path_factory.mktemp("accel")
     sol.save(out)
@@ -105,13 +107,15 @@ def test_saved_plan_meets_the_acceleration_limit_and_rests(accel_plan):
     with np.load(out / "solution.npz") as z:
         q, dt, A = z["q"], float(z["slot_s"]), float(z["max_accel_mps2"])
         V = float(z["max_speed_mps"])
-    assert A == 3.0
+    assert A == 5.0
+    # the optimiser's own limit, 0.85 x 5 / sqrt(2), below the vehicle's A
+    A = 0.85 * A / math.sqrt(2.0)
     assert second_differences_by_hand(q).max() <= A * dt * dt * (1 + 1e-6)
     assert np.linalg.norm(q[1] - q[0]) <= A * dt * dt * (1 + 1e-6)      # departs from rest
     assert np.linalg.norm(q[-1] - q[-2]) <= A * dt * dt * (1 + 1e-6)    # arrives at rest
     assert np.linalg.norm(np.diff(q, axis=0), axis=1).max() <= V * dt * (1 + 1e-6)
     loaded = im.Solution.load(out)
-    assert loaded.max_accel_mps2 == 3.0
+    assert loaded.max_accel_mps2 == 5.0
     assert loaded.violations() == []
 
 
@@ -164,7 +168,7 @@ def small_dyn(tmp_path_factory):
     """quick.toml with 6 slots of 2 s at 15 m/s and 3 m/s^2: the plan and its schedule."""
     from isac_mission.beams import schedule
     sc = im.load_scenario(QUICK).replace(slots=6, duration_s=12.0, max_speed_mps=15.0,
-                                         max_accel_mps2=3.0)
+                                         max_accel_mps2=5.0)     # planned at 3.005 m/s^2
     plan = im.plan_mobile(sc, init=(500.0, 500.0), workers=1, max_outer=3, sub_slots=0)
     sched = schedule.with_schedule(plan, workers=1)
     out = tmp_path_factory.mktemp("sched")
@@ -226,7 +230,7 @@ def test_check_and_review_report_the_continuous_time_rate(small_dyn, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "continuous-time rate along the plan" in r.stdout
     assert "worst sensing margin over time" in r.stdout
-    assert "acceleration used" in r.stdout and "limit 3 m/s^2" in r.stdout
+    assert "acceleration used" in r.stdout and "limit 5 m/s^2" in r.stdout
     from isac_mission.analysis import delivered
     d = delivered.along_plan(sched)
     assert f"{d.avg_weighted_sum_rate:.3f} bps/Hz" in r.stdout
@@ -239,7 +243,7 @@ def test_check_reports_the_end_unreachable_under_the_acceleration_limit():
     assert report.reachable is False
     assert report.min_duration_s >= 8 * math.sqrt(12.5) - 1e-6    # the straight bound
     assert "NOT reachable" in "\n".join(report.lines())
-    ok, _ = check_scenario(im.load_scenario(QUICK).replace(max_accel_mps2=3.0), workers=1)
+    ok, _ = check_scenario(im.load_scenario(QUICK).replace(max_accel_mps2=5.0), workers=1)
     assert ok.reachable is True and ok.hops_needed <= 7
 
 
@@ -261,7 +265,7 @@ def rest_to_rest_reach_by_hand(steps: int, dt: float, V: float, A: float) -> flo
 def test_dynamics_aware_hover_search_region_is_where_the_uav_can_stop_and_still_end():
     from isac_mission.planning.trajectory.planner import reachable_at_rest
     sc = im.load_scenario(ROOT / "missions" / "paper_px4.toml")
-    dt, V, A, N = sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2, sc.slots
+    dt, V, A, N = sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2, sc.slots
     pts = sc.search_grid(sc.search_step_m)
     got = reachable_at_rest(sc, pts)
 

@@ -262,6 +262,10 @@ def test_limits_px4_cannot_be_set_to_are_refused():
     sc = types.SimpleNamespace(max_accel_mps2=1.0, max_speed_mps=15.0)
     with pytest.raises(ScenarioError, match="MPC_ACC_HOR"):
         C.check_scenario(sc)
+    # MPC_ACC_HOR = A / sqrt(2) >= 2: A = 2.8 is refused, 2.9 is not
+    with pytest.raises(ScenarioError, match=r"uav.max_accel_mps2: 2.8 m/s\^2 needs .*MPC_ACC_HOR"):
+        C.check_scenario(types.SimpleNamespace(max_accel_mps2=2.8, max_speed_mps=15.0))
+    C.check_scenario(types.SimpleNamespace(max_accel_mps2=2.9, max_speed_mps=15.0))
     sc = types.SimpleNamespace(max_accel_mps2=3.0, max_speed_mps=30.0)
     with pytest.raises(ScenarioError, match="MPC_XY_VEL_MAX"):
         C.check_scenario(sc)

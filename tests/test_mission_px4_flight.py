@@ -94,7 +94,9 @@ def test_plan_writes_the_parameters_and_predicts_the_px4_flight(px4_flight):
     text = (d / "mission.params").read_text()
     rows = {ln.split("\t")[2]: float(ln.split("\t")[3]) for ln in text.splitlines()
             if ln and not ln.startswith("#")}
-    assert rows["MPC_ACC_HOR"] == 3.0 and 12.0 < rows["MPC_XY_VEL_MAX"] <= 20.0
+    # PX4 limits each axis to MPC_ACC_HOR: A / sqrt(2) keeps the norm within max_accel_mps2 = 3
+    assert_allclose(rows["MPC_ACC_HOR"], 3.0 / np.sqrt(2.0), rtol=1e-8)
+    assert 12.0 < rows["MPC_XY_VEL_MAX"] <= 20.0
     assert "the plan is its predicted flight" in r.stderr and "of the optimiser's schedule" in r.stderr
     assert "set and verified the parameters" in up.stderr
 
@@ -116,6 +118,28 @@ def test_the_saved_plan_is_its_predicted_px4_flight(px4_flight):
     again = compiler._items(sol, c.waypoints, "land")
     assert [it["command"] for it in plan] == [it.command for it in again.items]
     assert_allclose([it["params"][:2] for it in plan], [[it.param1, it.param2] for it in again.items])
+
+
+def test_saved_px4_plan_meets_the_acceleration_norm_and_rests_at_start_and_end(px4_flight):
+    """Issue 13: the trajectory the tool emits (solution.npz's q, the predicted PX4 flight)
+    respects ||v[n+1] - v[n]|| <= max_accel_mps2 slot_s with v[n] = (q[n+1] - q[n]) / slot_s,
+    and starts and ends at rest (virtual v = 0 before q[0] and after q[N-1]) at s and e,
+    recomputed by hand from the file. Tolerances: 0.1 % on the acceleration (positions
+    interpolated between the model's 20 ms steps), 5 cm on the end point (PX4 approaches its last
+    waypoint exponentially)."""
+    d, _, _ = px4_flight
+    with np.load(d / "solution.npz") as z:
+        q, dt = z["q"], float(z["slot_s"])
+        A, V = float(z["max_accel_mps2"]), float(z["max_speed_mps"])
+        s, e = z["start_m"], z["end_m"]
+    assert A == 3.0 and q.shape[0] > 100
+    v = np.vstack([[0.0, 0.0], np.diff(q, axis=0) / dt, [0.0, 0.0]])     # rests at both ends
+    acc = np.linalg.norm(np.diff(v, axis=0), axis=1) / dt
+    assert acc.max() <= A * (1 + 1e-3), (acc.argmax(), acc.max())
+    assert np.linalg.norm(v[1:-1], axis=1).max() <= V * (1 + 1e-6)
+    assert_allclose(q[0], s, atol=1e-9)
+    assert np.linalg.norm(q[-1] - e) <= 0.05
+    assert np.linalg.norm(v[1]) <= A * dt and np.linalg.norm(v[-2]) <= A * dt   # at rest
 
 
 def test_loopback_flight_of_a_dynamics_aware_quick_plan_delivers_95_percent(px4_flight):
@@ -165,7 +189,7 @@ def test_hover_plan_with_an_acceleration_limit_writes_the_transit_parameters(tmp
     assert r.returncode == 0, r.stderr
     params = read_params(out / "mission.params")
     names = {k: float(v[0]) for k, v in params.items()}
-    assert_allclose(names["MPC_ACC_HOR"], sc.max_accel_mps2)
+    assert_allclose(names["MPC_ACC_HOR"], sc.max_accel_mps2 / np.sqrt(2.0))   # per axis
     assert_allclose(names["MPC_XY_VEL_MAX"], min(sc.max_speed_mps, 20.0))
     manifest = json.loads((out / "manifest.json").read_text())
     assert "mission.params" in json.dumps(manifest)

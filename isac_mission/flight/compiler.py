@@ -57,7 +57,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from ..model import dynamics
+from ..model import dynamics, vehicle
 from . import px4_model
 from .mission import (MAV, SPEED_RTOL, SPEED_TYPE_GROUND, Home, Mission, MissionItem, _geodetic,
                       _local, e7_to_deg, write_plan, write_waypoints)
@@ -85,7 +85,7 @@ STRAIGHT_TOLS_M = (1.0, 2.0, 5.0, 12.0)
 #: MPC_JERK_AUTO values tried [m/s^3] (PX4 default 4, range 1-80): PX4's braking law starts
 #: 2 a v / j earlier than an ideal profile (30 m at 20 m/s with the default), which a plan at
 #: its speed limit cannot make up; a higher jerk is a (documented) tuning change set by upload.
-JERKS = (4.0, 10.0, 20.0)
+JERKS = (4.0, 10.0, 20.0, 40.0)
 #: Sensing margin [dB] a candidate must keep to be preferred.
 MARGIN_GOAL_DB = -1.0
 #: Acceptance radii [m]: at least PX4's multicopter NAV_ACC_RAD, 2 m. R is also
@@ -106,6 +106,13 @@ FIT_RTOL = 0.005
 FIT_ITERATIONS = 12
 #: Lowest commanded cruise [m/s] (DO_CHANGE_SPEED param2 must be > 0).
 MIN_CRUISE_MPS = 0.5
+#: The end of the plan: the predicted flight must be at rest (within END_TOL_M of the end point,
+#: slower than END_SPEED_MPS, from then on) by the plan's end time T; the timing fit aims the last
+#: leg at T - END_LEAD_S (PX4's braking law approaches the last waypoint exponentially, time
+#: constant 2 MPC_ACC_HOR / MPC_JERK_AUTO, so "arrived" means "within END_TOL_M").
+END_TOL_M = 0.05
+END_SPEED_MPS = 0.05
+END_LEAD_S = 0.1
 
 
 @dataclasses.dataclass
@@ -131,6 +138,13 @@ class Prediction:
     worst_margin_db: float
     max_slot_error_m: float    # predicted position error at the schedule instants
     flight: px4_model.ModelFlight
+    end_rest_s: float = math.nan   # at rest at the end point from then on (flight.rest_s)
+    end_s: float = math.nan        # the plan's end time T on the same clock
+
+    @property
+    def rests_by_end(self) -> bool:
+        """At rest at the end point by the plan's end time (the saved plan ends at rest)."""
+        return bool(self.end_rest_s <= self.end_s + 1e-9)
 
     @property
     def ratio(self) -> float:
@@ -306,19 +320,33 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
                jerk: float = PX4_JERK_AUTO, iterations: int = FIT_ITERATIONS,
                until_s: float | None = None) -> px4_model.ModelFlight:
     """Cruise speeds and holds so that the predicted passes match the plan (in place): each
-    leg's cruise is scaled by (flown / planned leg time)^0.8, each stop's hold ends at the plan's
-    departure (counted from the predicted radius entry)."""
+    leg's cruise is scaled by (flown / planned leg time)^0.8, both counted from the plan's
+    departure of the waypoint before (so a lag is made up where the cruise allows), each stop's
+    hold ends at the plan's departure (counted from the predicted radius entry). The last leg is
+    aimed at rest at the end (:meth:`px4_model.ModelFlight.rest_s`) by the plan's end time less
+    :data:`END_LEAD_S` (its closest pass is the end of PX4's exponential approach, not an
+    arrival time), with exponent 1.5."""
+    last = len(wps) - 1
+    end = (wps[-1].east_m, wps[-1].north_m)
     for _ in range(iterations):
         flight = simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
         worst = 0.0
         for k in range(1, len(wps)):
             w, p = wps[k], wps[k - 1]
             planned = w.plan_time_s - p.depart_s
-            got = flight.pass_s[k] - flight.pass_s[k - 1] - (_hold_param(p) if p.stop and k > 1 else 0.0)
+            # against the plan's departure, not the flown one: a lag of the legs before is
+            # made up where the cruise allows (the end must be reached by T)
+            got = flight.pass_s[k] - p.depart_s
+            gain = 0.8
+            if k == last:
+                # the braking law makes this leg's time depend weakly on the cruise: a bigger step
+                planned = w.depart_s - END_LEAD_S - p.depart_s
+                got = flight.rest_s(end, END_TOL_M, END_SPEED_MPS) - p.depart_s
+                gain = 1.5
             if np.isfinite(got) and planned > 0 and got > 0:
                 if not (w.cruise_mps >= vel_max - 1e-9 and got > planned):  # late at the cap
                     worst = max(worst, abs(got / planned - 1.0))
-                w.cruise_mps = float(np.clip(w.cruise_mps * (got / planned) ** 0.8,
+                w.cruise_mps = float(np.clip(w.cruise_mps * (got / planned) ** gain,
                                              MIN_CRUISE_MPS, vel_max))
         for k, w in enumerate(wps):
             if w.stop and k > 0 and np.isfinite(flight.entry_s[k]):
@@ -336,12 +364,11 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
 
 # --------------------------------------------------------------------------- parameters
 def required_params(sol: Any, wps: list[Waypoint], jerk: float = PX4_JERK_AUTO) -> dict:
-    """The onboard parameters the compiled mission assumes; refuses values outside PX4's range."""
-    A = float(sol.max_accel_mps2)
-    lo, hi = PX4_RANGES["MPC_ACC_HOR"]
-    if not lo <= A <= hi:
-        raise ScenarioError(f"uav.max_accel_mps2: {A:g} m/s^2 is outside PX4's MPC_ACC_HOR range "
-                            f"[{lo:g}, {hi:g}]; a PX4 vehicle cannot be set to fly this plan")
+    """The onboard parameters the compiled mission assumes; refuses values outside PX4's range.
+    MPC_ACC_HOR = max_accel_mps2 / sqrt(2): PX4 limits each axis to it, so the flown
+    acceleration norm stays <= max_accel_mps2 (:data:`vehicle.PX4_AXIS_FACTOR`)."""
+    check_scenario(sol)
+    A = vehicle.px4_acc_hor_mps2(sol.max_accel_mps2)
     top = max(w.cruise_mps for w in wps[1:]) if len(wps) > 1 else MIN_CRUISE_MPS
     vel = math.ceil(top * 100.0) / 100.0
     lo, hi = PX4_RANGES["MPC_XY_VEL_MAX"]
@@ -355,10 +382,11 @@ def required_params(sol: Any, wps: list[Waypoint], jerk: float = PX4_JERK_AUTO) 
 def hover_params(sol: Any) -> dict:
     """Parameters of a hover plan with ``max_accel_mps2``: its transits (take-off point -> hover
     point -> end, each leg flown rest to rest by PX4's stop waypoints) must not accelerate harder
-    than the plan assumes, and cruise at most at the plan's speed limit."""
+    than the plan assumes (MPC_ACC_HOR = max_accel_mps2 / sqrt(2) per axis: the norm stays within
+    max_accel_mps2), and cruise at most at the plan's speed limit."""
     check_scenario(sol)
     vel = min(float(sol.max_speed_mps), PX4_RANGES["MPC_XY_VEL_MAX"][1])
-    return {"MPC_XY_VEL_MAX": vel, "MPC_ACC_HOR": float(sol.max_accel_mps2)}
+    return {"MPC_XY_VEL_MAX": vel, "MPC_ACC_HOR": vehicle.px4_acc_hor_mps2(sol.max_accel_mps2)}
 
 
 def check_scenario(sc: Any) -> None:
@@ -366,9 +394,12 @@ def check_scenario(sc: Any) -> None:
     if getattr(sc, "max_accel_mps2", None) is None:
         return
     lo, hi = PX4_RANGES["MPC_ACC_HOR"]
-    if not lo <= sc.max_accel_mps2 <= hi:
-        raise ScenarioError(f"uav.max_accel_mps2: {sc.max_accel_mps2:g} m/s^2 is outside PX4's "
-                            f"MPC_ACC_HOR range [{lo:g}, {hi:g}]")
+    acc = vehicle.px4_acc_hor_mps2(sc.max_accel_mps2)
+    if not lo <= acc <= hi:
+        f = 1.0 / vehicle.PX4_AXIS_FACTOR
+        raise ScenarioError(f"uav.max_accel_mps2: {sc.max_accel_mps2:g} m/s^2 needs PX4's per-axis "
+                            f"MPC_ACC_HOR = max_accel_mps2 / sqrt(2) = {acc:.3g} m/s^2, outside its "
+                            f"range [{lo:g}, {hi:g}]; use {lo * f:.3g} to {hi * f:.3g} m/s^2")
     if sc.max_speed_mps > PX4_RANGES["MPC_XY_VEL_MAX"][1]:
         raise ScenarioError(f"uav.max_speed_mps: {sc.max_speed_mps:g} m/s is more than PX4's "
                             f"MPC_XY_VEL_MAX maximum {PX4_RANGES['MPC_XY_VEL_MAX'][1]:g} m/s")
@@ -408,7 +439,9 @@ def compile_mission(sol: Any, *, end: str = "land",
             c = compile_with(sol, float(tol), end=end, jerk=float(jerk))
             p = c.prediction
             # the default jerk unless another is clearly better (0.5 % of the rate)
-            key = (p.worst_margin_db >= MARGIN_GOAL_DB, p.delivered * (1.005 if jerk == PX4_JERK_AUTO else 1.0))
+            # at rest at the end by T first (the saved plan must end at rest), then the margin
+            key = (p.rests_by_end, p.worst_margin_db >= MARGIN_GOAL_DB,
+                   p.delivered * (1.005 if jerk == PX4_JERK_AUTO else 1.0))
             if best is None or key > best[0]:
                 best = (key, c)
     return best[1]
@@ -416,7 +449,7 @@ def compile_mission(sol: Any, *, end: str = "land",
 
 def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4_JERK_AUTO) -> Compiled:
     """Compile with one merge tolerance ``tol_m`` [m] and predict the flight."""
-    A = float(sol.max_accel_mps2)
+    A = vehicle.px4_acc_hor_mps2(sol.max_accel_mps2)      # MPC_ACC_HOR, per axis
     t, q = plan_path(sol)
     wps = waypoints_from_path(t, q, A, tol_m=tol_m)
     vel_max = min(PX4_RANGES["MPC_XY_VEL_MAX"][1], max(float(sol.max_speed_mps), 1.0))
@@ -432,8 +465,11 @@ def predict(sol: Any, flight: px4_model.ModelFlight) -> Prediction:
 
     d = along_path(sol, flight.times_s, flight.positions_m)
     err = float(np.linalg.norm(flight.at(np.arange(sol.N) * sol.slot_s) - sol.q, axis=1).max())
+    end = np.asarray(sol.end_m, dtype=float)
     return Prediction(float(sol.avg_weighted_sum_rate), d.avg_weighted_sum_rate,
-                      d.worst_margin_db, err, flight)
+                      d.worst_margin_db, err, flight,
+                      end_rest_s=flight.rest_s(end, END_TOL_M, END_SPEED_MPS),
+                      end_s=float((sol.N - 1) * sol.slot_s))
 
 
 def _items(sol: Any, wps: list[Waypoint], end: str) -> Mission:

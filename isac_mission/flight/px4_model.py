@@ -233,6 +233,17 @@ class ModelFlight:
     pass_s: np.ndarray
     velocities_mps: np.ndarray
 
+    def rest_s(self, point_m, tol_m: float, speed_mps: float) -> float:
+        """First time [s] from which the vehicle stays within ``tol_m`` of ``point_m`` below
+        ``speed_mps`` to the end of the flight (NaN = never)."""
+        d = np.hypot(self.positions_m[:, 0] - point_m[0], self.positions_m[:, 1] - point_m[1])
+        bad = np.flatnonzero((d > tol_m) | (self.speeds_mps > speed_mps))
+        if bad.size == 0:
+            return float(self.times_s[0])
+        if bad[-1] + 1 >= len(self.times_s):
+            return math.nan
+        return float(self.times_s[bad[-1] + 1])
+
     def at(self, t_s) -> np.ndarray:
         """Positions (len(t), 2) [m] at times ``t_s``: cubic Hermite between the steps (from
         positions and velocities; exact to O(jerk step^3)), held outside the flight."""

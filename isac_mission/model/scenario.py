@@ -291,8 +291,16 @@ class Scenario:
     @functools.cached_property
     def vehicle_limits(self) -> tuple:
         """The UAV's limits on a trajectory (:mod:`vehicle`; the speed, eq. 13, and the
-        acceleration with rest at both ends when ``max_accel_mps2`` is set)."""
-        return vehicle.limits(self.max_speed_mps, self.slot_s, self.max_accel_mps2)
+        acceleration with rest at both ends when ``max_accel_mps2`` is set) as the optimiser
+        plans them: the acceleration at :attr:`plan_accel_mps2`."""
+        return vehicle.limits(self.max_speed_mps, self.slot_s, self.plan_accel_mps2)
+
+    @property
+    def plan_accel_mps2(self) -> float | None:
+        """The acceleration-norm limit the planners use [m/s^2]: below ``max_accel_mps2`` so that
+        PX4, set to MPC_ACC_HOR = A / sqrt(2) per axis, flies the plan within A and on time
+        (:func:`vehicle.plan_accel_mps2`); None = kinematic."""
+        return vehicle.plan_accel_mps2(self.max_accel_mps2)
 
     @property
     def gamma_db(self) -> float:

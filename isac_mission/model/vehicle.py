@@ -16,6 +16,7 @@ so another limit is one more class here and one more entry in :func:`limits`.
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, Sequence
 
 import cvxpy as cp
@@ -31,6 +32,32 @@ SPEED_MARGIN = 1e-7
 ACCEL_MARGIN = 1e-6
 #: Relative slack of the exact checks inside the planners.
 CHECK_RTOL = 1e-9
+
+#: PX4 limits a multicopter's horizontal acceleration *per axis*: FlightTaskAuto sets
+#: MPC_ACC_HOR as the limit of the x and of the y VelocitySmoothing of PositionSmoothing
+#: (``setMaxAccelerationXY``: both axes), time-synchronised, so a diagonal accelerates at up to
+#: sqrt(2) MPC_ACC_HOR. A vehicle whose acceleration *norm* must stay <= A is therefore set to
+#: MPC_ACC_HOR = A / sqrt(2) (:func:`px4_acc_hor_mps2`).
+PX4_AXIS_FACTOR = 1.0 / math.sqrt(2.0)
+#: The optimiser plans an acceleration norm this fraction of MPC_ACC_HOR (:func:`plan_accel_mps2`):
+#: PX4's braking law (computeMaxSpeedFromDistance: v^2 + 4 a^2 v / j = 2 a d) and its jerk limit
+#: brake later and slower than an ideal profile at a, so a plan at a itself ends after T; with
+#: the headroom PX4 keeps up and is at rest at the end by T (measured: README, RESULTS).
+PLAN_ACCEL_HEADROOM = 0.85
+
+
+def px4_acc_hor_mps2(max_accel_mps2: float) -> float:
+    """PX4's MPC_ACC_HOR [m/s^2] for an acceleration-norm limit ``max_accel_mps2``: A / sqrt(2)."""
+    return float(max_accel_mps2) * PX4_AXIS_FACTOR
+
+
+def plan_accel_mps2(max_accel_mps2: float | None) -> float | None:
+    """The acceleration-norm limit the optimiser plans with [m/s^2] for a vehicle limit A:
+    :data:`PLAN_ACCEL_HEADROOM` x MPC_ACC_HOR = A / sqrt(2) (the worst direction PX4 can fly
+    at that setting is an axis); None = the paper's kinematic model."""
+    if max_accel_mps2 is None:
+        return None
+    return px4_acc_hor_mps2(max_accel_mps2) * PLAN_ACCEL_HEADROOM
 
 
 class TrajectoryLimit(Protocol):

@@ -236,7 +236,7 @@ def shortest_feasible_duration(sc: Scenario, feasible_points: np.ndarray,
     n = max(sc.slots - 1, 1)
     if sc.max_accel_mps2 is not None:
         lo = sc.slots * dynamics.shortest_route_slot_s(path.points, n, sc.max_speed_mps,
-                                                       sc.max_accel_mps2)
+                                                       sc.plan_accel_mps2)
     else:
         lo = path.length_m * sc.slots / (n * sc.max_speed_mps)
     gcache: dict = {}
@@ -287,19 +287,20 @@ def straight_steps(sc: Scenario) -> int:
     """Fewest steps from start to end along the straight line (rest to rest with an
     acceleration limit, :func:`dynamics.min_steps`; else ceil(L / (V_max dt)))."""
     L = float(np.linalg.norm(sc.end_m - sc.start_m))
-    return dynamics.min_steps(L, sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+    return dynamics.min_steps(L, sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2)
 
 
 def speed_infeasible(sc: Scenario, what: str) -> InfeasibleProblem:
     L = float(np.linalg.norm(sc.end_m - sc.start_m))
     n = max(sc.slots - 1, 1)
-    t_min = sc.slots * dynamics.shortest_slot_s(L, n, sc.max_speed_mps, sc.max_accel_mps2)
+    t_min = sc.slots * dynamics.shortest_slot_s(L, n, sc.max_speed_mps, sc.plan_accel_mps2)
     if sc.max_accel_mps2 is None:
         limit = f"of at most V_max dt = {sc.max_step_m:.2f} m"
         fix = "raise uav.duration_s or uav.max_speed_mps"
     else:
         limit = (f"from rest to rest at uav.max_speed_mps = {sc.max_speed_mps:g} m/s and "
-                 f"uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2")
+                 f"uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2 (planned at "
+                 f"{sc.plan_accel_mps2:.3g} m/s^2 for PX4's per-axis MPC_ACC_HOR)")
         fix = "raise uav.duration_s, uav.max_speed_mps or uav.max_accel_mps2"
     return InfeasibleProblem(
         f"{what}: the end ({sc.end_m[0]:.1f}, {sc.end_m[1]:.1f}) m is {L:.1f} m from the start, "
@@ -488,7 +489,8 @@ def require_reachable_fp2(sc: Scenario, gm: GammaMap, method: Method, *,
     t_min = shortest_feasible_duration(sc, full.points[full.feasible(sc.gamma).ravel()], method)
     available = fp.available
     how = (f"of at most {sc.max_step_m:.2f} m" if sc.max_accel_mps2 is None else
-           f"flown rest to rest per leg at uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2")
+           f"flown rest to rest per leg at uav.max_accel_mps2 = {sc.max_accel_mps2:g} m/s^2 "
+           f"(planned at {sc.plan_accel_mps2:.3g})")
     need = (f"the shortest feasible grid path needs {fp.steps} steps {how}, {available} are "
             f"available" if fp.route is not None else
             "no feasible grid path connects them at this speed")
@@ -519,7 +521,7 @@ def route_steps(sc: Scenario, nodes: np.ndarray) -> int:
     to rest with a pause at each corner under an acceleration limit (:mod:`dynamics`)."""
     if sc.max_accel_mps2 is None:
         return len(nodes) - 1
-    return dynamics.route_steps(nodes, sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+    return dynamics.route_steps(nodes, sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2)
 
 
 def require_feasible_slots(sc: Scenario, q: np.ndarray, method: Method, what: str) -> None:

@@ -44,7 +44,7 @@ PROFILE_ACCEL_MARGIN = 2e-6
 
 def _profile_limits(sc: Scenario) -> tuple[float, float, float]:
     """(slot_s, V, A) for the rest-to-rest profiles of this scenario (``max_accel_mps2`` set)."""
-    return sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2 * (1.0 - PROFILE_ACCEL_MARGIN)
+    return sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2 * (1.0 - PROFILE_ACCEL_MARGIN)
 
 
 def hops(dist_m: float, step_m: float) -> int:
@@ -225,7 +225,7 @@ def _hover_rank(sc: Scenario, p: np.ndarray) -> tuple:
     if sc.max_accel_mps2 is None:
         flight = hops(d1, sc.max_step_m) + hops(d2, sc.max_step_m)
     else:
-        lim = (sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+        lim = (sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2)
         flight = dynamics.min_steps(d1, *lim) + dynamics.min_steps(d2, *lim)
     return flight, round(float(p[0]), 6), round(float(p[1]), 6)
 

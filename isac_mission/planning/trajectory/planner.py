@@ -153,7 +153,7 @@ def reachable_at_rest(sc: Scenario, points: np.ndarray) -> np.ndarray:
     ok = reachable_mask(sc, pts)
     if sc.max_accel_mps2 is None:
         return ok
-    lim = (sc.slot_s, sc.max_speed_mps, sc.max_accel_mps2)
+    lim = (sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2)
     d1 = np.linalg.norm(pts - sc.start_m, axis=1)
     d2 = np.linalg.norm(pts - sc.end_m, axis=1)
     steps = np.array([dynamics.min_steps(a, *lim) + 1 + dynamics.min_steps(b, *lim)
