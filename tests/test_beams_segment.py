@@ -79,7 +79,8 @@ def test_segment_beams_meet_sensing_and_power_at_every_position(quick):
 @pytest.fixture(scope="module")
 def small_plan():
     sc = im.load_scenario(ROOT / "missions" / "quick.toml").replace(
-        slots=6, duration_s=12.0, max_speed_mps=15.0, max_accel_mps2=3.0)
+        slots=6, duration_s=12.0, max_speed_mps=15.0,
+        max_accel_mps2=5.0)             # planned at 0.85 x 5 / sqrt(2) = 3.005 m/s^2
     return sc, im.plan_mobile(sc, init=(500.0, 500.0), workers=1, max_outer=3, sub_slots=0)
 
 

@@ -113,6 +113,9 @@ MIN_CRUISE_MPS = 0.5
 END_TOL_M = 0.05
 END_SPEED_MPS = 0.05
 END_LEAD_S = 0.1
+#: A candidate mission that rests this long before T is preferred to one that rests just by T
+#: (PX4's 20 Hz navigator and a real vehicle's lag are not modelled to the centisecond).
+END_SLACK_S = 0.05
 
 
 @dataclasses.dataclass
@@ -145,6 +148,11 @@ class Prediction:
     def rests_by_end(self) -> bool:
         """At rest at the end point by the plan's end time (the saved plan ends at rest)."""
         return bool(self.end_rest_s <= self.end_s + 1e-9)
+
+    @property
+    def rests_with_slack(self) -> bool:
+        """At rest at the end point :data:`END_SLACK_S` before the plan's end time."""
+        return bool(self.end_rest_s <= self.end_s - END_SLACK_S + 1e-9)
 
     @property
     def ratio(self) -> float:
@@ -440,7 +448,7 @@ def compile_mission(sol: Any, *, end: str = "land",
             p = c.prediction
             # the default jerk unless another is clearly better (0.5 % of the rate)
             # at rest at the end by T first (the saved plan must end at rest), then the margin
-            key = (p.rests_by_end, p.worst_margin_db >= MARGIN_GOAL_DB,
+            key = (p.rests_with_slack, p.rests_by_end, p.worst_margin_db >= MARGIN_GOAL_DB,
                    p.delivered * (1.005 if jerk == PX4_JERK_AUTO else 1.0))
             if best is None or key > best[0]:
                 best = (key, c)

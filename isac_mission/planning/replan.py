@@ -135,7 +135,7 @@ class RestScenario(Scenario):
         if self.max_accel_mps2 is None:
             return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),)
         return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),
-                AccelerationFromState(self.plan_accel_mps2, self.slot_s,
+                AccelerationFromState(self.max_accel_mps2, self.slot_s,
                                       self.initial_velocity_mps))
 
 
@@ -226,7 +226,7 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
     par["vstep"].value = sub.max_step_m * (1 - REJOIN_MARGIN)
     if accel:
         par["v0dt"].value = np.asarray(sub.initial_velocity_mps) * sub.slot_s
-        par["amax"].value = sub.plan_accel_mps2 * sub.slot_s ** 2 * (1 - REJOIN_MARGIN)
+        par["amax"].value = sub.max_accel_mps2 * sub.slot_s ** 2 * (1 - REJOIN_MARGIN)
     try:
         solve_checked(prob, "rejoin trajectory")
     except SolverFailed as exc:
