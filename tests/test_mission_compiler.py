@@ -134,6 +134,35 @@ def test_timing_model_flies_a_straight_leg_like_px4_and_holds_from_radius_entry(
     assert 3.0 - 1e-9 <= f.reached_s[1] - f.entry_s[1] <= 3.0 + M.NAV_CYCLE_S + 1e-9
 
 
+def _accel_norms(f) -> np.ndarray:
+    return np.linalg.norm(np.diff(f.velocities_mps, axis=0), axis=1) / np.diff(f.times_s)
+
+
+def test_px4_limits_each_axis_so_a_diagonal_accelerates_at_sqrt2_mpc_acc_hor():
+    """PositionSmoothing gives MPC_ACC_HOR to the x and the y VelocitySmoothing: on a 45 deg leg
+    both axes saturate, the norm reaches sqrt(2) MPC_ACC_HOR; along an axis only MPC_ACC_HOR.
+    With MPC_ACC_HOR = A / sqrt(2) (what the compiler sets) no direction exceeds A."""
+    W = C.Waypoint
+    for end, peak in (((300.0, 300.0), math.sqrt(2.0) * A), ((400.0, 0.0), A)):
+        wps = [W(0, 0, 0, True, 1.0, 0.0), W(*end, 30, True, 2.0, 12.0, hold_s=1.0)]
+        f = C.simulate(wps, accel=A, jerk=J, vel_max=12.0)
+        assert_allclose(_accel_norms(f).max(), peak, rtol=1e-3)
+    for end in ((300.0, 300.0), (400.0, 0.0), (400.0, 150.0)):
+        wps = [W(0, 0, 0, True, 1.0, 0.0), W(*end, 30, True, 2.0, 12.0, hold_s=1.0)]
+        f = C.simulate(wps, accel=A / math.sqrt(2.0), jerk=J, vel_max=12.0)
+        assert _accel_norms(f).max() <= A * (1 + 1e-6)
+
+
+def test_rest_time_is_when_the_flight_stays_at_the_point_slowly():
+    t = np.arange(6) * 1.0
+    pos = np.array([[0, 0], [5, 0], [9.9, 0], [10.02, 0], [9.99, 0], [10, 0]], dtype=float)
+    speed = np.array([0, 5, 2, 0.04, 0.2, 0.0])        # at 4 s not yet slow: rest from 5 s
+    f = M.ModelFlight(t, pos, speed, np.zeros(2), np.zeros(2), np.zeros(2), np.zeros((6, 2)))
+    assert f.rest_s((10.0, 0.0), 0.05, 0.05) == 5.0
+    assert f.rest_s((10.0, 0.0), 0.05, 0.5) == 3.0
+    assert math.isnan(f.rest_s((20.0, 0.0), 0.05, 0.5))
+
+
 def test_model_reaches_cruise_in_the_closed_form_s_curve_time_and_distance():
     """From rest with |jerk| <= j and |acc| <= a, VelocitySmoothing reaches v in v/a + a/j (for
     v >= a^2/j) covering v (v/a + a/j) / 2 (the S-curve is symmetric about v/2), after the one

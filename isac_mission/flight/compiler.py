@@ -32,8 +32,10 @@ This module turns the plan into a mission PX4 flies on the plan's clock:
    the plan's, and the hold of each stop ends at the plan's departure time (a late arrival is
    absorbed by a shorter hold; a stop keeps :data:`MIN_HOLD_S` so that PX4 stops there).
 6. **Parameters** the items assume (:func:`required_params`): MPC_XY_VEL_MAX >= the fastest
-   leg, MPC_ACC_HOR = the plan's limit, MPC_JERK_AUTO (the default 4 or a higher one of
-   :data:`JERKS` when its predicted flight is clearly better) and MPC_XY_TRAJ_P as modelled. Values
+   leg, MPC_ACC_HOR = max_accel_mps2 / sqrt(2) (PX4 limits each axis to it, so the flown norm
+   stays within max_accel_mps2; the optimiser plans below it, :func:`vehicle.plan_accel_mps2`),
+   MPC_JERK_AUTO (of :data:`JERKS`: first a flight at rest at the end by T, then the default 4
+   unless a higher one's predicted flight is clearly better) and MPC_XY_TRAJ_P as modelled. Values
    outside PX4's ranges are refused (:class:`~isac_mission.errors.ScenarioError`, exit 2).
    They are written to ``mission.params`` (QGroundControl's parameter file format) and set and
    read back by ``isac-mission upload`` (:mod:`params`).
@@ -528,6 +530,7 @@ def report_lines(compiled: Compiled, sol: Any = None) -> list[str]:
                      f"optimiser's schedule {opt:.3f}; in continuous time along the flight "
                      f"{p.delivered:.3f} ({100 * p.ratio:.1f} %), worst sensing margin "
                      f"{p.worst_margin_db:+.2f} dB")
+        lines.append(_end_line(p))
         if kept < 0.97:
             lines.append(f"warning: PX4's mission mode cannot fly the optimiser's trajectory on "
                          f"schedule: expected loss {100 * (1 - kept):.1f} % of its rate")
@@ -538,12 +541,22 @@ def report_lines(compiled: Compiled, sol: Any = None) -> list[str]:
     lines.append(f"PX4 mission mode (px4_model): predicted delivered {p.delivered:.3f} bps/Hz = "
                  f"{100 * p.ratio:.1f} % of the planned {p.planned:.3f}; worst sensing margin "
                  f"{p.worst_margin_db:+.2f} dB; slot-time position error up to {p.max_slot_error_m:.1f} m")
+    lines.append(_end_line(p))
     if p.ratio < 0.97 or p.worst_margin_db < MARGIN_GOAL_DB:
         lines.append(f"warning: PX4's mission mode cannot fly this plan on schedule: expected loss "
                      f"{100 * (1 - p.ratio):.1f} % of the rate"
                      + (f", sensing margin down to {p.worst_margin_db:+.2f} dB"
                         if p.worst_margin_db < MARGIN_GOAL_DB else ""))
     return lines
+
+
+def _end_line(p: Prediction) -> str:
+    """The predicted arrival at rest at the end point against the plan's end time T."""
+    if p.rests_by_end:
+        return (f"predicted flight at rest at the end point (within {END_TOL_M:g} m) from "
+                f"t = {p.end_rest_s:.2f} s, T = {p.end_s:.2f} s")
+    return (f"warning: the predicted flight is not at rest at the end point by T = {p.end_s:.2f} s "
+            f"(from t = {p.end_rest_s:.2f} s): the saved plan does not end at rest")
 
 
 def prepare(sol: Any, *, workers: int | None = None, method: str = "fast") -> tuple[Any, Compiled | None]:
