@@ -16,7 +16,9 @@ dynamics-aware quick_px4 and paper_px4 plans (``--rows`` from quick_dyn, paper_p
 0.5 m GPS noise, seeded; climb and landing are made faster (outside the plan window) to save
 time. Modes: ``mission`` (fly = upload --start), ``mission_online`` (the same with --beams online), ``offboard`` (fly --offboard, the schedule's
 beams), ``online`` (fly --offboard --beams online), ``robust`` (the same with --robust-m
-``--robust-m``); a ``replan`` column is left for fly --replan (not built here). Delivered and
+``--robust-m``), ``replan`` (fly --offboard --replan --beams online) and ``mission_replan``
+(fly --replan in mission mode: the rest uploaded in flight; env ``BENCH_REPLAN_OPTS``, default
+``--replan-budget 2``). Delivered and
 margin are evaluated at the *true* position (TRUE_NED); for online rows also the schedule's beams
 on the same track (the paired gain of the online beams). Writes
 ``benchmarks/results/bench_flight_wind.json``.
@@ -138,7 +140,11 @@ WIND_GUST_MPS = 3.0
 WIND_GPS_NOISE_M = 0.5
 FAST_CLIMB = ["MPC_Z_VEL_MAX_UP=8", "MPC_Z_V_AUTO_UP=8", "MPC_Z_VEL_MAX_DN=4", "MPC_Z_V_AUTO_DN=4",
               "MPC_LAND_SPEED=3"]
-MODES = ("mission", "mission_online", "offboard", "online", "robust", "replan")
+MODES = ("mission", "mission_online", "mission_replan", "offboard", "online", "robust", "replan")
+
+
+#: ``mission_replan``: fly --replan in mission mode (env BENCH_REPLAN_OPTS overrides these).
+REPLAN_OPTS = os.environ.get("BENCH_REPLAN_OPTS", "--replan-budget 2").split()
 
 
 def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
@@ -161,6 +167,8 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
            "--record", str(rrd)]
     if mode == "replan":
         cmd += ["--offboard", "--replan", "--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
+    elif mode == "mission_replan":
+        cmd += ["--replan", *REPLAN_OPTS]
     elif not mode.startswith("mission"):
         cmd += ["--offboard", "--rate-hz", "50"]
     if mode in ("online", "robust", "mission_online"):
@@ -174,6 +182,7 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
     r = review_flight(sol, rrd)
     est = review_flight(sol, rrd, use_truth=False)
     online = next((ln for ln in up.stderr.splitlines() if ln.startswith("online beams:")), None)
+    replans = next((ln for ln in up.stderr.splitlines() if ln.startswith("re-plans:")), None)
     return {"mode": mode, "wind_mps": wind_mps, "seed": seed, "planned": r.planned,
             "delivered": r.delivered, "ratio": r.ratio, "worst_margin_db": r.worst_margin_db,
             "position_source": r.position_source, "beams_source": r.beams_source,
@@ -181,6 +190,8 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
             "schedule_beams_ratio": r.delivered_schedule / r.planned,
             "schedule_beams_worst_margin_db": r.worst_margin_schedule_db,
             "online_updates": r.online_updates, "online_summary": online,
+            "replans_applied": r.replans_applied, "replan_summary": replans,
+            "replan_opts": " ".join(REPLAN_OPTS) if mode == "mission_replan" else None,
             "delivered_at_estimate": est.delivered, "margin_at_estimate_db": est.worst_margin_db,
             "max_slot_error_m": r.max_slot_error_m, "median_slot_error_m": r.median_slot_error_m,
             "flight_wall_s": wall, "beams_rate_hz": beams_rate_hz,

@@ -301,9 +301,10 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
                 timeout_s: float | None = None, retries: int = 5, item_timeout_s: float = 1.5,
                 heartbeat_timeout_s: float = 10.0, on_interrupt: str = "rtl",
                 source_system: int = 255, source_component: int = 190, verbose: bool = False,
-                beams=None):
+                beams=None, replan_opts: dict | None = None):
     """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd
-    (with ``beams``, an started :class:`~isac_mission.beams.online.OnlineBeams`, in force).
+    (with ``beams``, an started :class:`~isac_mission.beams.online.OnlineBeams`, in force);
+    with ``replan_opts``, re-plan the rest in flight (:mod:`flight.replan_mission`).
 
     SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
     from .flight.link import sigterm_as_interrupt, upload_and_fly
@@ -332,18 +333,56 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
             err.print(text, markup=False, highlight=False, soft_wrap=True)
 
     with sigterm_as_interrupt(), recorder if recorder is not None else contextlib.nullcontext():
-        res = upload_and_fly(
-            plan_path, connect, start=start,
-            on_sample=recorder.log_sample if recorder else None,
-            on_item_reached=recorder.log_item_reached if recorder else None,
-            timeout_s=timeout_s, retries=retries, item_timeout_s=item_timeout_s,
-            heartbeat_timeout_s=heartbeat_timeout_s, console=err, on_interrupt=on_interrupt,
-            source_system=source_system, source_component=source_component, on_phase=phase,
-            tlog=record.with_suffix(".tlog") if record is not None else None,
-            params=params)
+        loop = _mission_replan_loop(plan_path, recorder, replan_opts, phase) if replan_opts else None
+
+        def on_sample(s) -> None:
+            if recorder is not None:
+                recorder.log_sample(s)
+            if loop is not None:
+                loop.on_sample(s)
+
+        def on_item_reached(seq: int, t: float) -> None:
+            if recorder is not None:
+                recorder.log_item_reached(seq, t)
+            if loop is not None:
+                loop.on_item_reached(seq, t)
+
+        hooked = recorder is not None or loop is not None
+        try:
+            res = upload_and_fly(
+                plan_path, connect, start=start,
+                on_sample=on_sample if hooked else None,
+                on_item_reached=on_item_reached if hooked else None,
+                on_tick=loop.on_tick if loop is not None else None,
+                timeout_s=timeout_s, retries=retries, item_timeout_s=item_timeout_s,
+                heartbeat_timeout_s=heartbeat_timeout_s, console=err, on_interrupt=on_interrupt,
+                source_system=source_system, source_component=source_component, on_phase=phase,
+                tlog=record.with_suffix(".tlog") if record is not None else None,
+                params=params)
+        finally:
+            if loop is not None:
+                loop.stop()
         if recorder is not None:  # a simulator's ground truth, if the vehicle sent any
             recorder.log_truth_from_tlog(record.with_suffix(".tlog"))
-        return res
+    if loop is not None:
+        err.print(f"re-plans: {len(loop.events)}, applied {sum(ev['applied'] for ev in loop.events)}",
+                  highlight=False)
+    return res
+
+
+def _mission_replan_loop(plan_path: Path, recorder, opts: dict, say):
+    """The MissionReplanLoop of ``fly --replan`` in mission mode."""
+    from .flight.replan_mission import MissionReplanLoop
+    from .solution import Solution
+    if not (plan_path.parent / "solution.npz").exists():
+        raise ScenarioError(f"--replan needs the plan's solution: {plan_path.parent / 'solution.npz'} "
+                            f"is missing")
+    seq = _first_waypoint_seq(plan_path)
+    sol = recorder.solution if recorder is not None else Solution.load(plan_path.parent)
+    if seq is None or sol.mode != "mobile" or getattr(sol, "max_accel_mps2", None) is None:
+        raise ScenarioError("--replan in mission mode needs a dynamics-aware mobile plan "
+                            "(max_accel_mps2 set), compiled for PX4's mission mode")
+    return MissionReplanLoop(sol, start_item_seq=seq, recorder=recorder, say=say, **opts)
 
 
 _SOURCE_SYSTEM = typer.Option(255, help="our MAVLink system id (255 as QGroundControl; give a second "
@@ -410,7 +449,8 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
         beams_rate_hz: float = typer.Option(4.0, help="--beams online: solves per second of plan time"),
         robust_m: float = typer.Option(0.0, help="--beams online: sensing held over a circle of this "
                                                  "radius [m] around the estimate"),
-        replan: bool = typer.Option(False, help="re-plan the rest in flight (with --offboard)"),
+        replan: bool = typer.Option(False, help="re-plan the rest in flight (offboard: stream it; "
+                                                "mission mode: upload it in flight)"),
         replan_threshold: float = typer.Option(0.02, help="re-plan when the predicted rate of the "
                                                           "rest is this far below the plan's (relative; 0 = off)"),
         replan_cadence: Optional[float] = typer.Option(None, help="also re-plan every this many "
@@ -471,7 +511,8 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
         plan_file = plan_dir / "mission.plan"
         res = fly_mission(plan_file, connect, start=True, record=record, timeout_s=timeout,
                           heartbeat_timeout_s=heartbeat_timeout, source_system=source_system,
-                          source_component=source_component, verbose=verbose, beams=online)
+                          source_component=source_component, verbose=verbose, beams=online,
+                          replan_opts=replan_opts)
         _report_upload(plan_file, connect, res, start=True, record=record)
         return
     from .flight.link import connect as link_connect, sigterm_as_interrupt
@@ -522,9 +563,6 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
 def _check_replan_options(offboard: bool, threshold: float, cadence: float | None,
                           budget: float, timeout: float | None) -> None:
     """One-line errors (exit 2) for the --replan options."""
-    if not offboard:
-        raise ScenarioError("--replan: re-planning in flight needs --offboard (mission mode "
-                            "re-planning is not implemented)")
     if not (math.isfinite(threshold) and 0.0 <= threshold < 1.0):
         raise ScenarioError(f"--replan-threshold: must be in [0, 1), got {threshold:g}")
     if cadence is not None and not (math.isfinite(cadence) and cadence > 0):

@@ -81,6 +81,7 @@ _DEFS = (
     ParamDef("MOCK_GUST_TAU", 2.0, 0.1, 600.0, "s", REAL32, "Gauss-Markov gust correlation time"),
     ParamDef("MOCK_GPS_NOISE", 0.0, 0.0, 50.0, "m", REAL32, "standard deviation of the position estimate error per horizontal axis"),
     ParamDef("MOCK_DRAG", 0.35, 0.0, 5.0, "1/s", REAL32, "linear drag: acceleration per m/s of air-relative velocity"),
+    ParamDef("MOCK_MIS_AIR_RO", 0, 0, 1, "", INT32, "1: refuse a mission upload in the air (MAV_MISSION_ERROR)"),
 )
 
 #: Parameter definitions by name, in PX4 parameter-index order of this mock.

@@ -280,6 +280,15 @@ class MockAutopilot:
         pass
 
     def _on_mission_protocol(self, msg, now: float) -> None:
+        if (msg.get_type() == "MISSION_COUNT" and int(getattr(msg, "mission_type", 0) or 0) == MISSION
+                and self.vehicle.params["MOCK_MIS_AIR_RO"] and not self.vehicle.on_ground):
+            # mock-only: a vehicle that takes no mission upload in the air (tests of the ground
+            # station's failure path); the mission it flies is kept
+            log.warning("MISSION_COUNT from %d/%d refused (MAV_MISSION_ERROR): MOCK_MIS_AIR_RO, in the air",
+                        msg.get_srcSystem(), msg.get_srcComponent())
+            self.send(mavlink.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          mavlink.MAV_MISSION_ERROR, MISSION))
+            return
         for reply in self.store.handle(msg, now):
             self.send(reply)
 

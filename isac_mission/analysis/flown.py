@@ -12,6 +12,9 @@ the recording has it -- what the users get -- else the telemetry estimate; ``pos
 says which. *Beams in force*: the schedule's, or from each ``beams/in_force`` row on (online
 beams, :mod:`beams.online`) at the telemetry time it was logged; ``delivered_schedule`` is the
 schedule's beams along the same track (the paired comparison: beams do not move the vehicle).
+After each applied re-plan (``replan/beams``, :meth:`FlightRecorder.log_replan_beams`) the
+re-planned rest's beams are in force in place of the schedule's (its point k while
+round((plan_t - offset) / its slot_s) = k); online beams, when in force, take precedence.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ class FlownReport:
     worst_margin_schedule_db: float | None = None
     online_updates: int = 0
     schedule_updates: int = 0          # online solves that left (or put back) the schedule's
+    replans_applied: int = 0           # re-plans whose beams came into force
 
     @property
     def ratio(self) -> float:
@@ -50,10 +54,15 @@ class FlownReport:
                f"position, {self.beams_source} beams in force)",
                f"worst sensing margin over the plan window: {self.worst_margin_db:+.2f} dB"]
         if self.delivered_schedule is not None and self.beams_source != "schedule":
+            what = []
+            if self.online_updates or self.schedule_updates:
+                what.append(f"{self.online_updates} online beam updates, {self.schedule_updates} "
+                            f"back to the schedule's")
+            if self.replans_applied:
+                what.append(f"{self.replans_applied} re-plans applied")
             out.append(f"the schedule's beams on the same track: {self.delivered_schedule:.3f} bps/Hz "
                        f"({100 * self.delivered_schedule / self.planned:.1f} %), worst margin "
-                       f"{self.worst_margin_schedule_db:+.2f} dB ({self.online_updates} online "
-                       f"beam updates, {self.schedule_updates} back to the schedule's)")
+                       f"{self.worst_margin_schedule_db:+.2f} dB ({'; '.join(what)})")
         out.append(f"slot-time position error: max {self.max_slot_error_m:.2f} m, median "
                    f"{self.median_slot_error_m:.2f} m")
         return out
@@ -125,6 +134,44 @@ def logged_beams(data, sol) -> LoggedBeams:
     return LoggedBeams(t, w.reshape(-1, K, M), R.reshape(-1, M, M), src)
 
 
+@dataclasses.dataclass(frozen=True)
+class LoggedReplans:
+    """Re-plans whose beams came into force at telemetry times ``times_s`` (U,): each one's
+    beams ``w[u]`` (P_u, K, M), ``R[u]`` (P_u, M, M), point spacing ``slot_s[u]`` and the plan
+    clock ``offset_s[u]`` of its t = 0."""
+
+    times_s: np.ndarray
+    w: tuple
+    R: tuple
+    slot_s: np.ndarray
+    offset_s: np.ndarray
+
+    @classmethod
+    def none(cls) -> "LoggedReplans":
+        return cls(np.zeros(0), (), (), np.zeros(0), np.zeros(0))
+
+
+def logged_replans(data) -> LoggedReplans:
+    """The ``replan/beams`` rows of a read-back flight recording (:mod:`recording.flight`)."""
+    from ..flight.recording.common import FLIGHT_TIMELINE
+
+    def col(name):
+        return data.component("replan/beams", name, FLIGHT_TIMELINE)
+
+    rows = col("w_re")
+    if not rows:
+        return LoggedReplans.none()
+    t = np.array([r[0] for r in rows], dtype=float)
+    shapes = [tuple(int(x) for x in r[1]) for r in col("shape")]
+    w = tuple((np.array(a[1], float) + 1j * np.array(b[1], float)).reshape(sh)
+              for a, b, sh in zip(rows, col("w_im"), shapes))
+    R = tuple((np.array(a[1], float) + 1j * np.array(b[1], float)).reshape(sh[0], sh[2], sh[2])
+              for a, b, sh in zip(col("R_re"), col("R_im"), shapes))
+    one = lambda r: float(r[1][0] if isinstance(r[1], list) else r[1])   # noqa: E731
+    return LoggedReplans(t, w, R, np.array([one(r) for r in col("slot_s")]),
+                         np.array([one(r) for r in col("offset_s")]))
+
+
 class _WithBeams:
     """``sol`` with its beams replaced by ``w``, ``Rs`` (for :func:`delivered.evaluate`)."""
 
@@ -136,12 +183,15 @@ class _WithBeams:
 
 
 def along_track_in_force(sol, times_s, positions_m, altitudes_m, *, mission_start_s: float,
-                         beams: LoggedBeams, nodes_per_piece: int = 4) -> dl.Delivered:
+                         beams: LoggedBeams, replans: LoggedReplans | None = None,
+                         nodes_per_piece: int = 4) -> dl.Delivered:
     """:func:`delivered.along_track` with ``beams`` in force from their times on (before the
     first, without any, and from a row whose source is "schedule", the schedule's by plan
-    time). The window is cut at the schedule's switches, the path samples and every logged
-    change, so no piece straddles a change."""
+    time, or after an applied re-plan of ``replans`` that re-plan's by its own clock). The
+    window is cut at the schedule's and the re-plans' switches, the path samples and every
+    logged change, so no piece straddles a change."""
     t0 = float(mission_start_s)
+    replans = LoggedReplans.none() if replans is None else replans
     t = np.asarray(times_s, dtype=float) - t0
     keep = np.concatenate([[True], np.diff(t) > 0])
     pt = t[keep]
@@ -149,15 +199,29 @@ def along_track_in_force(sol, times_s, positions_m, altitudes_m, *, mission_star
     alt = np.asarray(altitudes_m, float)[keep]
     lo, hi = dl.schedule_window_s(sol)
     sw = np.asarray(beams.times_s, float) - t0
-    inner = np.concatenate([(np.arange(sol.N - 1) + 0.5) * sol.slot_s, pt, sw])
+    rw = np.asarray(replans.times_s, float) - t0
+    rest_switches = [off + (np.arange(len(w) - 1) + 0.5) * dt
+                     for w, dt, off in zip(replans.w, replans.slot_s, replans.offset_s)]
+    inner = np.concatenate([(np.arange(sol.N - 1) + 0.5) * sol.slot_s, pt, sw, rw,
+                            *rest_switches])
     breaks = np.unique(np.concatenate([[lo, hi], inner[(inner > lo) & (inner < hi)]]))
     tn, wn, piece = dl._nodes(breaks, nodes_per_piece)
     mids = 0.5 * (breaks[:-1] + breaks[1:])
     k = np.searchsorted(sw, mids, side="right") - 1         # the last change at or before
     back = np.array([s != "online" for s in beams.sources], dtype=bool)   # schedule again
     online = (k >= 0) & ~back[np.maximum(k, 0)] if back.size else k >= 0
-    idx = np.where(online, sol.N + k, dl.beams_in_force(sol, mids))[piece]
-    allb = _WithBeams(sol, np.concatenate([sol.w, beams.w]), np.concatenate([sol.Rs, beams.R]))
+    base = dl.beams_in_force(sol, mids)                     # the schedule's ...
+    r = np.searchsorted(rw, mids, side="right") - 1         # ... or the last applied re-plan's
+    first = sol.N + len(beams.w) + np.concatenate([[0], np.cumsum([len(w) for w in replans.w])])
+    for u in range(len(replans.w)):
+        sel = r == u
+        pu = len(replans.w[u])
+        ku = np.clip(np.floor((mids[sel] - replans.offset_s[u]) / replans.slot_s[u] + 0.5),
+                     0, pu - 1).astype(int)
+        base[sel] = first[u] + ku
+    idx = np.where(online, sol.N + k, base)[piece]
+    allb = _WithBeams(sol, np.concatenate([sol.w, beams.w, *replans.w]),
+                      np.concatenate([sol.Rs, beams.R, *replans.R]))
     pos = np.column_stack([np.interp(tn, pt, pq[:, 0]), np.interp(tn, pt, pq[:, 1])])
     rate, margin = dl.evaluate(allb, idx, pos, np.interp(tn, pt, alt))
     j = int(np.argmin(margin))
@@ -187,17 +251,22 @@ def review_flight(sol, rrd: str | Path, *, use_truth: bool = True) -> FlownRepor
     t, pos = t[keep], pos[keep]
     alt = np.maximum(pos[:, 2], 1.0)
     logged = logged_beams(data, sol)
-    d = along_track_in_force(sol, t, pos, alt, mission_start_s=t0, beams=logged)
-    d_sched = d if not logged.times_s.size else \
+    replans = logged_replans(data)
+    d = along_track_in_force(sol, t, pos, alt, mission_start_s=t0, beams=logged, replans=replans)
+    d_sched = d if not (logged.times_s.size or replans.times_s.size) else \
         along_track_in_force(sol, t, pos, alt, mission_start_s=t0, beams=LoggedBeams.none(sol))
+    beams_source = "online" if logged.times_s.size else "schedule"
+    if replans.times_s.size:
+        beams_source = "online + re-plan" if logged.times_s.size else "re-plan"
     ts = t0 + np.arange(sol.N) * sol.slot_s
     flown = np.column_stack([np.interp(ts, t, pos[:, 0]), np.interp(ts, t, pos[:, 1])])
     err = np.linalg.norm(flown - np.asarray(sol.q, float), axis=1)
     return FlownReport(float(sol.avg_weighted_sum_rate), d.avg_weighted_sum_rate,
                        d.worst_margin_db, float(err.max()), float(np.median(err)), t0,
                        position_source=source,
-                       beams_source="online" if logged.times_s.size else "schedule",
+                       beams_source=beams_source,
                        delivered_schedule=d_sched.avg_weighted_sum_rate,
                        worst_margin_schedule_db=d_sched.worst_margin_db,
                        online_updates=int(sum(s == "online" for s in logged.sources)),
-                       schedule_updates=int(sum(s == "schedule" for s in logged.sources)))
+                       schedule_updates=int(sum(s == "schedule" for s in logged.sources)),
+                       replans_applied=int(replans.times_s.size))

@@ -767,8 +767,13 @@ class MavlinkClient:
                 on_item_reached: Callable[[int, float], None] | None = None,
                 progress: Callable[[int, int], None] | None = None,
                 on_interrupt: str = "rtl",
-                on_phase: Callable[[str], None] | None = None) -> FlightResult:
+                on_phase: Callable[[str], None] | None = None,
+                on_tick: Callable[["MavlinkClient", "_FlightState"], None] | None = None) -> FlightResult:
         """Follow the flight until the mission completes and the vehicle has landed.
+
+        ``on_tick(client, state)`` runs in this thread after every message read (or silent
+        wait): it may talk to the vehicle (e.g. upload a re-planned rest in flight, which reads
+        this connection too) and change ``state.n_items`` when the mission changes.
 
         Ctrl-C: :meth:`make_safe` then :class:`FlightInterrupted`. A flight that times out is
         made safe too before its LinkError."""
@@ -792,6 +797,8 @@ class MavlinkClient:
                     raise LinkError(f"lost link to {self.conn_str}: nothing heard for {LINK_LOST_S:g} s "
                                     f"(the vehicle's own link-loss failsafe applies)")
                 msg = self.recv(types, min(0.5, max(0.01, deadline - now)))
+                if on_tick is not None:
+                    on_tick(self, st)
                 if msg is None:
                     continue
                 event = st.update(msg)
@@ -823,7 +830,7 @@ class MavlinkClient:
 
     def fly(self, n_items: int, *, timeout_s: float, on_sample=None, on_item_reached=None,
             progress=None, on_interrupt: str = "rtl",
-            on_phase: Callable[[str], None] | None = None) -> FlightResult:
+            on_phase: Callable[[str], None] | None = None, on_tick=None) -> FlightResult:
         """:meth:`start` then :meth:`monitor`. An interrupt from the arm command on makes the
         vehicle safe (:meth:`make_safe`); a failed start makes it safe (disarms it on the
         ground) and raises the LinkError with what was confirmed appended."""
@@ -839,7 +846,7 @@ class MavlinkClient:
             raise LinkError(f"{exc}; {self.make_safe(on_interrupt)}") from None
         return self.monitor(n_items, timeout_s=timeout_s, on_sample=on_sample,
                             on_item_reached=on_item_reached, progress=progress, on_interrupt=on_interrupt,
-                            on_phase=on_phase)
+                            on_phase=on_phase, on_tick=on_tick)
 
 
 class _FlightState:
@@ -1022,7 +1029,8 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
                    on_interrupt: str = "rtl", console: Console | None = None,
                    source_system: int = GCS_SYSTEM_ID, source_component: int = GCS_COMPONENT_ID,
                    on_phase: Callable[[str], None] | None = None,
-                   tlog: str | Path | None = None, params: dict | None = None) -> FlightResult:
+                   tlog: str | Path | None = None, params: dict | None = None,
+                   on_tick: Callable[["MavlinkClient", "_FlightState"], None] | None = None) -> FlightResult:
     """Upload a mission file (``.plan`` / ``.waypoints``, or a list of items), verify it and,
     with ``start=True``, arm, start and follow the flight until landing.
 
@@ -1031,6 +1039,7 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
     "arming", "armed", "mission started (...)").
     ``params`` ``{NAME: (value, MAV_PARAM_TYPE)}`` (a ``mission.params``, :mod:`params`) are set
     and verified before the upload; a refused or unconfirmed one raises LinkError naming it.
+    ``on_tick`` is :meth:`MavlinkClient.monitor`'s hook (re-planning in flight).
     Raises LinkError (CLI exit code 3) and MissionFileError for an unreadable file (exit 2);
     an interrupt raises :class:`FlightInterrupted`: before arming the transfer is cancelled,
     from the arm command on the vehicle is made safe first (:meth:`MavlinkClient.make_safe`).
@@ -1077,7 +1086,7 @@ def upload_and_fly(plan_path: str | Path | Sequence[MissionItem], conn_str: str,
             return FlightResult(items_uploaded=len(items), verified=True)
         res = client.fly(len(items), timeout_s=timeout_s, on_sample=on_sample,
                          on_item_reached=on_item_reached, progress=bars.callback("flight", len(items)),
-                         on_interrupt=on_interrupt, on_phase=say)
+                         on_interrupt=on_interrupt, on_phase=say, on_tick=on_tick)
         return dataclasses.replace(res, items_uploaded=len(items), verified=True)
 
 

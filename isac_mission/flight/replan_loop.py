@@ -60,6 +60,37 @@ class _Active:
     solution: object            # the Solution it flies (for the next re-plan)
 
 
+def rest_beam_schedule(plan, rest, tau_r: float, window_slots: float = 3.0):
+    """The beams in force along a re-planned rest: a schedule at ``plan``'s spacing along the
+    rest's flyable path (:func:`~isac_mission.planning.replan.flight_positions`, its clock 0 =
+    plan clock ``tau_r``), each point with ``plan``'s schedule beams of the schedule point
+    nearest to it in space among those within ``window_slots`` optimiser slots of its time.
+
+    Why not the re-plan's own beams: they are per optimiser slot (P3 at the slot points, held
+    for a whole slot), and held beams are sharp: on quick_px4 in 8 m/s wind they left a worst
+    sensing margin of -2.6 dB where the schedule's beams kept -0.02 dB on the same track; a
+    dense re-optimised schedule costs ~0.05 s per point (hundreds of points) in flight. The
+    rest rejoins the plan's path, so the nearest schedule point is a few metres away at most
+    and its beams (optimal there, sensing held over its segment) are what a transmitter that
+    knows the re-planned path would use. Returns an object with ``w``, ``Rs``, ``slot_s``,
+    ``N``, ``q`` (the path points)."""
+    dt = float(plan.slot_s)
+    dur = (rest.N - 1) * float(rest.slot_s)
+    n = int(math.floor(dur / dt + 1e-9)) + 1
+    s = np.arange(n) * dt
+    t, pos = rp.flight_positions(rest, max(int(math.ceil(float(rest.slot_s) / dt)), 1))
+    path = np.column_stack([np.interp(s, t, pos[:, 0]), np.interp(s, t, pos[:, 1])])
+    q = np.asarray(plan.q, dtype=float)
+    ti = np.arange(q.shape[0]) * dt
+    win = window_slots * rp.FlownPlan.of(plan).dt
+    d2 = ((path[:, None, :] - q[None, :, :]) ** 2).sum(-1)
+    d2[np.abs(ti[None, :] - (tau_r + s)[:, None]) > win] = np.inf
+    idx = np.argmin(d2, axis=1)
+    idx[~np.isfinite(d2[np.arange(n), idx])] = q.shape[0] - 1     # past the plan's end
+    return types.SimpleNamespace(w=np.asarray(plan.w)[idx], Rs=np.asarray(plan.Rs)[idx],
+                                 slot_s=dt, N=n, q=path, index=idx)
+
+
 class ReplanLoop:
     """Re-planning in flight for :func:`~isac_mission.flight.offboard.fly_offboard` (module doc).
 
@@ -157,6 +188,10 @@ class ReplanLoop:
         vel[0, :2] = vel_ned[:2]            # it leaves with the vehicle's velocity, not at rest
         return dataclasses.replace(plan, vel_ned=vel)
 
+    def _prepare(self, res, vel_ned: np.ndarray, tau: float, reason: str) -> tuple:
+        """What the flight loop applies for an improved re-plan (here: the streamed rest)."""
+        return (res, self._offboard_plan(res, vel_ned), tau, reason)
+
     # ----------------------------------------------------------------- events
     def _event(self, tau: float, reason: str, res, applied: bool, note: str = "",
                rest_q=None) -> None:
@@ -182,8 +217,20 @@ class ReplanLoop:
                         f"(> {self.max_jump_m:g} m)")
             return
         self._active = _Active(plan, tau_r, res.solution)
+        self._beams_switch(tau, res.solution, tau_r)
         self._event(tau, reason, res, True, f"planned for t = {tau_r:.1f} s, set-point "
                     f"{jump:.1f} m from the vehicle", rest_q=res.solution.q)
+
+    def _beams_switch(self, tau: float, rest, tau_r: float) -> None:
+        """The re-plan's beams (:func:`rest_beam_schedule`) are in force from plan clock ``tau``
+        on (in the recording)."""
+        if self.recorder is None:
+            return
+        try:
+            self.recorder.log_replan_beams(self._t0 + tau, rest_beam_schedule(self.sol, rest, tau_r),
+                                           tau_r)
+        except Exception as exc:              # a recording problem never stops the flight
+            log.warning("could not record the re-plan's beams: %s", exc)
 
     # ----------------------------------------------------------------- the worker
     def _trigger(self, tau: float, p: np.ndarray, v: np.ndarray, a: _Active) -> str | None:
@@ -235,8 +282,13 @@ class ReplanLoop:
                         f"{str(exc).splitlines()[0] if str(exc) else ''}; flying on")
             return
         if res.improved:
-            plan = self._offboard_plan(res, vel)
+            try:
+                pending = self._prepare(res, vel, tau, reason)
+            except Exception as exc:          # e.g. the rest cannot be compiled: fly on
+                self._event(tau, reason, res, False, f"not applied: {type(exc).__name__}: "
+                            f"{str(exc).splitlines()[0] if str(exc) else ''}; flying on")
+                return
             with self._lock:
-                self._pending = (res, plan, tau, reason)
+                self._pending = pending
         else:
             self._event(tau, reason, res, False, f"{res.reason} ({time.perf_counter() - t_wall:.2f} s)")

@@ -447,6 +447,11 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         # every candidate, so they keep the plan's beams (slot 0 is outside the reported rates)
         inner = np.zeros(m + 1, bool)
         inner[1:m] = True
+        # ... unless the plan's last beams miss sensing at the end point: a plan saved as its
+        # predicted PX4 flight ends short of q^F (braking), and its last beams held at q^F
+        # missed the threshold by 0.01-0.04 dB, which made every re-plan "infeasible"
+        if gamma > 0 and not slot_sensing_ok(subd, q0[m:], warm[0][m:], warm[1][m:], gamma)[0]:
+            inner[m] = True
         b = capped_beam_round(subd, q0, design, warm, only=inner, method=method,
                               workers=workers, max_iter=START_BEAM_ITERS, full=full)
         if not np.all(b.feasible[1:m]):

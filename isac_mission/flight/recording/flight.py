@@ -4,7 +4,10 @@ Beams in force: the schedule's (point round(plan_t / slot_s)) unless online beam
 (:class:`~isac_mission.beams.online.OnlineBeams`, given as ``beams``) have come into force; every
 change of the beams in force is logged on ``beams/in_force`` (the beams themselves and where
 they come from, :meth:`FlightRecorder.log_beams`), per sample ``beams/online`` (1 = online beams
-in force, 0 = the schedule's) and late ticks / failed solves on ``beams/events``.  The live
+in force, 0 = the schedule's) and late ticks / failed solves on ``beams/events``.  An applied
+re-plan (:meth:`FlightRecorder.log_replan_beams`) puts the re-planned rest's beams in force in
+place of the schedule's (its point k while round((plan_t - offset) / its slot_s) = k), logged
+on ``replan/beams``; online beams, when in force, still take precedence.  The live
 ``rates/*`` and ``beampattern/*`` series use the beams in force at the estimate; the review
 (:mod:`analysis.flown`) re-evaluates them at the true position.
 """
@@ -23,6 +26,7 @@ import rerun as rr
 
 from ...outputs import atomic_path
 from ...solution import Solution
+from ...analysis.delivered import beams_in_force
 from .common import (BODY_AXES_M, FLIGHT_TIMELINE, TelemetryLike, _FLOWN_RGB, _Heatmap, _UAV_RGB,
                      _blueprint, _close_stream, _db, _log_scene, _new_stream,
                      _summary_doc, evaluate_at)
@@ -78,6 +82,7 @@ class FlightRecorder:
         self.path = Path(path)
         self.beams = beams            # OnlineBeams or None (the schedule's beams)
         self._in_force = None         # the online BeamsInForce in force, None = the schedule's
+        self._replan = None           # (rest Solution, plan clock of its t = 0) of the last applied re-plan
         self.solution = solution
         self.start_radius_m = float(start_radius_m)
         self.use_flown_altitude = bool(use_flown_altitude)
@@ -189,7 +194,11 @@ class FlightRecorder:
                 self._drain_beam_events(t)
                 if new is not None:
                     self._log_beams_locked(t, new)
-            if self._in_force is None:
+            if self._in_force is None and self._replan is not None and plan_t is not None:
+                rest, off = self._replan
+                k = int(beams_in_force(rest, plan_t - off))
+                rates, gains, thr = sol.evaluate(pos[:2], rest.w[k], rest.Rs[k], alt)
+            elif self._in_force is None:
                 rates, gains, thr = evaluate_at(sol, n, pos[:2], alt)
             else:
                 rates, gains, thr = sol.evaluate(pos[:2], self._in_force.w, self._in_force.R, alt)
@@ -260,6 +269,25 @@ class FlightRecorder:
             solve_s=float(b.solve_s), center_m=np.asarray(b.center_m, float).ravel(),
             warm_index=int(b.index)))
         rec.log("beams/solve_s", rr.Scalars(float(b.solve_s)))
+
+    def log_replan_beams(self, time_s: float, rest, offset_s: float) -> None:
+        """An applied re-plan: from telemetry time ``time_s`` on, the beams of ``rest`` (the
+        beams along the re-planned rest, :func:`~isac_mission.flight.replan_loop.
+        rest_beam_schedule`: ``w``, ``Rs``, ``slot_s``, ``N``) are in force in place of the
+        schedule's, point k while round((plan_t - ``offset_s``) / rest.slot_s) = k
+        (``offset_s``: the plan clock at the rest's t = 0, the state it was planned from).
+        Logged on ``replan/beams`` (AnyValues: w, R, shape, slot_s, offset_s)."""
+        with self._lock:
+            if self._closed:
+                raise RuntimeError("FlightRecorder is closed")
+            self._replan = (rest, float(offset_s))
+            w, R = np.asarray(rest.w, complex), np.asarray(rest.Rs, complex)
+            rec = self._rec
+            rec.set_time(FLIGHT_TIMELINE, duration=float(time_s))
+            rec.log("replan/beams", rr.AnyValues(
+                w_re=w.real.ravel(), w_im=w.imag.ravel(), R_re=R.real.ravel(), R_im=R.imag.ravel(),
+                shape=np.array(w.shape, dtype=np.int64), slot_s=float(rest.slot_s),
+                offset_s=float(offset_s), points=int(w.shape[0])))
 
     def _drain_beam_events(self, t: float) -> None:
         ev = self.beams.events
