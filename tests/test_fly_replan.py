@@ -104,7 +104,7 @@ def test_replan_loop_timeout_is_logged_and_the_stream_stays_on_the_plan(straight
 
 
 @pytest.mark.parametrize("args, field", [
-    (("--replan",), "--replan"),                                       # mission mode
+    (("--replan", "--replan-threshold", "2"), "--replan-threshold"),   # mission mode
     (("--offboard", "--replan", "--replan-threshold", "2"), "--replan-threshold"),
     (("--offboard", "--replan", "--replan-threshold", "0"), "--replan"),
     (("--offboard", "--replan", "--replan-budget", "nan"), "--replan-budget"),
