@@ -1,5 +1,6 @@
 """Re-planning in flight (``isac-mission fly --offboard --replan``): a worker thread that re-plans
-the rest of the plan while the flight goes on, and the hook that switches the streamed trajectory.
+the rest of the plan while the flight goes on, and the hook that switches the streamed trajectory
+(mission mode: :mod:`.replan_mission`, the same loop with an in-flight upload).
 
 :class:`ReplanLoop` is the ``replan=`` hook of :func:`~isac_mission.flight.offboard.fly_offboard`:
 

@@ -11,6 +11,8 @@ entity                              content
 ``replan/applied``                  Scalars 1 / 0
 ``world/uav/replanned``             LineStrips3D, the re-planned rest at altitude H (applied
                                     re-plans only)
+``replan/beams``                    AnyValues, the beams along the applied re-plan from its
+                                    switch on (:meth:`FlightRecorder.log_replan_beams`)
 ==================================  ==========================================================
 """
 
