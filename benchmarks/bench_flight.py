@@ -138,7 +138,8 @@ WIND_GUST_MPS = 3.0
 WIND_GPS_NOISE_M = 0.5
 FAST_CLIMB = ["MPC_Z_VEL_MAX_UP=8", "MPC_Z_V_AUTO_UP=8", "MPC_Z_VEL_MAX_DN=4", "MPC_Z_V_AUTO_DN=4",
               "MPC_LAND_SPEED=3"]
-MODES = ("mission", "mission_online", "offboard", "online", "robust", "replan")
+MODES = ("mission", "mission_online", "mission_nearest", "offboard", "nearest", "online", "robust",
+         "replan")
 
 
 def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
@@ -165,6 +166,8 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
         cmd += ["--offboard", "--rate-hz", "50"]
     if mode in ("online", "robust", "mission_online"):
         cmd += ["--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
+    if mode in ("nearest", "mission_nearest"):
+        cmd += ["--beams", "nearest"]
     if mode == "robust":
         cmd += ["--robust-m", str(robust_m)]
     up, wall = _run_on_mock(mock_cmd, cmd, rrd.with_suffix(".mock.log"))
@@ -173,7 +176,8 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
     sol = Solution.load(d)
     r = review_flight(sol, rrd)
     est = review_flight(sol, rrd, use_truth=False)
-    online = next((ln for ln in up.stderr.splitlines() if ln.startswith("online beams:")), None)
+    online = next((ln for ln in up.stderr.splitlines()
+                   if ln.startswith(("online beams:", "beams by position:"))), None)
     return {"mode": mode, "wind_mps": wind_mps, "seed": seed, "planned": r.planned,
             "delivered": r.delivered, "ratio": r.ratio, "worst_margin_db": r.worst_margin_db,
             "position_source": r.position_source, "beams_source": r.beams_source,

@@ -289,6 +289,7 @@ def _first_waypoint_seq(plan_path: Path) -> int | None:
 
 class BeamsChoice(str, enum.Enum):
     schedule = "schedule"
+    nearest = "nearest"
     online = "online"
 
 
@@ -405,8 +406,9 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
         heartbeat_timeout: float = typer.Option(10.0, help="wait this long for a heartbeat [s]"),
         source_system: int = _SOURCE_SYSTEM, source_component: int = _SOURCE_COMPONENT,
         beams: BeamsChoice = typer.Option(BeamsChoice.schedule, help="beams in force: the plan's "
-                                          "schedule by plan time, or online (re-optimised at the "
-                                          "telemetry position; needs --record)"),
+                                          "schedule by plan time, nearest (the schedule point nearest "
+                                          "the filtered telemetry position), or online (nearest, and "
+                                          "re-optimised there when predicted better); both need --record"),
         beams_rate_hz: float = typer.Option(4.0, help="--beams online: solves per second of plan time"),
         robust_m: float = typer.Option(0.0, help="--beams online: sensing held over a circle of this "
                                                  "radius [m] around the estimate"),
@@ -433,11 +435,14 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
     with _online_beams(plan_dir, beams.value, beams_rate_hz, robust_m, record, verbose) as online:
         _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
              source_component, verbose, online, replan_opts)
-    if online is not None:
+    if online is not None and not online.solve:
+        err.print(f"beams by position: {online.nearest_changes} changes", highlight=False)
+    elif online is not None:
         s = online.summary()
         err.print(f"online beams: {s['solves']} solves (median {1e3 * (s['solve_s_median'] or 0):.0f} ms "
                   f"wall), {s['late_ticks']} late ticks, {s['failed']} failed, {s['kept_schedule']} kept "
-                  f"the schedule's, {s['expired']} expired", highlight=False, soft_wrap=True)
+                  f"the schedule's, {s['expired']} expired, {s['nearest_changes']} by position",
+                  highlight=False, soft_wrap=True)
 
 
 @contextlib.contextmanager
@@ -447,18 +452,21 @@ def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, r
         raise ScenarioError(f"--robust-m: must be a radius >= 0 m, got {robust_m:g}")
     if not (math.isfinite(rate_hz) and 0 < rate_hz <= 50):
         raise ScenarioError(f"--beams-rate-hz: must be in (0, 50] Hz, got {rate_hz:g}")
-    if beams != "online":
+    if beams == "schedule":
         if robust_m > 0:
             raise ScenarioError("--robust-m: applies to --beams online only")
         yield None
         return
+    if beams == "nearest" and robust_m > 0:
+        raise ScenarioError("--robust-m: applies to --beams online only")
     if record is None:
-        raise ScenarioError("--beams online: needs --record (the beams in force are recorded there)")
+        raise ScenarioError(f"--beams {beams}: needs --record (the beams in force are recorded there)")
     from .beams.online import OnlineBeams
     from .solution import Solution
     if not (plan_dir / "solution.npz").exists():
         raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
-    with OnlineBeams(Solution.load(plan_dir), rate_hz=rate_hz, robust_m=robust_m) as ob:
+    with OnlineBeams(Solution.load(plan_dir), rate_hz=rate_hz, robust_m=robust_m,
+                     solve=beams == "online") as ob:
         first = ob.start()
         if verbose:
             err.print(f"online beams: worker started, first solve {1e3 * first:.0f} ms", highlight=False)

@@ -12,8 +12,9 @@ from numpy.testing import assert_allclose
 from conftest import one_error_line, run_isac_mission
 from isac_mission.analysis import delivered as dl
 from isac_mission.analysis import flown
-from isac_mission.beams.online import (OnlineBeams, OnlineJob, prefer_online, sensing_set,
-                                       solve_online, uncertainty_points)
+from isac_mission.beams import robust
+from isac_mission.beams.online import (OnlineBeams, OnlineJob, PositionFilter, nearest_point,
+                                       prefer_online, sensing_set, solve_online, uncertainty_points)
 from isac_mission.solution import Solution
 
 
@@ -73,7 +74,7 @@ def test_robust_beams_meet_sensing_at_every_point_of_their_uncertainty_set(quick
 
 def test_online_worker_returns_beams_in_force_without_blocking(quick_plan_dir):
     sol = Solution.load(quick_plan_dir)
-    with OnlineBeams(sol, rate_hz=2.0, robust_m=0.5) as ob:
+    with OnlineBeams(sol, rate_hz=2.0, robust_m=0.5, by_position=False) as ob:
         ob.start()
         tau, got = 0.0, None
         t_call = []
@@ -138,7 +139,7 @@ def test_fly_bad_beam_options_exit_2_naming_the_option(quick_plan_dir, tmp_path,
 
 def test_prediction_follows_the_plan_with_the_current_offset(quick_plan_dir):
     sol = Solution.load(quick_plan_dir)
-    ob = OnlineBeams(sol, rate_hz=2.0)
+    ob = OnlineBeams(sol, rate_hz=2.0, by_position=False)
     tau, off = 0.4 * sol.N * sol.slot_s, np.array([1.5, -2.0])
     here = ob.plan_at(tau)[0] + off
     ahead = np.array([0.0, 0.7, 2.0])
@@ -148,3 +149,107 @@ def test_prediction_follows_the_plan_with_the_current_offset(quick_plan_dir):
     job, i = ob.job_for(tau, here, (0.0, 0.0))
     assert_allclose(job.center_m, ob.predict_m(tau, here, [ob.latency_s + 0.5 * ob.period_s])[0])
     assert i == ob.schedule_index(tau + ob.latency_s + 0.5 * ob.period_s)
+
+
+def test_nearest_point_is_the_closest_schedule_point_within_the_window():
+    rng = np.random.default_rng(5)
+    q = np.cumsum(rng.normal(0.0, 1.0, (200, 2)), axis=0)
+    slot = 0.1
+    for _ in range(50):
+        tau, p = rng.uniform(0.0, 20.0), rng.normal(q.mean(0), 5.0)
+        got = nearest_point(q, slot, tau, p, window_s=1.5)
+        cand = [i for i in range(len(q)) if abs(i * slot - tau) <= 1.5 + 1e-9]
+        # brute force over the window (the window's ends rounded outward to whole points)
+        want = min(range(max(min(cand) - 1, 0), min(max(cand) + 1, len(q) - 1) + 1),
+                   key=lambda i: np.sum((q[i] - p) ** 2))
+        assert_allclose(np.sum((q[got] - p) ** 2), np.sum((q[want] - p) ** 2))
+        assert abs(got * slot - tau) <= 1.5 + slot + 1e-9
+
+
+def test_position_filter_follows_the_velocity_and_removes_fast_noise():
+    t = np.arange(0.0, 30.0, 0.1)
+    v = np.array([12.0, -5.0])
+    truth = np.outer(t, v) + [3.0, 4.0]
+    f = PositionFilter(tau_s=1.0)
+    exact = np.array([f.update(ti, p, v) for ti, p in zip(t, truth)])
+    assert_allclose(exact, truth, atol=1e-9)          # no noise: the filter is the truth
+    noise = np.random.default_rng(2).normal(0.0, 0.5, truth.shape)
+    f = PositionFilter(tau_s=1.0)
+    got = np.array([f.update(ti, p, v) for ti, p in zip(t, truth + noise)])
+    err, raw = (got - truth)[50:], noise[50:]
+    # white noise of sigma through a first-order filter with gain k per sample: sigma^2 k / (2 - k)
+    k = 1.0 - np.exp(-0.1)
+    assert_allclose(np.std(err), 0.5 * np.sqrt(k / (2 - k)), rtol=0.25)
+    assert np.std(err) < 0.4 * np.std(raw)
+
+
+def test_beams_by_position_follow_a_vehicle_that_lags_the_plan(quick_plan_dir):
+    sol = Solution.load(quick_plan_dir)
+    ob = OnlineBeams(sol, solve=False)
+    assert ob.start() == 0.0
+    lag = 0.6 * sol.slot_s
+    t = np.arange(sol.N) * sol.slot_s
+    vel = np.diff(sol.q, axis=0) / sol.slot_s
+    in_force = None
+    checked = 0
+    for tau in np.arange(lag, (sol.N - 1) * sol.slot_s + lag, 0.05 * sol.slot_s):
+        where = np.array([np.interp(tau - lag, t, sol.q[:, 0]), np.interp(tau - lag, t, sol.q[:, 1])])
+        v = vel[min(int((tau - lag) // sol.slot_s), sol.N - 2)]
+        got = ob.step(tau, where, v)            # exact velocity: the filter is the track
+        if got is not None:
+            assert got.source == "nearest"
+            assert_allclose(got.w, sol.w[got.index])
+            in_force = got.index
+        # the beams of where the vehicle is (the plan lag seconds ago), not of the plan now
+        best = nearest_point(sol.q, sol.slot_s, tau, where)
+        assert_allclose(np.linalg.norm(sol.q[in_force] - where), np.linalg.norm(sol.q[best] - where),
+                        atol=1e-6)
+        checked += in_force != ob.schedule_index(tau)
+    assert checked > 0          # the lag made them differ from the schedule by plan time
+
+
+def test_review_uses_the_logged_nearest_beams(quick_plan_dir):
+    sol = Solution.load(quick_plan_dir)
+    t0 = 50.0
+    plan_t = np.arange(sol.N) * sol.slot_s
+    tt = t0 + np.linspace(-1.0, sol.N * sol.slot_s + 1.0, 300)
+    pos = np.column_stack([np.interp(tt - t0, plan_t, sol.q[:, 0]), np.interp(tt - t0, plan_t, sol.q[:, 1])])
+    alt = np.full(tt.size, sol.altitude_m)
+    ref = flown.along_track_in_force(sol, tt, pos, alt, mission_start_s=t0, beams=flown.LoggedBeams.none(sol))
+    # the first point's beams held all along, logged as "nearest": not the schedule's
+    held = flown.LoggedBeams(np.array([t0 - 1.0]), sol.w[:1], sol.Rs[:1], ("nearest",))
+    got = flown.along_track_in_force(sol, tt, pos, alt, mission_start_s=t0, beams=held)
+    lo, hi = dl.schedule_window_s(sol)
+    tn = np.linspace(lo, hi, 4001)
+    pn = np.column_stack([np.interp(tn, plan_t, sol.q[:, 0]), np.interp(tn, plan_t, sol.q[:, 1])])
+    rate, _ = dl.evaluate(flown._WithBeams(sol, sol.w[:1], sol.Rs[:1]), np.zeros(tn.size, int), pn)
+    assert_allclose(got.avg_weighted_sum_rate, np.trapz(rate, tn) / (hi - lo), rtol=2e-3)
+    assert got.avg_weighted_sum_rate < 0.99 * ref.avg_weighted_sum_rate
+
+
+def test_error_offsets_match_the_gaussian_mean_and_covariance():
+    for sigma in (0.3, 0.5, 1.2):
+        e = robust.error_offsets(sigma)
+        assert e.shape == (robust.RING_POINTS + 1, 2)
+        assert_allclose(e.mean(axis=0), 0.0, atol=1e-12)
+        assert_allclose(e.T @ e / len(e), sigma ** 2 * np.eye(2), atol=1e-12)
+    assert_allclose(robust.error_offsets(0.0), np.zeros((1, 2)))
+
+
+def test_robust_beams_raise_the_expected_rate_and_sense_over_the_error_set(quick_plan_dir):
+    sol = Solution.load(quick_plan_dir)
+    sigma = 1.0
+    g = robust.beam_groups(sol)[len(robust.beam_groups(sol)) // 2]
+    w, R = robust._solve_group((sol.q[g], (sol.w[g[0]], sol.Rs[g[0]])), sol.scenario, sigma, 50, 1e-5)
+    pts = (sol.q[g][:, None, :] + robust.error_offsets(sigma)[None]).reshape(-1, 2)
+    assert np.all(_hand_margins(sol, pts, w, R) >= 1.0 - 1e-6)
+    power = np.sum(np.abs(w) ** 2) + np.real(np.trace(R))
+    assert power <= sol.scenario.max_power_w * (1 + 1e-6)
+    c = sol.q[g[len(g) // 2]]
+    nominal = (sol.w[g[0]], sol.Rs[g[0]])
+    # against an independent Monte Carlo average of the rate over the Gaussian error
+    mc_r = robust.expected_rate(sol, w, R, c, sigma, draws=4000, seed=1)
+    mc_n = robust.expected_rate(sol, *nominal, c, sigma, draws=4000, seed=1)
+    assert mc_r >= mc_n * (1 - 1e-3)
+    # the cubature is close to the Monte Carlo average it stands for
+    assert_allclose(robust.expected_rate(sol, w, R, c, sigma), mc_r, rtol=0.02)

@@ -154,7 +154,7 @@ def along_track_in_force(sol, times_s, positions_m, altitudes_m, *, mission_star
     tn, wn, piece = dl._nodes(breaks, nodes_per_piece)
     mids = 0.5 * (breaks[:-1] + breaks[1:])
     k = np.searchsorted(sw, mids, side="right") - 1         # the last change at or before
-    back = np.array([s != "online" for s in beams.sources], dtype=bool)   # schedule again
+    back = np.array([s == "schedule" for s in beams.sources], dtype=bool)   # schedule again
     online = (k >= 0) & ~back[np.maximum(k, 0)] if back.size else k >= 0
     idx = np.where(online, sol.N + k, dl.beams_in_force(sol, mids))[piece]
     allb = _WithBeams(sol, np.concatenate([sol.w, beams.w]), np.concatenate([sol.Rs, beams.R]))

@@ -77,6 +77,56 @@ def sensing_set(center_m, segment_m: np.ndarray, radius_m: float) -> np.ndarray:
     return np.vstack([seg, uncertainty_points(center_m, radius_m)])
 
 
+#: Plan-time window [s] either side of now in which :func:`nearest_point` looks (a path that
+#: comes back near itself later is not confused with now).
+NEAREST_WINDOW_S = 2.0
+#: Time constant [s] of :class:`PositionFilter`'s correction toward the raw estimate.
+FILTER_TAU_S = 1.0
+
+
+def nearest_point(q_m: np.ndarray, slot_s: float, tau_s: float, pos_m,
+                  window_s: float = NEAREST_WINDOW_S) -> int:
+    """The schedule point (index into ``q_m`` (P, 2), point i at i ``slot_s``) nearest to
+    ``pos_m`` among those within ``window_s`` of plan time ``tau_s``: beams by *position*.
+
+    The channel (eqs 3-5) depends on the position only, so the beams the schedule chose for the
+    point where the vehicle is are the schedule's best guess there, whenever it gets there; a
+    vehicle that lags the plan by a few metres keeps the beams of where it is, not of where the
+    plan is."""
+    q = np.asarray(q_m, float)
+    P = q.shape[0]
+    lo = int(np.clip(math.floor((tau_s - window_s) / slot_s), 0, P - 1))
+    hi = int(np.clip(math.ceil((tau_s + window_s) / slot_s), 0, P - 1))
+    d = np.sum((q[lo:hi + 1] - np.asarray(pos_m, float).reshape(1, 2)) ** 2, axis=1)
+    return lo + int(np.argmin(d))
+
+
+class PositionFilter:
+    """A complementary filter of the telemetry position: dead-reckoned with the telemetry
+    velocity, corrected toward the raw position with time constant ``tau_s``.
+
+    The position estimate carries fast noise (the mock's 0.2 s part) that the vehicle does not
+    follow; the velocity estimate is smooth. The filter removes most of the fast part; a slow
+    GNSS bias stays (nothing on board can see it)."""
+
+    def __init__(self, tau_s: float = FILTER_TAU_S) -> None:
+        self.tau_s = float(tau_s)
+        self._t: float | None = None
+        self._x: np.ndarray | None = None
+
+    def update(self, t_s: float, pos_m, vel_mps) -> np.ndarray:
+        """The filtered position (2,) [m] after the sample at time ``t_s`` [s]."""
+        p = np.asarray(pos_m, float).reshape(2)
+        if self._x is None or self._t is None or t_s <= self._t or t_s - self._t > 5 * self.tau_s:
+            self._t, self._x = float(t_s), p.copy()
+            return self._x.copy()
+        dt = float(t_s) - self._t
+        pred = self._x + np.asarray(vel_mps, float).reshape(2) * dt
+        k = 1.0 - math.exp(-dt / self.tau_s)
+        self._t, self._x = float(t_s), pred + k * (p - pred)
+        return self._x.copy()
+
+
 @dataclasses.dataclass(frozen=True)
 class OnlineJob:
     """One solve: centre (2,) [m], the sensing positions (L, 2) [m], the warm start (w, R)."""
@@ -193,17 +243,29 @@ class OnlineBeams:
     Call :meth:`start` before the plan (it starts the worker and times one solve), then
     :meth:`step` with every new estimate; it returns the beams that came into force, if any.
     ``events`` collects one line per late tick or failed solve (what the recorder logs).
+
+    The baseline in force between solves is the schedule's beams *by position*: the beams of
+    the schedule point nearest to the filtered estimate (:func:`nearest_point`,
+    :class:`PositionFilter`; source "nearest"); ``by_position=False`` keeps the schedule's by
+    plan time. ``solve=False``: the baseline only (no worker, no P3; ``fly --beams nearest``).
     """
 
     def __init__(self, sol, *, rate_hz: float = DEFAULT_RATE_HZ, robust_m: float = 0.0,
-                 max_iter: int = ONLINE_MAX_ITER) -> None:
+                 max_iter: int = ONLINE_MAX_ITER, solve: bool = True, by_position: bool = True,
+                 filter_tau_s: float = FILTER_TAU_S) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate_hz must be > 0, not {rate_hz!r}")
         if not (math.isfinite(robust_m) and robust_m >= 0):
             raise ValueError(f"robust_m must be >= 0, not {robust_m!r}")
+        if not (solve or by_position):
+            raise ValueError("OnlineBeams with neither solves nor beams by position is the schedule")
         self.sol, self.period_s, self.robust_m = sol, 1.0 / float(rate_hz), float(robust_m)
         self.max_iter = int(max_iter)
         self.rate_hz = float(rate_hz)
+        self.solve = bool(solve)
+        self.by_position = bool(by_position)
+        self.filter = PositionFilter(filter_tau_s)
+        self._q = np.asarray(sol.q, float)
         self._pool: ProcessPoolExecutor | None = None
         self._job: tuple[Future, float, OnlineJob, int, float] | None = None
         self._next_tick = -math.inf
@@ -214,18 +276,33 @@ class OnlineBeams:
         self.failed = 0
         self.kept_schedule = 0
         self.expired = 0
+        self.nearest_changes = 0
+        self._nearest: int | None = None        # the schedule point by position in force
         self._valid_until: float | None = None
         self.events: list[tuple[float, str]] = []
         self.solve_times_s: list[float] = []
 
+    @property
+    def kind(self) -> str:
+        """What the recording's beams/mode says."""
+        base = "by position (the schedule point nearest the filtered estimate)" if self.by_position \
+            else "by plan time"
+        if not self.solve:
+            return f"nearest: the schedule's beams {base}"
+        return (f"online: re-optimised at the filtered telemetry position at {self.rate_hz:g} Hz "
+                f"(plan clock), robust radius {self.robust_m:g} m, warm-started from the schedule; "
+                f"between solves the schedule's beams {base}")
+
     # ------------------------------------------------------------ lifecycle
     def start(self) -> float:
         """Start the worker and solve once at the schedule's first point (compiles the cvxpy
-        problem there, not in flight). Returns that solve's wall-clock time."""
+        problem there, not in flight). Returns that solve's wall-clock time (0 without solves)."""
+        if not self.solve:
+            return 0.0
         # spawn: the parent has threads (the set-point stream, rerun), which fork does not copy
         self._pool = ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"),
                                          initializer=_init_worker, initargs=(self.sol.scenario,))
-        q0 = np.asarray(self.sol.q[0], float)
+        q0 = self._q[0]
         job = OnlineJob(q0, sensing_set(q0, q0[None], self.robust_m), (self.sol.w[0], self.sol.Rs[0]),
                         self.max_iter)
         return self._pool.submit(_work, job).result().solve_s
@@ -246,6 +323,13 @@ class OnlineBeams:
         """The schedule point in force at plan time ``tau_s`` (round(tau / slot_s), clipped)."""
         return int(np.clip(math.floor(tau_s / self.sol.slot_s + 0.5), 0, self.sol.N - 1))
 
+    def baseline_index(self, tau_s: float, pos_m) -> int:
+        """The schedule point whose beams are the baseline at plan time ``tau_s`` with the
+        (filtered) estimate ``pos_m``: the nearest by position, or by plan time."""
+        if self.by_position:
+            return nearest_point(self._q, self.sol.slot_s, tau_s, pos_m)
+        return self.schedule_index(tau_s)
+
     def job_for(self, tau_s: float, pos_m, vel_mps) -> tuple[OnlineJob, int]:
         """The solve for an estimate (position (2,) [m]; the velocity (2,) [m/s] is not used: the
         prediction follows the plan, :meth:`predict_m`) at plan time ``tau_s``."""
@@ -256,18 +340,20 @@ class OnlineBeams:
         ahead = np.linspace(0.0, self.latency_s + 2.0 * self.period_s, SEGMENT_POINTS)
         seg = self.predict_m(tau_s, p, ahead)
         center = self.predict_m(tau_s, p, np.array([mid]))[0]
-        i = self.schedule_index(tau_s + mid)
+        i = self.baseline_index(tau_s + mid, center)
         during = self.latency_s + self.period_s * np.linspace(0.0, 1.0, COMPARE_POINTS)
-        cmp_idx = [self.schedule_index(tau_s + float(a)) for a in during]
+        cmp_pos = self.predict_m(tau_s, p, during)
+        # compared with the baseline that would be in force there instead
+        cmp_idx = [self.baseline_index(tau_s + float(a), c) for a, c in zip(during, cmp_pos)]
         return OnlineJob(center, sensing_set(center, seg, self.robust_m),
                          (self.sol.w[i], self.sol.Rs[i]), self.max_iter,
-                         self.predict_m(tau_s, p, during), self.sol.w[cmp_idx], self.sol.Rs[cmp_idx]), i
+                         cmp_pos, self.sol.w[cmp_idx], self.sol.Rs[cmp_idx]), i
 
     def plan_at(self, tau_s) -> np.ndarray:
         """The schedule's position(s) at plan time(s) ``tau_s`` (linear, held at the ends)."""
         t = np.arange(self.sol.N) * self.sol.slot_s
         tau = np.atleast_1d(np.asarray(tau_s, float))
-        return np.column_stack([np.interp(tau, t, self.sol.q[:, 0]), np.interp(tau, t, self.sol.q[:, 1])])
+        return np.column_stack([np.interp(tau, t, self._q[:, 0]), np.interp(tau, t, self._q[:, 1])])
 
     def predict_m(self, tau_s: float, pos_m, ahead_s: np.ndarray) -> np.ndarray:
         """Where the vehicle will be ``ahead_s`` after plan time ``tau_s``: the plan there plus
@@ -276,13 +362,29 @@ class OnlineBeams:
         offset = np.asarray(pos_m, float).reshape(2) - self.plan_at(tau_s)[0]
         return self.plan_at(tau_s + np.asarray(ahead_s, float)) + offset
 
+    def _baseline(self, tau_s: float, pos_m, *, force: bool = False) -> BeamsInForce | None:
+        """The baseline beams if they changed (or ``force``), else None."""
+        if not self.by_position and not force:
+            return None                # the recorder applies the schedule by plan time itself
+        j = self.baseline_index(tau_s, pos_m)
+        if not force and j == self._nearest:
+            return None
+        self._nearest = j
+        if not self.by_position:
+            return BeamsInForce(self.sol.w[j], self.sol.Rs[j], "schedule", tau_s, None,
+                                self._q[j], 0.0, j)
+        self.nearest_changes += 1
+        return BeamsInForce(self.sol.w[j], self.sol.Rs[j], "nearest", tau_s, None, self._q[j], 0.0, j)
+
     def step(self, tau_s: float, pos_m, vel_mps) -> BeamsInForce | None:
-        """Collect a finished solve (returned: in force from ``tau_s``), then submit a new one if
-        a tick is due. Never waits for the worker."""
+        """Filter the estimate, collect a finished solve (returned: in force from ``tau_s``),
+        else move the baseline to the nearest point; then submit a new solve if a tick is due.
+        Never waits for the worker."""
         out = None
         if tau_s < self._last_tau:        # the plan clock was restarted: tick from here
             self._next_tick = -math.inf
         self._last_tau = tau_s
+        pos = self.filter.update(tau_s, pos_m, vel_mps)
         if self._job is not None and self._job[0].done():
             fut, t_sub, job, i, horizon = self._job
             self._job = None
@@ -300,24 +402,25 @@ class OnlineBeams:
                 self.solve_times_s.append(res.solve_s)
                 self.latency_s = 0.7 * self.latency_s + 0.3 * max(tau_s - t_sub, 0.0)
                 if res.use_schedule:
-                    out = BeamsInForce(self.sol.w[i], self.sol.Rs[i], "schedule", tau_s, t_sub,
-                                       job.center_m, res.solve_s, i)
+                    if self._valid_until is not None:     # online beams were in force
+                        out = self._baseline(tau_s, pos, force=True)
                     self._valid_until = None
                 else:
                     out = BeamsInForce(res.w, res.R, "online", tau_s, t_sub, job.center_m,
                                        res.solve_s, i)
                     self._valid_until = horizon
+                    self._nearest = None
                 self.kept_schedule += int(res.use_schedule)
         if out is None and self._valid_until is not None and tau_s > self._valid_until:
-            # past the positions its sensing rows cover: the schedule's beams are back
+            # past the positions its sensing rows cover: the baseline is back
             self.expired += 1
             self.events.append((tau_s, f"online beams expired at t = {self._valid_until:.2f} s "
                                        f"(no newer solve): the schedule's beams are back"))
             self._valid_until = None
-            i = self.schedule_index(tau_s)
-            out = BeamsInForce(self.sol.w[i], self.sol.Rs[i], "schedule", tau_s, None,
-                               np.asarray(self.sol.q[i], float), 0.0, i)
-        if tau_s >= self._next_tick:
+            out = self._baseline(tau_s, pos, force=True)
+        if out is None and self._valid_until is None:
+            out = self._baseline(tau_s, pos)
+        if self.solve and tau_s >= self._next_tick:
             if math.isfinite(self._next_tick):
                 ticks = math.floor((tau_s - self._next_tick) / self.period_s) + 1
                 self._next_tick += ticks * self.period_s
@@ -332,7 +435,7 @@ class OnlineBeams:
                     self.late += ticks - 1
                 if self._pool is None:
                     raise RuntimeError("OnlineBeams.start() was not called")
-                job, i = self.job_for(tau_s, pos_m, vel_mps)
+                job, i = self.job_for(tau_s, pos, vel_mps)
                 # in force at most to half a period past the time they were solved for
                 horizon = tau_s + self.latency_s + 1.5 * self.period_s
                 self._job = (self._pool.submit(_work, job), tau_s, job, i, horizon)
@@ -342,7 +445,8 @@ class OnlineBeams:
         st = np.asarray(self.solve_times_s, float)
         return {"rate_hz": self.rate_hz, "robust_m": self.robust_m, "solves": self.solves,
                 "late_ticks": self.late, "failed": self.failed, "kept_schedule": self.kept_schedule,
-                "expired": self.expired,
+                "expired": self.expired, "nearest_changes": self.nearest_changes,
+                "by_position": self.by_position, "solve": self.solve,
                 "solve_s_median": float(np.median(st)) if st.size else None,
                 "solve_s_max": float(st.max()) if st.size else None,
                 "latency_plan_s": self.latency_s}

@@ -124,9 +124,7 @@ class FlightRecorder:
             rec.log(f"rates/user_{k}", rr.SeriesLines(names=f"user {k}"), static=True)
         rec.log("rates/sum", rr.SeriesLines(names="weighted sum", widths=2.5), static=True)
         b = self.beams
-        mode = ("schedule: the plan's beams by plan time" if b is None else
-                f"online: re-optimised at the telemetry position at {b.rate_hz:g} Hz (plan clock), "
-                f"robust radius {b.robust_m:g} m, warm-started from the schedule")
+        mode = "schedule: the plan's beams by plan time" if b is None else b.kind
         rec.log("beams/mode", rr.TextDocument(mode, media_type=rr.MediaType.TEXT), static=True)
         self._heat = _Heatmap(sol, extent, step)
         self._heat.log_static(rec)
@@ -248,7 +246,7 @@ class FlightRecorder:
             self._log_beams_locked(float(time_s), beams)
 
     def _log_beams_locked(self, t: float, b) -> None:
-        self._in_force = b if b.source == "online" else None
+        self._in_force = b if b.source != "schedule" else None    # "online" or "nearest"
         rec = self._rec
         rec.set_time(FLIGHT_TIMELINE, duration=t)
         w, R = np.asarray(b.w, complex), np.asarray(b.R, complex)
