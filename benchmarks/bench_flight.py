@@ -44,7 +44,11 @@ ROWS = {
     "paper_kin": ("missions/paper.toml", "paper.toml, kinematic (V 30 m/s)"),
     "paper_px4_kin": ("paper_px4_kinematic.toml", "paper_px4.toml without max_accel_mps2, kinematic"),
     "paper_px4_dyn": ("missions/paper_px4.toml", "paper_px4.toml (V 20, A 3), dynamics-aware"),
+    "quick_rob05": ("quick_dyn", "quick_px4.toml, beams robust to 0.5 m (plan --robust-m 0.5)"),
+    "paper_px4_rob05": ("paper_px4_dyn", "paper_px4.toml, beams robust to 0.5 m (plan --robust-m 0.5)"),
 }
+#: Robust rows: the base row's plan with robust_schedule(sigma) (what ``plan --robust-m`` saves).
+ROBUST_ROWS = {"quick_rob05": 0.5, "paper_px4_rob05": 0.5}
 
 
 def _free_port() -> int:
@@ -70,6 +74,13 @@ def ensure_plan(row: str, plans: Path, workers: int | None) -> tuple[Path, float
     from isac_mission.flight.compiler import prepare
     from isac_mission.solution import Solution
     d = plans / row
+    if row in ROBUST_ROWS and not (d / "solution.npz").is_file():
+        from isac_mission.beams.robust import robust_schedule
+        base, _ = ensure_plan(ROWS[row][0], plans, workers)
+        t0 = time.perf_counter()
+        rs = robust_schedule(Solution.load(base), ROBUST_ROWS[row], workers=workers)
+        write_plan_outputs(rs, rs.scenario, d, scenario_text=None, compiled=None)
+        return d, time.perf_counter() - t0
     if (d / "solution.npz").is_file():
         # the current mapping / compiler (a dynamics-aware plan becomes its predicted flight)
         sol, compiled = prepare(Solution.load(d), workers=workers)
@@ -178,7 +189,10 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
     est = review_flight(sol, rrd, use_truth=False)
     online = next((ln for ln in up.stderr.splitlines()
                    if ln.startswith(("online beams:", "beams by position:"))), None)
+    nominal = float(sol.diagnostics.get("nominal_avg_weighted_sum_rate", r.planned))
     return {"mode": mode, "wind_mps": wind_mps, "seed": seed, "planned": r.planned,
+            "nominal_planned": nominal, "ratio_vs_nominal": r.delivered / nominal,
+            "robust_sigma_m": sol.diagnostics.get("robust_sigma_m"),
             "delivered": r.delivered, "ratio": r.ratio, "worst_margin_db": r.worst_margin_db,
             "position_source": r.position_source, "beams_source": r.beams_source,
             "schedule_beams_delivered": r.delivered_schedule,
@@ -211,7 +225,8 @@ def main_wind(args) -> None:
                         continue
                     r.update(row=row, speedup=args.speedup, load=load(), provenance=provenance())
                     results[key] = r
-                    print(f"{key:34s} delivered/planned {100 * r['ratio']:5.1f} %  worst margin "
+                    print(f"{key:34s} delivered/planned {100 * r['ratio']:5.1f} %  "
+                          f"(/ nominal plan {100 * r['ratio_vs_nominal']:5.1f} %)  worst margin "
                           f"{r['worst_margin_db']:+6.2f} dB  (schedule beams same track "
                           f"{100 * r['schedule_beams_ratio']:5.1f} %, {r['schedule_beams_worst_margin_db']:+.2f} dB)"
                           f"  slot error max {r['max_slot_error_m']:.1f} m", flush=True)

@@ -201,8 +201,16 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
              None, "--sub-slots", min=0,
              help="mobile: beam sets per slot of the saved beam schedule (0 = none; default: "
                   "automatic when uav.max_accel_mps2 is set, none otherwise)"),
+         robust_m: float = typer.Option(
+             0.0, "--robust-m", help="mobile, with a beam schedule: the schedule's beams maximise "
+                                     "the rate averaged over a per-axis position error of this "
+                                     "standard deviation [m], sensing over its points (0 = nominal)"),
          ) -> None:
     """Plan beams and a hover point or trajectory; write solution, mission files, plan.rrd, figures."""
+    if not (math.isfinite(robust_m) and 0.0 <= robust_m <= 10.0):
+        raise ScenarioError(f"--robust-m: must be in [0, 10] m, got {robust_m:g}")
+    if robust_m > 0 and (mode is Mode.hover or sub_slots == 0):
+        raise ScenarioError("--robust-m: needs a mobile plan with a beam schedule")
     sc = _load(scenario)
     scenario_text = scenario.read_text()
     from .outputs import prepare_out_dir, safe_component
@@ -227,6 +235,15 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     # dynamics-aware: the saved plan is its predicted flight in PX4's mission mode
     from .flight import compiler
     sol, compiled = compiler.prepare(sol, workers=workers, method=_resolved(method, sc))
+    if robust_m > 0:
+        if "sub_slots" not in sol.diagnostics:
+            raise ScenarioError("--robust-m: needs a beam schedule (uav.max_accel_mps2 or --sub-slots)")
+        from .beams.robust import robust_schedule
+        sol = robust_schedule(sol, robust_m, workers=workers)
+        compiled = None             # its prediction was of the nominal beams: compiled again
+        err.print(f"robust beams (sigma {robust_m:g} m): nominal rate {sol.avg_weighted_sum_rate:.4f} "
+                  f"vs {sol.diagnostics['nominal_avg_weighted_sum_rate']:.4f} bps/Hz for the nominal "
+                  f"schedule", highlight=False)
     flight_report: list[str] = []
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario_text, gamma_map=gamma_map,
                                report=flight_report, compiled=compiled)

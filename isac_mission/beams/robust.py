@@ -35,6 +35,10 @@ from .segment import optimize_segment_beams
 
 #: Points on the cubature ring (plus the centre).
 RING_POINTS = 6
+#: Consecutive beam sets merged into one robust set (:func:`robust_schedule`): on paper_px4
+#: (points 1.1 m apart) pairs halve the solves and delivered 96.8-97.5 % of the nominal plan on
+#: recorded wind-8 tracks (benchmarks/RESULTS.md, issue 18, third session).
+ROBUST_BLOCK = 2
 
 
 def error_offsets(sigma_m: float, n: int = RING_POINTS) -> np.ndarray:
@@ -83,7 +87,7 @@ def _solve_group(item, sc, sigma_m: float, max_iter: int, rtol: float):
     return r.w, r.R
 
 
-def robust_schedule(sol: Solution, sigma_m: float, *, block: int = 1, workers: int | None = None,
+def robust_schedule(sol: Solution, sigma_m: float, *, block: int = ROBUST_BLOCK, workers: int | None = None,
                     max_iter: int = 50, rtol: float = 1e-4) -> Solution:
     """``sol`` (a beam schedule) with every beam set replaced by the robust one for a per-axis
     position error of ``sigma_m`` [m] (module docstring); same points, clock and trajectory.
