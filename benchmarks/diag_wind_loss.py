@@ -12,7 +12,7 @@ controller and the transmitter know) and the truth T(t):
   the plan itself, on T, on E, and on p - (E - T) (the GPS error alone: the vehicle on the plan
   by its estimate, so truly off it by the estimate's error), on p + along-track part of T - p
   and on p + cross-track part;
-* levers, each on the *same* true track T (beams do not move the vehicle, so these are exact
+* levers, each on the *same* true track T (every ratio against the nominal plan's rate) (beams do not move the vehicle, so these are exact
   paired comparisons): the schedule point nearest to the estimate (beams by position, from the
   raw estimate and from a filtered one, :func:`beams.online.PositionFilter`), and a robust
   schedule given with ``--robust DIR`` (a plan folder whose solution has the same points).
@@ -43,14 +43,15 @@ def _ratio(sol, t, q) -> tuple[float, float]:
     return d.avg_weighted_sum_rate / sol.avg_weighted_sum_rate, d.worst_margin_db
 
 
-def _with_index(sol, t_nodes, idx_nodes, truth_t, truth_q, *, dt: float):
-    """Rate / planned and worst margin with beams ``idx_nodes`` at times ``t_nodes`` (uniform
-    grid of step ``dt``, midpoint rule) at the true track."""
+def _with_index(sol, t_nodes, idx_nodes, truth_t, truth_q, *, dt: float, planned: float | None = None):
+    """Rate / ``planned`` (default ``sol``'s) and worst margin with beams ``idx_nodes`` at times
+    ``t_nodes`` (uniform grid of step ``dt``, midpoint rule) at the true track."""
     from isac_mission.analysis import delivered as dl
     pos = _interp2(t_nodes, truth_t, truth_q)
     rate, margin = dl.evaluate(sol, idx_nodes, pos)
     lo, hi = dl.schedule_window_s(sol)
-    return float(rate.sum() * dt / (hi - lo)) / sol.avg_weighted_sum_rate, float(margin.min())
+    ref = sol.avg_weighted_sum_rate if planned is None else planned
+    return float(rate.sum() * dt / (hi - lo)) / ref, float(margin.min())
 
 
 def main() -> None:
@@ -133,15 +134,22 @@ def main() -> None:
     filt = np.array([f.update(ti, ei, vi) for ti, ei, vi in zip(t, E, V)])
     f_idx = np.array([nearest_point(q, sol.slot_s, ti, ei) for ti, ei in zip(t, filt)])
     lev["schedule point nearest the filtered estimate"] = _with_index(sol, tn, f_idx[k], tt, pt[:, :2], dt=dt)
+    ext = filt[k] + V[k] * (tn - t[k])[:, None]
+    x_idx = np.array([nearest_point(q, sol.slot_s, ti, ei) for ti, ei in zip(tn, ext)])
+    lev["schedule point nearest the filtered estimate, extrapolated between samples"] = _with_index(
+        sol, tn, x_idx, tt, pt[:, :2], dt=dt)
     true_idx = np.array([nearest_point(q, sol.slot_s, ti, ei) for ti, ei in zip(t, T)])
-    lev["schedule point nearest the truth (oracle)"] = _with_index(sol, tn, true_idx[k], tt, pt[:, :2], dt=dt)
+    lev["schedule point nearest the truth"] = _with_index(sol, tn, true_idx[k], tt, pt[:, :2], dt=dt)
     out["filtered_estimate_error_per_axis_m"] = stats((filt - T).ravel())
     for rd in args.robust:
         rs = Solution.load(rd)
+        nom = sol.avg_weighted_sum_rate           # every ratio against the nominal plan
         lev[f"robust schedule {rd.name} by plan time"] = _with_index(
-            rs, tn, dl.beams_in_force(rs, tn), tt, pt[:, :2], dt=dt)
+            rs, tn, dl.beams_in_force(rs, tn), tt, pt[:, :2], dt=dt, planned=nom)
         lev[f"robust schedule {rd.name} nearest the filtered estimate"] = _with_index(
-            rs, tn, f_idx[k], tt, pt[:, :2], dt=dt)
+            rs, tn, f_idx[k], tt, pt[:, :2], dt=dt, planned=nom)
+        lev[f"robust schedule {rd.name} nearest the filtered estimate, extrapolated"] = _with_index(
+            rs, tn, x_idx, tt, pt[:, :2], dt=dt, planned=nom)
         lev[f"robust schedule {rd.name}: own plan ratio"] = (
             rs.avg_weighted_sum_rate / sol.avg_weighted_sum_rate, float("nan"))
         out.setdefault("robust_planned", {})[rd.name] = rs.avg_weighted_sum_rate

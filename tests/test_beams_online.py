@@ -223,7 +223,7 @@ def test_review_uses_the_logged_nearest_beams(quick_plan_dir):
     tn = np.linspace(lo, hi, 4001)
     pn = np.column_stack([np.interp(tn, plan_t, sol.q[:, 0]), np.interp(tn, plan_t, sol.q[:, 1])])
     rate, _ = dl.evaluate(flown._WithBeams(sol, sol.w[:1], sol.Rs[:1]), np.zeros(tn.size, int), pn)
-    assert_allclose(got.avg_weighted_sum_rate, np.trapz(rate, tn) / (hi - lo), rtol=2e-3)
+    assert_allclose(got.avg_weighted_sum_rate, np.trapezoid(rate, tn) / (hi - lo), rtol=2e-3)
     assert got.avg_weighted_sum_rate < 0.99 * ref.avg_weighted_sum_rate
 
 
@@ -253,3 +253,26 @@ def test_robust_beams_raise_the_expected_rate_and_sense_over_the_error_set(quick
     assert mc_r >= mc_n * (1 - 1e-3)
     # the cubature is close to the Monte Carlo average it stands for
     assert_allclose(robust.expected_rate(sol, w, R, c, sigma), mc_r, rtol=0.02)
+
+
+def test_switches_ahead_follow_the_dead_reckoned_estimate(quick_plan_dir):
+    sol = Solution.load(quick_plan_dir)
+    ob = OnlineBeams(sol, solve=False)
+    i = sol.N // 2
+    v = (sol.q[i + 1] - sol.q[i]) / sol.slot_s
+    tau = i * sol.slot_s
+    ob.step(tau, sol.q[i], v)
+    got = ob.ahead(tau, horizon_s=sol.slot_s)
+    step = 0.5 * sol.slot_s
+    # brute force: the nearest point to q[i] + v s on the half-point grid, changes only
+    want, last = [], ob._nearest
+    for s in np.arange(step, sol.slot_s + 1e-9, step):
+        j = nearest_point(sol.q, sol.slot_s, tau + s, sol.q[i] + v * s)
+        if j != last:
+            want.append((tau + s, j))
+            last = j
+    assert [(b.applied_at_s, b.index) for b in got] == want
+    assert want and all(b.source == "nearest" for b in got)
+    for b in got:
+        ob.commit(b)
+    assert ob._nearest == want[-1][1]

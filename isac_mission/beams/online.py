@@ -82,6 +82,11 @@ def sensing_set(center_m, segment_m: np.ndarray, radius_m: float) -> np.ndarray:
 NEAREST_WINDOW_S = 2.0
 #: Time constant [s] of :class:`PositionFilter`'s correction toward the raw estimate.
 FILTER_TAU_S = 1.0
+#: :meth:`OnlineBeams.ahead` schedules the baseline's switches this far [s of plan time] past a
+#: telemetry sample (the next sample cancels what it has not reached): the telemetry (10 Hz)
+#: is slower than the schedule's points (18 a second on paper_px4), and beams held from one
+#: sample to the next lost 1.5-3 points of the rate (benchmarks/diag_wind_loss.py).
+AHEAD_S = 0.5
 
 
 def nearest_point(q_m: np.ndarray, slot_s: float, tau_s: float, pos_m,
@@ -113,10 +118,12 @@ class PositionFilter:
         self.tau_s = float(tau_s)
         self._t: float | None = None
         self._x: np.ndarray | None = None
+        self._v: np.ndarray | None = None
 
     def update(self, t_s: float, pos_m, vel_mps) -> np.ndarray:
         """The filtered position (2,) [m] after the sample at time ``t_s`` [s]."""
         p = np.asarray(pos_m, float).reshape(2)
+        self._v = np.asarray(vel_mps, float).reshape(2).copy()
         if self._x is None or self._t is None or t_s <= self._t or t_s - self._t > 5 * self.tau_s:
             self._t, self._x = float(t_s), p.copy()
             return self._x.copy()
@@ -125,6 +132,13 @@ class PositionFilter:
         k = 1.0 - math.exp(-dt / self.tau_s)
         self._t, self._x = float(t_s), pred + k * (p - pred)
         return self._x.copy()
+
+    def predict(self, t_s) -> np.ndarray | None:
+        """The filtered position dead-reckoned to time(s) ``t_s`` with the last velocity, (T, 2)."""
+        if self._x is None or self._v is None:
+            return None
+        dt = np.atleast_1d(np.asarray(t_s, float)) - self._t
+        return self._x[None, :] + dt[:, None] * self._v[None, :]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -375,6 +389,34 @@ class OnlineBeams:
                                 self._q[j], 0.0, j)
         self.nearest_changes += 1
         return BeamsInForce(self.sol.w[j], self.sol.Rs[j], "nearest", tau_s, None, self._q[j], 0.0, j)
+
+    def ahead(self, tau_s: float, horizon_s: float = AHEAD_S) -> list[BeamsInForce]:
+        """The baseline's switches after plan time ``tau_s`` (a sample just given to
+        :meth:`step`) up to ``horizon_s`` later, from the filtered estimate dead-reckoned with
+        the last velocity, at twice the schedule's point rate; [] while online beams are in
+        force or without beams by position. They are tentative: the caller puts each in force
+        at its time unless a newer sample came first, and calls :meth:`commit` for it."""
+        if not self.by_position or self._valid_until is not None:
+            return []
+        step = 0.5 * self.sol.slot_s
+        s = np.arange(step, float(horizon_s) + 1e-9, step)
+        pos = self.filter.predict(tau_s + s)
+        if pos is None:
+            return []
+        out, last = [], self._nearest
+        for si, p in zip(s, pos):
+            j = nearest_point(self._q, self.sol.slot_s, tau_s + float(si), p)
+            if j != last:
+                out.append(BeamsInForce(self.sol.w[j], self.sol.Rs[j], "nearest", tau_s + float(si),
+                                        None, self._q[j], 0.0, j))
+                last = j
+        return out
+
+    def commit(self, b: BeamsInForce) -> None:
+        """``b`` (from :meth:`ahead`) came into force."""
+        if b.source == "nearest" and self._valid_until is None:
+            self._nearest = b.index
+            self.nearest_changes += 1
 
     def step(self, tau_s: float, pos_m, vel_mps) -> BeamsInForce | None:
         """Filter the estimate, collect a finished solve (returned: in force from ``tau_s``),

@@ -78,6 +78,7 @@ class FlightRecorder:
         self.path = Path(path)
         self.beams = beams            # OnlineBeams or None (the schedule's beams)
         self._in_force = None         # the online BeamsInForce in force, None = the schedule's
+        self._pending: list = []      # (telemetry time, BeamsInForce) scheduled by beams.ahead()
         self.solution = solution
         self.start_radius_m = float(start_radius_m)
         self.use_flown_altitude = bool(use_flown_altitude)
@@ -180,6 +181,7 @@ class FlightRecorder:
             plan_t = None if self._t0 is None else t - self._t0
             n, planned = self._slot_and_planned(plan_t)
             alt = max(float(sample.rel_alt_m), 1.0) if self.use_flown_altitude else H
+            self._flush_pending(t)
             if self.beams is not None and plan_t is not None \
                     and plan_t <= (sol.N - 0.5) * sol.slot_s:       # to the end of the window
                 # telemetry velocity is NED: (east, north) = (vy, vx)
@@ -187,6 +189,10 @@ class FlightRecorder:
                 self._drain_beam_events(t)
                 if new is not None:
                     self._log_beams_locked(t, new)
+                # switches until the next sample, at the schedule's own pace (cancelled by it)
+                ahead = getattr(self.beams, "ahead", None)
+                if ahead is not None:
+                    self._pending = [(t + b.applied_at_s - plan_t, b) for b in ahead(plan_t)]
             if self._in_force is None:
                 rates, gains, thr = evaluate_at(sol, n, pos[:2], alt)
             else:
@@ -259,6 +265,16 @@ class FlightRecorder:
             warm_index=int(b.index)))
         rec.log("beams/solve_s", rr.Scalars(float(b.solve_s)))
 
+    def _flush_pending(self, t: float | None) -> None:
+        """Put the scheduled switches before telemetry time ``t`` in force (all for None), in
+        order; drop the rest (a newer sample decides from here)."""
+        for tb, b in self._pending:
+            if t is not None and tb >= t:
+                break
+            self._log_beams_locked(tb, b)
+            self.beams.commit(b)
+        self._pending = []
+
     def _drain_beam_events(self, t: float) -> None:
         ev = self.beams.events
         if ev:
@@ -327,6 +343,7 @@ class FlightRecorder:
             if not self._closed:
                 self._closed = True
                 try:
+                    self._flush_pending(None)
                     _close_stream(self._rec)
                 except BaseException as exc:
                     self._file.__exit__(type(exc), exc, exc.__traceback__)
