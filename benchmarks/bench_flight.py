@@ -33,6 +33,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 BIN = Path(sys.executable).parent
@@ -233,6 +235,31 @@ def main_wind(args) -> None:
                     out.write_text(json.dumps(results, indent=2, default=float) + "\n")
 
 
+def wind_table(results: dict) -> str:
+    """Markdown: one line per plan row, wind and mode; per seed delivered/planned, worst margin
+    and slot-time error max, then the mean / minimum over the seeds."""
+    groups: dict = {}
+    for key, r in results.items():
+        row, w, s, mode = key.split("/")
+        groups.setdefault((row, float(w[1:]), mode), []).append((int(s[1:]), r))
+    lines = ["| plan | wind m/s | mode | per seed: delivered / planned, worst margin, slot error max, "
+             "[schedule by time on the same track] | mean delivered / planned | worst margin (all seeds) "
+             "| load |", "|---|---|---|---|---|---|---|"]
+    for (row, w, mode), rs in sorted(groups.items(), key=lambda x: (x[0][0], -x[0][1], MODES.index(x[0][2]))):
+        rs.sort()
+        cells = []
+        for seed, r in rs:
+            c = f"s{seed}: {100 * r['ratio']:.1f} %, {r['worst_margin_db']:+.2f} dB, {r['max_slot_error_m']:.1f} m"
+            if r.get("beams_source", "schedule") != "schedule":
+                c += f" [{100 * r['schedule_beams_ratio']:.1f} %, {r['schedule_beams_worst_margin_db']:+.2f} dB]"
+            cells.append(c)
+        mean = np.mean([r["ratio"] for _, r in rs])
+        worst = min(r["worst_margin_db"] for _, r in rs)
+        loads = ", ".join(r["load"].split("/")[0] for _, r in rs)
+        lines.append(f"| {row} | {w:g} | {mode} | {'; '.join(cells)} | {100 * mean:.1f} % | {worst:+.2f} dB | {loads} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     from benchmarks.common import load, provenance
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -247,7 +274,12 @@ def main() -> None:
     ap.add_argument("--beams-rate-hz", type=float, default=2.0)
     ap.add_argument("--robust-m", type=float, default=0.7)
     ap.add_argument("--redo", action="store_true", help="fly rows already in the results again")
+    ap.add_argument("--table", action="store_true", help="print the wind results as a table and exit")
     args = ap.parse_args()
+    if args.table:
+        out = args.out if args.out.name != "bench_flight.json" else args.out.with_name("bench_flight_wind.json")
+        print(wind_table(json.loads(out.read_text())))
+        return
     args.plans.mkdir(parents=True, exist_ok=True)
     if args.wind is not None:
         if args.rows == ",".join(ROWS):
