@@ -276,3 +276,32 @@ def test_switches_ahead_follow_the_dead_reckoned_estimate(quick_plan_dir):
     for b in got:
         ob.commit(b)
     assert ob._nearest == want[-1][1]
+
+
+@pytest.mark.parametrize("args", [["--robust-m", "-0.5"], ["--robust-m", "nan"],
+                                  ["--robust-m", "0.5", "--mode", "hover"],
+                                  ["--robust-m", "0.5", "--sub-slots", "0"]])
+def test_plan_bad_robust_option_exits_2_naming_it(tmp_path, args):
+    from conftest import MISSIONS
+    r = run_isac_mission("plan", MISSIONS / "quick.toml", "--out", tmp_path / "o", *args, cwd=tmp_path,
+                         timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "--robust-m" in one_error_line(r)
+
+
+@pytest.mark.slow
+def test_plan_with_robust_beams_saves_the_robust_schedule(tmp_path):
+    from conftest import MISSIONS
+    out = tmp_path / "rob"
+    r = run_isac_mission("plan", MISSIONS / "quick_px4.toml", "--out", out, "--robust-m", "0.5",
+                         "--workers", "2", cwd=tmp_path, timeout=900)
+    assert r.returncode == 0, r.stderr
+    sol = Solution.load(out)
+    assert sol.diagnostics["robust_sigma_m"] == 0.5
+    # the saved rate is the robust beams' own at the planned points; the nominal one is kept
+    rate, _ = dl.evaluate(sol, np.arange(sol.N), sol.q)
+    assert_allclose(sol.avg_weighted_sum_rate, rate.mean(), rtol=1e-9)
+    assert sol.diagnostics["nominal_avg_weighted_sum_rate"] > 0.9 * sol.avg_weighted_sum_rate
+    # sensing holds at the schedule points (each is one of its beam set's points)
+    for i in range(0, sol.N, max(sol.N // 10, 1)):
+        assert _hand_margins(sol, sol.q[i:i + 1], sol.w[i], sol.Rs[i])[0] >= 1.0 - 1e-6
