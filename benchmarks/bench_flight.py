@@ -211,10 +211,13 @@ def main_wind(args) -> None:
     from benchmarks.common import load, provenance
     out = args.out if args.out.name != "bench_flight.json" else args.out.with_name("bench_flight_wind.json")
     results = json.loads(out.read_text()) if out.is_file() else {}
+    folders: dict = {}
     for wind in (float(w) for w in args.wind.split(",")):
         for seed in (int(x) for x in args.seeds.split(",")):
             for row in args.rows.split(","):
-                d, _ = ensure_plan(row, args.plans, args.workers)
+                if row not in folders:           # mission files rewritten once per run
+                    folders[row] = ensure_plan(row, args.plans, args.workers)[0]
+                d = folders[row]
                 for mode in args.modes.split(","):
                     key = f"{row}/w{wind:g}/s{seed}/{mode}"
                     if key in results and not args.redo:
