@@ -5,6 +5,8 @@ on 127.0.0.1 (the refusing vehicle is a bare pymavlink responder: it is not one 
 
 from __future__ import annotations
 
+import re
+
 import threading
 
 import numpy as np
@@ -118,14 +120,17 @@ def test_fly_offboard_with_online_beams_records_the_online_beams_in_force(sitl, 
                          timeout=600)
     assert r.returncode == 0, r.stderr
     line = next(ln for ln in r.stderr.splitlines() if ln.startswith("online beams:"))
-    solves = int(line.split(":")[1].split("solves")[0])
-    expired = int(line.split(",")[-1].split("expired")[0])   # each puts the schedule back: a row
+    count = {k: int(re.search(rf"(\d+) {k}", line).group(1))
+             for k in ("solves", "kept the schedule's", "by position")}
     data = read_rrd(rec)
     assert data.text("beams/mode").startswith("online")
     sources = [s for _, s in data.component("beams/in_force", "source", FLIGHT_TIMELINE)]
     sources = [s[0] if isinstance(s, list) else s for s in sources]
-    assert len(sources) == solves + expired and solves >= 2
-    assert set(sources) <= {"online", "schedule"} and "online" in sources
+    # a row per adopted solve and per change of the beams by position (the baseline)
+    adopted = count["solves"] - count["kept the schedule's"]
+    assert len(sources) == adopted + count["by position"] and count["solves"] >= 2
+    assert sources.count("online") == adopted
+    assert set(sources) <= {"online", "nearest"} and "online" in sources and "nearest" in sources
     sol = Solution.load(quick_plan_dir)
     lb = logged_beams(data, sol)
     power = np.sum(np.abs(lb.w) ** 2, axis=(1, 2)) + np.real(np.trace(lb.R, axis1=1, axis2=2))
@@ -133,6 +138,6 @@ def test_fly_offboard_with_online_beams_records_the_online_beams_in_force(sitl, 
     online_flag = data.scalars("beams/online", FLIGHT_TIMELINE)
     assert online_flag.values.max() == 1.0
     rep = review_flight(sol, rec)
-    assert rep.beams_source == "online" and rep.online_updates + rep.schedule_updates == len(sources)
+    assert rep.beams_source == "online" and rep.online_updates == adopted
     assert rep.position_source == "true"           # sitl-mock's TRUE_NED, not the estimate
     assert rep.delivered_schedule is not None and rep.delivered > 0
