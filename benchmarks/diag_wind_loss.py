@@ -66,6 +66,7 @@ def main() -> None:
     ap.add_argument("rrd", type=Path)
     ap.add_argument("--robust", type=Path, action="append", default=[],
                     help="a plan folder with a robust schedule on the same points")
+    ap.add_argument("--filter-tau", type=float, default=None, help="PositionFilter time constant [s]")
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
     sol = Solution.load(args.plan)
@@ -127,7 +128,7 @@ def main() -> None:
     lev = {"schedule by plan time": _with_index(sol, tn, by_time, tt, pt[:, :2], dt=dt)}
     raw_idx = np.array([nearest_point(q, sol.slot_s, ti, ei) for ti, ei in zip(t, E)])
     lev["schedule point nearest the raw estimate"] = _with_index(sol, tn, raw_idx[k], tt, pt[:, :2], dt=dt)
-    f = PositionFilter()
+    f = PositionFilter() if args.filter_tau is None else PositionFilter(args.filter_tau)
     # the mock reports the true velocity (its EKF's velocity is not perturbed)
     vt = np.gradient(pt[:, :2], tt, axis=0)
     V = _interp2(t, tt, vt)
