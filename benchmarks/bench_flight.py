@@ -35,6 +35,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 BIN = Path(sys.executable).parent
@@ -46,7 +48,11 @@ ROWS = {
     "paper_kin": ("missions/paper.toml", "paper.toml, kinematic (V 30 m/s)"),
     "paper_px4_kin": ("paper_px4_kinematic.toml", "paper_px4.toml without max_accel_mps2, kinematic"),
     "paper_px4_dyn": ("missions/paper_px4.toml", "paper_px4.toml (V 20, A 3), dynamics-aware"),
+    "quick_rob05": ("quick_dyn", "quick_px4.toml, beams robust to 0.5 m (plan --robust-m 0.5)"),
+    "paper_px4_rob05": ("paper_px4_dyn", "paper_px4.toml, beams robust to 0.5 m (plan --robust-m 0.5)"),
 }
+#: Robust rows: the base row's plan with robust_schedule(sigma) (what ``plan --robust-m`` saves).
+ROBUST_ROWS = {"quick_rob05": 0.5, "paper_px4_rob05": 0.5}
 
 
 def _free_port() -> int:
@@ -72,6 +78,13 @@ def ensure_plan(row: str, plans: Path, workers: int | None) -> tuple[Path, float
     from isac_mission.flight.compiler import prepare
     from isac_mission.solution import Solution
     d = plans / row
+    if row in ROBUST_ROWS and not (d / "solution.npz").is_file():
+        from isac_mission.beams.robust import robust_schedule
+        base, _ = ensure_plan(ROWS[row][0], plans, workers)
+        t0 = time.perf_counter()
+        rs = robust_schedule(Solution.load(base), ROBUST_ROWS[row], workers=workers)
+        write_plan_outputs(rs, rs.scenario, d, scenario_text=None, compiled=None)
+        return d, time.perf_counter() - t0
     if (d / "solution.npz").is_file():
         # the current mapping / compiler (a dynamics-aware plan becomes its predicted flight)
         sol, compiled = prepare(Solution.load(d), workers=workers)
@@ -140,7 +153,8 @@ WIND_GUST_MPS = 3.0
 WIND_GPS_NOISE_M = 0.5
 FAST_CLIMB = ["MPC_Z_VEL_MAX_UP=8", "MPC_Z_V_AUTO_UP=8", "MPC_Z_VEL_MAX_DN=4", "MPC_Z_V_AUTO_DN=4",
               "MPC_LAND_SPEED=3"]
-MODES = ("mission", "mission_online", "mission_replan", "offboard", "online", "robust", "replan")
+MODES = ("mission", "mission_online", "mission_nearest", "mission_replan", "offboard", "nearest",
+         "online", "robust", "replan")
 
 
 #: ``mission_replan``: fly --replan in mission mode (env BENCH_REPLAN_OPTS overrides these).
@@ -173,6 +187,8 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
         cmd += ["--offboard", "--rate-hz", "50"]
     if mode in ("online", "robust", "mission_online"):
         cmd += ["--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
+    if mode in ("nearest", "mission_nearest"):
+        cmd += ["--beams", "nearest"]
     if mode == "robust":
         cmd += ["--robust-m", str(robust_m)]
     up, wall = _run_on_mock(mock_cmd, cmd, rrd.with_suffix(".mock.log"))
@@ -181,9 +197,13 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
     sol = Solution.load(d)
     r = review_flight(sol, rrd)
     est = review_flight(sol, rrd, use_truth=False)
-    online = next((ln for ln in up.stderr.splitlines() if ln.startswith("online beams:")), None)
+    online = next((ln for ln in up.stderr.splitlines()
+                   if ln.startswith(("online beams:", "beams by position:"))), None)
     replans = next((ln for ln in up.stderr.splitlines() if ln.startswith("re-plans:")), None)
+    nominal = float(sol.diagnostics.get("nominal_avg_weighted_sum_rate", r.planned))
     return {"mode": mode, "wind_mps": wind_mps, "seed": seed, "planned": r.planned,
+            "nominal_planned": nominal, "ratio_vs_nominal": r.delivered / nominal,
+            "robust_sigma_m": sol.diagnostics.get("robust_sigma_m"),
             "delivered": r.delivered, "ratio": r.ratio, "worst_margin_db": r.worst_margin_db,
             "position_source": r.position_source, "beams_source": r.beams_source,
             "schedule_beams_delivered": r.delivered_schedule,
@@ -202,10 +222,13 @@ def main_wind(args) -> None:
     from benchmarks.common import load, provenance
     out = args.out if args.out.name != "bench_flight.json" else args.out.with_name("bench_flight_wind.json")
     results = json.loads(out.read_text()) if out.is_file() else {}
+    folders: dict = {}
     for wind in (float(w) for w in args.wind.split(",")):
         for seed in (int(x) for x in args.seeds.split(",")):
             for row in args.rows.split(","):
-                d, _ = ensure_plan(row, args.plans, args.workers)
+                if row not in folders:           # mission files rewritten once per run
+                    folders[row] = ensure_plan(row, args.plans, args.workers)[0]
+                d = folders[row]
                 for mode in args.modes.split(","):
                     key = f"{row}/w{wind:g}/s{seed}/{mode}"
                     if key in results and not args.redo:
@@ -218,11 +241,37 @@ def main_wind(args) -> None:
                         continue
                     r.update(row=row, speedup=args.speedup, load=load(), provenance=provenance())
                     results[key] = r
-                    print(f"{key:34s} delivered/planned {100 * r['ratio']:5.1f} %  worst margin "
+                    print(f"{key:34s} delivered/planned {100 * r['ratio']:5.1f} %  "
+                          f"(/ nominal plan {100 * r['ratio_vs_nominal']:5.1f} %)  worst margin "
                           f"{r['worst_margin_db']:+6.2f} dB  (schedule beams same track "
                           f"{100 * r['schedule_beams_ratio']:5.1f} %, {r['schedule_beams_worst_margin_db']:+.2f} dB)"
                           f"  slot error max {r['max_slot_error_m']:.1f} m", flush=True)
                     out.write_text(json.dumps(results, indent=2, default=float) + "\n")
+
+
+def wind_table(results: dict) -> str:
+    """Markdown: one line per plan row, wind and mode; per seed delivered/planned, worst margin
+    and slot-time error max, then the mean / minimum over the seeds."""
+    groups: dict = {}
+    for key, r in results.items():
+        row, w, s, mode = key.split("/")
+        groups.setdefault((row, float(w[1:]), mode), []).append((int(s[1:]), r))
+    lines = ["| plan | wind m/s | mode | per seed: delivered / planned, worst margin, slot error max, "
+             "[schedule by time on the same track] | mean delivered / planned | worst margin (all seeds) "
+             "| load |", "|---|---|---|---|---|---|---|"]
+    for (row, w, mode), rs in sorted(groups.items(), key=lambda x: (x[0][0], -x[0][1], MODES.index(x[0][2]))):
+        rs.sort()
+        cells = []
+        for seed, r in rs:
+            c = f"s{seed}: {100 * r['ratio']:.1f} %, {r['worst_margin_db']:+.2f} dB, {r['max_slot_error_m']:.1f} m"
+            if r.get("beams_source", "schedule") != "schedule":
+                c += f" [{100 * r['schedule_beams_ratio']:.1f} %, {r['schedule_beams_worst_margin_db']:+.2f} dB]"
+            cells.append(c)
+        mean = np.mean([r["ratio"] for _, r in rs])
+        worst = min(r["worst_margin_db"] for _, r in rs)
+        loads = ", ".join(r["load"].split("/")[0] for _, r in rs)
+        lines.append(f"| {row} | {w:g} | {mode} | {'; '.join(cells)} | {100 * mean:.1f} % | {worst:+.2f} dB | {loads} |")
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -239,7 +288,12 @@ def main() -> None:
     ap.add_argument("--beams-rate-hz", type=float, default=2.0)
     ap.add_argument("--robust-m", type=float, default=0.7)
     ap.add_argument("--redo", action="store_true", help="fly rows already in the results again")
+    ap.add_argument("--table", action="store_true", help="print the wind results as a table and exit")
     args = ap.parse_args()
+    if args.table:
+        out = args.out if args.out.name != "bench_flight.json" else args.out.with_name("bench_flight_wind.json")
+        print(wind_table(json.loads(out.read_text())))
+        return
     args.plans.mkdir(parents=True, exist_ok=True)
     if args.wind is not None:
         if args.rows == ",".join(ROWS):

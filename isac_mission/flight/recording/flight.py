@@ -83,6 +83,7 @@ class FlightRecorder:
         self.beams = beams            # OnlineBeams or None (the schedule's beams)
         self._in_force = None         # the online BeamsInForce in force, None = the schedule's
         self._replan = None           # (rest Solution, plan clock of its t = 0) of the last applied re-plan
+        self._pending: list = []      # (telemetry time, BeamsInForce) scheduled by beams.ahead()
         self.solution = solution
         self.start_radius_m = float(start_radius_m)
         self.use_flown_altitude = bool(use_flown_altitude)
@@ -129,9 +130,7 @@ class FlightRecorder:
             rec.log(f"rates/user_{k}", rr.SeriesLines(names=f"user {k}"), static=True)
         rec.log("rates/sum", rr.SeriesLines(names="weighted sum", widths=2.5), static=True)
         b = self.beams
-        mode = ("schedule: the plan's beams by plan time" if b is None else
-                f"online: re-optimised at the telemetry position at {b.rate_hz:g} Hz (plan clock), "
-                f"robust radius {b.robust_m:g} m, warm-started from the schedule")
+        mode = "schedule: the plan's beams by plan time" if b is None else b.kind
         rec.log("beams/mode", rr.TextDocument(mode, media_type=rr.MediaType.TEXT), static=True)
         self._heat = _Heatmap(sol, extent, step)
         self._heat.log_static(rec)
@@ -187,6 +186,7 @@ class FlightRecorder:
             plan_t = None if self._t0 is None else t - self._t0
             n, planned = self._slot_and_planned(plan_t)
             alt = max(float(sample.rel_alt_m), 1.0) if self.use_flown_altitude else H
+            self._flush_pending(t)
             if self.beams is not None and plan_t is not None \
                     and plan_t <= (sol.N - 0.5) * sol.slot_s:       # to the end of the window
                 # telemetry velocity is NED: (east, north) = (vy, vx)
@@ -194,6 +194,10 @@ class FlightRecorder:
                 self._drain_beam_events(t)
                 if new is not None:
                     self._log_beams_locked(t, new)
+                # switches until the next sample, at the schedule's own pace (cancelled by it)
+                ahead = getattr(self.beams, "ahead", None)
+                if ahead is not None:
+                    self._pending = [(t + b.applied_at_s - plan_t, b) for b in ahead(plan_t)]
             if self._in_force is None and self._replan is not None and plan_t is not None:
                 rest, off = self._replan
                 k = int(beams_in_force(rest, plan_t - off))
@@ -257,7 +261,7 @@ class FlightRecorder:
             self._log_beams_locked(float(time_s), beams)
 
     def _log_beams_locked(self, t: float, b) -> None:
-        self._in_force = b if b.source == "online" else None
+        self._in_force = b if b.source != "schedule" else None    # "online" or "nearest"
         rec = self._rec
         rec.set_time(FLIGHT_TIMELINE, duration=t)
         w, R = np.asarray(b.w, complex), np.asarray(b.R, complex)
@@ -288,6 +292,16 @@ class FlightRecorder:
                 w_re=w.real.ravel(), w_im=w.imag.ravel(), R_re=R.real.ravel(), R_im=R.imag.ravel(),
                 shape=np.array(w.shape, dtype=np.int64), slot_s=float(rest.slot_s),
                 offset_s=float(offset_s), points=int(w.shape[0])))
+
+    def _flush_pending(self, t: float | None) -> None:
+        """Put the scheduled switches before telemetry time ``t`` in force (all for None), in
+        order; drop the rest (a newer sample decides from here)."""
+        for tb, b in self._pending:
+            if t is not None and tb >= t:
+                break
+            self._log_beams_locked(tb, b)
+            self.beams.commit(b)
+        self._pending = []
 
     def _drain_beam_events(self, t: float) -> None:
         ev = self.beams.events
@@ -357,6 +371,7 @@ class FlightRecorder:
             if not self._closed:
                 self._closed = True
                 try:
+                    self._flush_pending(None)
                     _close_stream(self._rec)
                 except BaseException as exc:
                     self._file.__exit__(type(exc), exc, exc.__traceback__)
