@@ -91,8 +91,8 @@ def main(argv=None) -> int:
     ap.add_argument("--one-point", choices=sw.MODES, default=None)
     ap.add_argument("--no-continuation", action="store_true",
                     help="skip the continuation pass (rows as the point files hold them)")
-    ap.add_argument("--comm-only", action="store_true",
-                    help="mobile sweeps also plan the comm-only design (Gamma = 0 rows)")
+    ap.add_argument("--no-comm-only", action="store_true",
+                    help="mobile sweeps without the comm-only design (planned by default)")
     ap.add_argument("--quick", action="store_true",
                     help="quick.toml, hover, gamma -45,-40,-37 and antennas 4,6,8; no copies")
     args = ap.parse_args(argv)
@@ -123,8 +123,8 @@ def main(argv=None) -> int:
             load0 = os.getloadavg()[0]
             t = time.perf_counter()
             designs = sw.DEFAULT_DESIGNS[mode]
-            if args.comm_only and "comm-only" not in designs:
-                designs = designs + ("comm-only",)
+            if args.no_comm_only:
+                designs = tuple(d for d in designs if d != "comm-only")
             res = sw.run_sweep(sc, kind, values, mode=mode, out_dir=out, workers=args.workers,
                                designs=designs, continuation=not args.no_continuation)
             wall = time.perf_counter() - t

@@ -94,6 +94,12 @@ def test_antenna_sweep_is_monotone_by_continuation(quick, tmp_path):
         rates = cont.summarise(res.rows, "antennas", design)
         assert len(rates) == 2
         assert rates[1] >= rates[0] * (1 - 5e-4), (design, rates)
+    # comm-only also started from the ISAC solution of the same M (a relaxation of it)
+    rate = {(r["value"], r["design"]): r["avg_weighted_sum_rate"] for r in res.rows}
+    for m in (4, 6):
+        assert rate[m, "comm-only"] >= rate[m, "isac"] * (1 - 1e-9), (m, rate)
+        data = sw.read_point(tmp_path / "points" / f"{sw.point_name('antennas', m, 'hover', 'comm-only')}.json")
+        assert data["isac_start"] == {"from": f"isac at {m}", "from_rate": rate[m, "isac"]}
     # the stored solutions are what the rows say
     for r in res.rows:
         name = sw.point_name("antennas", r["value"], "hover", r["design"])

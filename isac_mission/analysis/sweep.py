@@ -8,7 +8,8 @@ mode       designs (CSV order)                          figures
 =========  ==========================================  ==========================================
 hover      isac, comm-only, sensing-only  (P1, P9)      ``sweep_<kind>.png`` (Fig. 3 for gamma),
                                                         ``hover_locations.png`` (Fig. 2, gamma)
-mobile     isac, fly-hover-fly, straight  (P2, FHF, SF) ``sweep_<kind>.png`` (Figs 10 and 11)
+mobile     isac, fly-hover-fly, straight,              ``sweep_<kind>.png`` (Figs 10 and 11)
+           comm-only  (P2, FHF, SF, P2 at Gamma = 0)
 =========  ==========================================  ==========================================
 
 The scenario is swept exactly as given: only ``radio.gamma_db`` (kind ``gamma``, dB, ``-inf`` =
@@ -39,7 +40,8 @@ Output folder
     Gamma-independent designs comm-only and sensing-only are planned once per antenna count in a
     gamma sweep and their result copied to every Gamma), ``scenario`` (the solved scenario's TOML
     tables), ``continuation`` (once the continuation pass checked the point: the neighbour's
-    value and rate it started from) and, for errors, ``traceback``.
+    value and rate it started from), ``isac_start`` (comm-only points, once started from the
+    ISAC solution: its value and rate) and, for errors, ``traceback``.
 ``points/<name>.npz``
     the point's solution arrays ``q``, ``w``, ``Rs`` (the start of the neighbour's
     continuation, :mod:`continuation`); copied GAMMA_FREE points have none.
@@ -99,7 +101,7 @@ KINDS = ("gamma", "antennas")
 MODES = ("hover", "mobile")
 #: Designs planned per point, in CSV order (the proposed design first).
 DEFAULT_DESIGNS = {"hover": ("isac", "comm-only", "sensing-only"),
-                   "mobile": ("isac", "fly-hover-fly", "straight")}
+                   "mobile": ("isac", "fly-hover-fly", "straight", "comm-only")}
 #: Every design the planners accept, in CSV order (``designs=`` may pick any of them).
 ALL_DESIGNS = {"hover": ("isac", "comm-only", "sensing-only"),
                "mobile": ("isac", "fly-hover-fly", "straight", "comm-only", "sensing-only")}
@@ -761,30 +763,64 @@ def _comm_only_arrays(pdir: Path, kind: str, v, values, mode: str,
 
 def _comm_only_from_isac(sc: Scenario, kind: str, seq: list, mode: str, method: str,
                          pdir: Path, existing: dict, workers: int, notes: list[str]) -> None:
-    """Gamma sweeps: comm-only (Gamma = 0, planned once) also starts from the best ISAC
-    solution of the sweep, which is feasible for it: comm-only >= ISAC at every Gamma by
-    construction. Every copy of the comm-only point is updated when that start wins."""
+    """comm-only also starts from the ISAC solution, which is feasible for it (comm-only is
+    ISAC with Gamma = 0, a relaxation): comm-only >= ISAC at every point by construction.
+
+    Gamma sweeps: comm-only is planned once (Gamma-free), so it starts from the best ISAC
+    solution of the sweep and every copy of the comm-only point is updated when that start wins.
+    M sweeps: at every M, from the ISAC solution of the same M (before comm-only's own
+    continuation along M, which then carries the improvement to larger M)."""
+    if kind == "gamma":
+        isac = [(existing[n]["row"]["avg_weighted_sum_rate"], v) for v in seq
+                if (n := point_name(kind, v, mode, "isac")) in existing
+                and existing[n]["row"]["feasible"]]
+        comm = [point_name(kind, v, mode, "comm-only") for v in seq
+                if point_name(kind, v, mode, "comm-only") in existing]
+        groups = [(max(isac)[1], comm)] if isac and comm else []
+    else:
+        groups = [(v, [point_name(kind, v, mode, "comm-only")]) for v in seq
+                  if point_name(kind, v, mode, "comm-only") in existing]
+    won = []
+    for v_i, comm in groups:
+        if _comm_only_from_isac_at(sc, kind, v_i, comm, mode, method, pdir, existing, workers):
+            won.append(value_token(kind, v_i))
+    if won:
+        notes.append(f"comm-only: improved by starting from the ISAC solution at "
+                     f"{', '.join(won)}")
+
+
+#: Point-file keys kept when a point is rewritten by the continuation pass.
+_RECORD_KEYS = ("format", "version", "fingerprint", "status", "row", "q_m", "computed_at",
+                "scenario", "continuation", "isac_start", "traceback")
+
+
+def _comm_only_from_isac_at(sc: Scenario, kind: str, v_i, comm: list[str], mode: str,
+                            method: str, pdir: Path, existing: dict, workers: int) -> bool:
+    """Plan comm-only from the ISAC solution at ``v_i`` and update the comm-only points
+    ``comm`` if it (or the start itself) beats them. The point's ``isac_start`` mark
+    {"from", "from_rate"} skips the work on a re-run while that ISAC result is unchanged.
+    Returns whether the ISAC start won."""
     from . import continuation as cont
 
-    isac = [(existing[n]["row"]["avg_weighted_sum_rate"], v) for v in seq
-            if (n := point_name(kind, v, mode, "isac")) in existing
-            and existing[n]["row"]["feasible"]]
-    comm = [point_name(kind, v, mode, "comm-only") for v in seq
-            if point_name(kind, v, mode, "comm-only") in existing]
-    if not isac or not comm:
-        return
-    rate_i, v_i = max(isac)
-    prev = _read_npz(pdir / f"{point_name(kind, v_i, mode, 'isac')}.npz")
+    name_i = point_name(kind, v_i, mode, "isac")
+    data_i = existing.get(name_i)
+    if data_i is None or not data_i["row"]["feasible"]:
+        return False
+    rate_i = float(data_i["row"]["avg_weighted_sum_rate"])
+    prev = _read_npz(pdir / f"{name_i}.npz")
     tag = f"isac at {value_token(kind, v_i)}"
     first = existing[comm[0]]
-    mark = first.get("continuation") or {}
+    # (point files of Gamma sweeps from before the ``isac_start`` key kept it in ``continuation``)
+    mark = first.get("isac_start") or first.get("continuation") or {}
     if prev is None or (mark.get("from") == tag and mark.get("from_rate") == rate_i):
-        return
+        return False
     t0 = time.perf_counter()
     start, sol = cont.continued_solution(_point_scenario(sc, kind, v_i), prev, mode,
                                          "comm-only", method, workers)
     row = first["row"]
     best, best_rate = None, row["avg_weighted_sum_rate"] if row["feasible"] else -math.inf
+    if not math.isfinite(best_rate):
+        best_rate = -math.inf
     for cand in (start, sol):
         if cand is not None and cand.feasible and cont.better(cand.avg_weighted_sum_rate,
                                                               best_rate):
@@ -801,15 +837,11 @@ def _comm_only_from_isac(sc: Scenario, kind: str, seq: list, mode: str, method: 
                            + time.perf_counter() - t0)
             _write_npz_atomic(pdir / f"{name}.npz", {"q": best.q, "w": best.w, "Rs": best.Rs})
             data = dict(data, status="ok", row=new_row, q_m=best.q.tolist())
-        data["continuation"] = {"from": tag, "from_rate": rate_i}
-        rec = {k: data[k] for k in ("format", "version", "fingerprint", "status", "row", "q_m",
-                                    "computed_at", "scenario", "continuation", "traceback")
-               if k in data}
+        data["isac_start"] = {"from": tag, "from_rate": rate_i}
+        rec = {k: data[k] for k in _RECORD_KEYS if k in data}
         _write_json_atomic(pdir / f"{name}.json", rec)
         existing[name] = read_point(pdir / f"{name}.json")
-    if best is not None:
-        notes.append(f"comm-only: improved by starting from the ISAC solution at "
-                     f"{value_token(kind, v_i)}")
+    return best is not None
 
 
 def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: str,
@@ -824,7 +856,7 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
 
     seq = cont.order(kind, list(values))
     for design in designs:
-        if kind == "gamma" and design == "comm-only" and "isac" in designs:
+        if design == "comm-only" and "isac" in designs:
             _comm_only_from_isac(sc, kind, seq, mode, method, pdir, existing, workers, notes)
         if design not in cont.CONTINUED[mode] or (kind == "gamma" and design in GAMMA_FREE):
             continue
@@ -877,9 +909,7 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
                                         "from_rate": prev_rate}
                 if comm_rate is not None:
                     data["continuation"]["comm_rate"] = comm_rate
-                rec = {k: data[k] for k in ("format", "version", "fingerprint", "status", "row",
-                                            "q_m", "computed_at", "scenario", "continuation",
-                                            "traceback") if k in data}
+                rec = {k: data[k] for k in _RECORD_KEYS if k in data}
                 _write_json_atomic(pdir / f"{name}.json", rec)
                 existing[name] = read_point(pdir / f"{name}.json")
             if row["feasible"] and arrays is not None:
