@@ -2,7 +2,8 @@
 
 * ISAC (and comm-only) rate non-increasing in Gamma, non-decreasing in M, within 0.05 %;
 * hover sweeps on symmetric layouts: both mirror optima reported (the ``optima_m`` column);
-* mobile sweeps: ISAC >= max(FHF, SF) - 0.01 % on every row.
+* mobile sweeps: ISAC >= max(FHF, SF) - 0.01 % on every row;
+* comm-only >= ISAC on every row that has both (comm-only is the relaxation Gamma = 0).
 
     .venv/bin/python benchmarks/check_sweeps.py [CSV ...]
 """
@@ -43,6 +44,16 @@ def check(path: Path) -> list[str]:
         out.append(f"{path.name}: {design} monotone within 0.05 %: "
                    f"{'yes' if not bad else 'NO (' + ', '.join(bad) + ')'}; "
                    f"{cont} of {len(mine)} rows from continuation")
+    # comm-only is ISAC with Gamma = 0 (a relaxation): comm-only >= ISAC on every row
+    comm = {r["value"]: r["avg_weighted_sum_rate"] for r in rows if r["design"] == "comm-only"}
+    isac = {r["value"]: r["avg_weighted_sum_rate"] for r in rows if r["design"] == "isac"}
+    both = sorted(set(comm) & set(isac))
+    if both:
+        worst = min(both, key=lambda v: (comm[v] - isac[v]) / isac[v])
+        margin = (comm[worst] - isac[worst]) / isac[worst]
+        out.append(f"{path.name}: min over rows of (comm-only - ISAC) / ISAC = "
+                   f"{100 * margin:+.4f} % at {sw.value_token(kind, worst)} "
+                   f"({'met' if margin >= -1e-9 else 'NOT met'}: >= 0)")
     if mode == "hover":
         for design in ("isac", "comm-only"):
             mine = [r for r in rows if r["design"] == design]
