@@ -299,7 +299,8 @@ def test_auto_sweep_records_each_point_under_its_resolved_method(quick, tmp_path
 def test_mobile_sweep_matches_plan_mobile(quick, tmp_path):
     traj = pytest.importorskip("isac_mission.planning.trajectory")
     values = [-45.0, -40.0]
-    res = sw.run_sweep(quick, "gamma", values, mode="mobile", out_dir=tmp_path, workers=2)
+    res = sw.run_sweep(quick, "gamma", values, mode="mobile", out_dir=tmp_path, workers=2,
+                       designs=("isac", "fly-hover-fly", "straight"))
     assert sorted(p.name for p in res.figure_paths) == ["sweep_gamma.png"]
     rows = sw.read_csv(res.csv_path)
     assert [(r["value"], r["design"]) for r in rows] == [
