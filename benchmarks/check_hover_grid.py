@@ -1,7 +1,9 @@
 """Issue 16's hover goal on sweep points: the reported hover rate is within 0.05 % of the best
 point of a 1 m grid around the reported point.
 
-For each hover point file given (``<sweep out>/points/<kind>=<value>_hover_<design>.json``),
+For each hover point file given (``<sweep out>/points/<kind>=<value>_hover_<design>.json``; or a
+mobile fly-hover-fly point, whose hover point is the ISAC P1 optimum: its P1 rate is then the
+one evaluated at the reported point),
 the P3 optimum (:func:`isac_mission.planning.placement.evaluate_location`, the point's design
 and method) is evaluated at every point of a ``--step`` (1 m) grid of half-width ``--half``
 (2 m) around the reported hover point, twice per grid point: cold (the planner's own start) and
@@ -37,14 +39,18 @@ def check_point(path: Path, half_m: float, step_m: float) -> dict:
     if data is None:
         raise SystemExit(f"{path}: not a sweep point file")
     row = data["row"]
-    if row["mode"] != "hover" or not row["feasible"]:
-        raise SystemExit(f"{path}: not a feasible hover point")
+    fhf = row["mode"] == "mobile" and row["design"] == "fly-hover-fly"
+    if not row["feasible"] or not (row["mode"] == "hover" or fhf):
+        raise SystemExit(f"{path}: not a feasible hover or fly-hover-fly point")
     sc = im.parse_scenario(data["scenario"])
-    design = row["design"]
+    design = "isac" if fhf else row["design"]      # FHF hovers at the ISAC P1 optimum
     method = row["method"]
     q0 = np.array([row["x_m"], row["y_m"]], dtype=float)
     arrays = sw._read_npz(path.with_suffix(".npz"))
-    warm = (arrays["w"][0], arrays["Rs"][0]) if arrays is not None else None
+    warm = None
+    if arrays is not None:
+        n = int(np.argmin(np.linalg.norm(arrays["q"] - q0, axis=1))) if fhf else 0
+        warm = (arrays["w"][n], arrays["Rs"][n])
     offsets = np.arange(-half_m, half_m + 1e-9, step_m)
     best, best_q = -np.inf, None
     for dx in offsets:
@@ -57,7 +63,12 @@ def check_point(path: Path, half_m: float, step_m: float) -> dict:
             r = max(rates)
             if r > best:
                 best, best_q = r, q
-    rate = float(row["avg_weighted_sum_rate"])
+    if fhf:     # the row's rate is the trajectory's; the P1 rate is the one at q0
+        rate = max(placement.evaluate_location(sc, q0, design, method).objective,
+                   placement.evaluate_location(sc, q0, design, method, warm=warm).objective
+                   if warm is not None else -np.inf)
+    else:
+        rate = float(row["avg_weighted_sum_rate"])
     excess = (best - rate) / rate
     return {"point": path.stem, "x_m": q0[0], "y_m": q0[1], "rate": rate, "grid_best": best,
             "grid_best_at_m": best_q.tolist(), "excess": excess, "met": excess <= GOAL_RTOL,
