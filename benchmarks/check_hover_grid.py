@@ -1,0 +1,100 @@
+"""Issue 16's hover goal on sweep points: the reported hover rate is within 0.05 % of the best
+point of a 1 m grid around the reported point.
+
+For each hover point file given (``<sweep out>/points/<kind>=<value>_hover_<design>.json``; or a
+mobile fly-hover-fly point, whose hover point is the ISAC P1 optimum: its P1 rate is then the
+one evaluated at the reported point),
+the P3 optimum (:func:`isac_mission.planning.placement.evaluate_location`, the point's design
+and method) is evaluated at every point of a ``--step`` (1 m) grid of half-width ``--half``
+(2 m) around the reported hover point, twice per grid point: cold (the planner's own start) and
+warm-started from the reported beams (the point file's ``.npz``), keeping the better. The
+point's own scenario is rebuilt from the file. Prints one line per point: the reported rate,
+the best grid rate and where, and the relative excess of the grid's best over the reported rate
+(goal: <= 0.05 %).
+
+    .venv/bin/python benchmarks/check_hover_grid.py out/bench-sweeps/paper-gamma-hover/points/gamma=-43_hover_isac.json ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import isac_mission as im  # noqa: E402
+from isac_mission.analysis import sweep as sw  # noqa: E402
+from isac_mission.planning import placement  # noqa: E402
+
+GOAL_RTOL = 5e-4
+
+
+def check_point(path: Path, half_m: float, step_m: float) -> dict:
+    data = sw.read_point(path)
+    if data is None:
+        raise SystemExit(f"{path}: not a sweep point file")
+    row = data["row"]
+    fhf = row["mode"] == "mobile" and row["design"] == "fly-hover-fly"
+    if not row["feasible"] or not (row["mode"] == "hover" or fhf):
+        raise SystemExit(f"{path}: not a feasible hover or fly-hover-fly point")
+    sc = im.parse_scenario(data["scenario"])
+    design = "isac" if fhf else row["design"]      # FHF hovers at the ISAC P1 optimum
+    method = row["method"]
+    q0 = np.array([row["x_m"], row["y_m"]], dtype=float)
+    arrays = sw._read_npz(path.with_suffix(".npz"))
+    warm = None
+    if arrays is not None:
+        n = int(np.argmin(np.linalg.norm(arrays["q"] - q0, axis=1))) if fhf else 0
+        warm = (arrays["w"][n], arrays["Rs"][n])
+    offsets = np.arange(-half_m, half_m + 1e-9, step_m)
+    best, best_q = -np.inf, None
+    for dx in offsets:
+        for dy in offsets:
+            q = q0 + [dx, dy]
+            rates = [placement.evaluate_location(sc, q, design, method).objective]
+            if warm is not None:
+                rates.append(placement.evaluate_location(sc, q, design, method,
+                                                         warm=warm).objective)
+            r = max(rates)
+            if r > best:
+                best, best_q = r, q
+    if fhf:     # the row's rate is the trajectory's; the P1 rate is the one at q0
+        rate = max(placement.evaluate_location(sc, q0, design, method).objective,
+                   placement.evaluate_location(sc, q0, design, method, warm=warm).objective
+                   if warm is not None else -np.inf)
+    else:
+        rate = float(row["avg_weighted_sum_rate"])
+    excess = (best - rate) / rate
+    return {"point": path.stem, "x_m": q0[0], "y_m": q0[1], "rate": rate, "grid_best": best,
+            "grid_best_at_m": best_q.tolist(), "excess": excess, "met": excess <= GOAL_RTOL,
+            "grid_points": len(offsets) ** 2}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("points", nargs="+", type=Path)
+    ap.add_argument("--half", type=float, default=2.0, help="grid half-width [m]")
+    ap.add_argument("--step", type=float, default=1.0, help="grid step [m]")
+    ap.add_argument("--json", type=Path, default=None, help="also write the results here")
+    args = ap.parse_args(argv)
+    out = []
+    for p in args.points:
+        r = check_point(p, args.half, args.step)
+        out.append(r)
+        print(f"{r['point']}: reported ({r['x_m']:.3f}, {r['y_m']:.3f}) {r['rate']:.6f}; best of "
+              f"{r['grid_points']} grid points {r['grid_best']:.6f} at "
+              f"({r['grid_best_at_m'][0]:.3f}, {r['grid_best_at_m'][1]:.3f}); excess "
+              f"{100 * r['excess']:+.4f} % ({'met' if r['met'] else 'NOT met'}: <= 0.05 %)",
+              flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(out, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
