@@ -390,11 +390,21 @@ def is_dynamics_aware(sol: Any) -> bool:
     return sol.mode == "mobile" and getattr(sol, "max_accel_mps2", None) is not None
 
 
+def _compile_candidate(choice: tuple, sol: Any, end: str) -> Compiled:
+    tol, jerk = choice
+    return compile_with(sol, float(tol), end=end, jerk=float(jerk))
+
+
 def compile_mission(sol: Any, *, end: str = "land",
-                    tolerances_m: tuple = STRAIGHT_TOLS_M, jerks: tuple = JERKS) -> Compiled:
+                    tolerances_m: tuple = STRAIGHT_TOLS_M, jerks: tuple = JERKS,
+                    workers: int | None = 1) -> Compiled:
     """The mission, its parameters and the predicted flight of a dynamics-aware plan: the best
-    tolerance of ``tolerances_m`` and jerk of ``jerks`` (module docstring, step 3). A plan that is
-    already the predicted flight (:func:`fly_as_planned`) is compiled with its own choice."""
+    tolerance of ``tolerances_m`` and jerk of ``jerks`` (module docstring, step 3), the
+    candidates compiled across ``workers`` processes (None: all cores; the same result). A
+    plan that is already the predicted flight (:func:`fly_as_planned`) is compiled with its own
+    choice."""
+    from ..parallel import pmap
+
     if not is_dynamics_aware(sol):
         raise ValueError("compile_mission needs a mobile plan with max_accel_mps2")
     check_scenario(sol)
@@ -403,14 +413,15 @@ def compile_mission(sol: Any, *, end: str = "land",
         return compile_with(sol, float(d["mission_tolerance_m"]), end=end,
                             jerk=float(d["mission_params"]["MPC_JERK_AUTO"]))
     best = None
-    for jerk in jerks:
-        for tol in tolerances_m:
-            c = compile_with(sol, float(tol), end=end, jerk=float(jerk))
-            p = c.prediction
-            # the default jerk unless another is clearly better (0.5 % of the rate)
-            key = (p.worst_margin_db >= MARGIN_GOAL_DB, p.delivered * (1.005 if jerk == PX4_JERK_AUTO else 1.0))
-            if best is None or key > best[0]:
-                best = (key, c)
+    choices = [(tol, jerk) for jerk in jerks for tol in tolerances_m]
+    done = pmap(functools.partial(_compile_candidate, sol=sol, end=end), choices,
+                workers=workers, description="PX4 mission candidates")
+    for (tol, jerk), c in zip(choices, done):
+        p = c.prediction
+        # the default jerk unless another is clearly better (0.5 % of the rate)
+        key = (p.worst_margin_db >= MARGIN_GOAL_DB, p.delivered * (1.005 if jerk == PX4_JERK_AUTO else 1.0))
+        if best is None or key > best[0]:
+            best = (key, c)
     return best[1]
 
 
@@ -507,8 +518,13 @@ def prepare(sol: Any, *, workers: int | None = None, method: str = "fast") -> tu
     flight (:func:`fly_as_planned`); others are returned as they are (no compiled mission)."""
     if not is_dynamics_aware(sol) or sol.diagnostics.get("flown_as") == FLOWN_AS:
         return sol, None
-    c = compile_mission(sol)
+    import time
+
+    t0 = time.perf_counter()
+    c = compile_mission(sol, workers=workers)
+    t1 = time.perf_counter()
     flown = fly_as_planned(sol, c, workers=workers, method=method)
+    flown.diagnostics["plan_timing"] = {"compile_s": t1 - t0, "retime_s": time.perf_counter() - t1}
     # compiling ``flown`` gives the same items (its plan_q and choice): only the prediction changes
     return flown, dataclasses.replace(c, prediction=predict(flown, c.prediction.flight))
 
@@ -539,103 +555,157 @@ def write_mission(sol: Any, directory: str | Path, *, end: str = "land",
 # --------------------------------------------------------------------------- a plan PX4 flies
 #: ``diagnostics["flown_as"]`` of a plan that is its predicted PX4 flight.
 FLOWN_AS = "px4-mission-model"
-#: Beam re-optimisation along the predicted flight: SCA iterations per point (warm from the
-#: optimiser's schedule at the same instant, which is near the optimum a few metres away) and
-#: the sensing rows per point's interval (as the schedule: beams/schedule.SEGMENT_POINTS).
+#: Beam re-optimisation along the predicted flight: SCA iterations per beam set and their
+#: stopping tolerance (relative gain; the beam schedule's, beams.schedule.SCHEDULE_RTOL: each
+#: beam set starts from its neighbour's along the flight or from the optimiser's schedule at
+#: the same instant, whichever was solved nearer), and the sensing rows per point's interval of
+#: a per-point schedule (as the schedule: beams/schedule.SEGMENT_POINTS).
 RETIME_MAX_ITER = 30
+RETIME_RTOL = 1e-3
 RETIME_SEGMENT_POINTS = 3
 #: Largest distance [m] the predicted flight moves between two schedule points: the schedule is
 #: refined by an integer factor (at most RETIME_MAX_FACTOR) to keep to it. With beams held
 #: between points the continuous-time rate falls short of the points' average (interference
 #: nulls are sharp): 2.5 m at paper_px4's 20 m/s loses 2.2 %, half of it about 1.2 %.
+#: A schedule of beam sets (``rate_points`` L > 1, the segment problem over L points) keeps its
+#: beam sets within RETIME_SET_SPACING_M instead (the schedule's own spacing, 3.5 m).
 RETIME_SPACING_M = 1.25
+RETIME_SET_SPACING_M = 3.5
 RETIME_MAX_FACTOR = 4
 
 
-def _retime_chunk(item, sc, design: str, method: str, max_iter: int):
-    """Beams at a run of predicted positions, each warm from the optimiser's beams there (or
-    from the previous point's): the sensing constraint on the point's segment when feasible,
-    at the point otherwise, the optimiser's beams as a last resort (the margin says so)."""
+def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: float,
+              rates=None):
+    """Beams at ``q`` warm from ``warm``: the segment problem over the positions ``rates`` (with
+    sensing at ``seg``) when given, else P3 with the sensing constraint on the positions
+    ``seg`` when feasible there, at ``q`` otherwise; None when Gamma is infeasible at q."""
     from ..beams.schedule import segment_scenario
     from ..beams.sca import optimize_beams
+    from ..beams.segment import optimize_segment_beams
     from ..errors import InfeasibleProblem
 
-    points, segments, warms = item
+    if rates is not None:
+        try:
+            return optimize_segment_beams(sc, q, rates, design=design, warm=warm,
+                                          sensing_positions_m=seg, max_iter=max_iter, rtol=rtol)
+        except InfeasibleProblem:
+            seg = None
+    for s in ((segment_scenario(sc, q, seg),) if seg is not None else ()) + (sc,):
+        try:
+            return optimize_beams(s, q, method=method, design=design, warm=warm,
+                                  max_iter=max_iter, rtol=rtol)
+        except InfeasibleProblem:
+            continue
+    return None
+
+
+def _retime_chunk(item, sc, design: str, method: str, max_iter: int, rtol: float = RETIME_RTOL):
+    """Beams at a run of predicted positions (or beam sets: ``rates`` = each set's positions),
+    each warm from the optimiser's schedule at the same instant (solved at ``sources``) or from
+    the previous one, whichever was solved nearer: the sensing constraint on the point's (the
+    set's) segment when feasible, at the point otherwise, the optimiser's beams as a last resort
+    (the margin says so)."""
+    points, segments, warms, sources, rates = item
     out = []
-    prev = None
-    for q, seg, warm in zip(points, segments, warms):
-        best = None
-        for s in ((segment_scenario(sc, q, seg),) if seg is not None else ()) + (sc,):
-            for start in (warm, prev):
-                if start is None:
-                    continue
-                try:
-                    best = optimize_beams(s, q, method=method, design=design, warm=start,
-                                          max_iter=max_iter)
-                    break
-                except InfeasibleProblem:
-                    continue
-            if best is not None:
-                break
+    prev = prev_q = None
+    for i, (q, seg, warm) in enumerate(zip(points, segments, warms)):
+        start = warm
+        if prev is not None and np.linalg.norm(prev_q - q) < np.linalg.norm(sources[i] - q):
+            start = prev
+        best = _solve_at(q, seg, start, sc, design, method, max_iter, rtol,
+                         None if rates is None else rates[i])
+        if best is None and start is not warm:
+            best = _solve_at(q, seg, warm, sc, design, method, max_iter, rtol,
+                             None if rates is None else rates[i])
         wr = (best.w, best.R) if best is not None else warm
         out.append(wr)
-        prev = wr
+        prev, prev_q = wr, q
     return out
 
 
 def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
                    method: str = "fast", max_iter: int = RETIME_MAX_ITER,
-                   segment_points: int = RETIME_SEGMENT_POINTS) -> Any:
+                   segment_points: int = RETIME_SEGMENT_POINTS, rtol: float = RETIME_RTOL,
+                   set_spacing_m: float = RETIME_SET_SPACING_M) -> Any:
     """The plan as PX4's mission mode flies it: ``sol``'s schedule re-timed to the compiled
     mission's predicted flight (:mod:`px4_model`).
 
     Point i of the schedule (its own clock, i slot_s; 0 = the first waypoint reached) moves to
-    the predicted position at that instant and its beams are re-optimised there (eq. 14,
-    warm-started from ``sol``'s beams of the same instant), with the sensing constraint on the
-    predicted positions over the interval in which they are in force (``segment_points``,
-    :func:`beams.schedule.segment_scenario`); the schedule is refined by an integer factor where
-    the flight moves more than :data:`RETIME_SPACING_M` per point. The mission (``plan_q``, the optimiser's sparse
+    the predicted position at that instant and its beams are re-optimised there (eq. 14; SCA to
+    ``rtol``, warm-started from ``sol``'s beams of the same instant or from the previous beams
+    along the flight, :func:`_retime_chunk`). A schedule of beam sets (``rate_points`` L > 1,
+    :mod:`beams.segment`) keeps them: every group of L points gets one beam set, the segment
+    problem over the group's predicted positions with the sensing constraint there and at both
+    ends of its interval, as :func:`beams.schedule.dense_schedule` builds them; a per-point
+    schedule gets P3 per point with the sensing constraint on the predicted positions over the
+    interval in which its beams are in force (``segment_points``,
+    :func:`beams.schedule.segment_scenario`). The schedule is refined by an integer factor where
+    the flight moves more than :data:`RETIME_SPACING_M` per point (:data:`RETIME_SET_SPACING_M`
+    per beam set). The mission (``plan_q``, the optimiser's sparse
     trajectory, from which the compiler places the waypoints) is unchanged, so compiling the
     result gives the same items. ``diagnostics`` keep what the optimiser's schedule promised
     (``optimiser_avg_weighted_sum_rate``) and the predicted flight's end (``flight_end_s``)."""
+    from ..beams.location import resolve_method
     from ..parallel import default_workers, pmap
     from ..solution import Solution
 
     f = compiled.prediction.flight
-    # denser than the optimiser's schedule where the flight moves more than SPACING_M per point
+    design = sol.design if sol.design in ("isac", "comm-only", "sensing-only") else "isac"
+    L = int(sol.diagnostics.get("rate_points", 1) or 1)
+    if L < 2 or design not in ("isac", "comm-only") or resolve_method(method, sol.scenario.M) != "fast":
+        L = 1                  # per-point beams (the segment problem is the fast method's)
+    spacing = set_spacing_m / L if L > 1 else RETIME_SPACING_M
+    # denser than the optimiser's schedule where the flight moves more than spacing per point
     m = 1 if sol.N < 2 else int(min(max(math.ceil(
-        float(np.max(f.speeds_mps)) * sol.slot_s / RETIME_SPACING_M - 1e-9), 1), RETIME_MAX_FACTOR))
+        float(np.max(f.speeds_mps)) * sol.slot_s / spacing - 1e-9), 1), RETIME_MAX_FACTOR))
     dt = float(sol.slot_s) / m
     n_pts = (sol.N - 1) * m + 1
     t = np.arange(n_pts) * dt
     q = f.at(t)
-    segments: list = [None] * n_pts
-    if sol.gamma > 0 and segment_points > 0:
-        frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
-        ts = np.clip(t[:, None] + frac[None, :] * dt, t[0], t[-1])
-        segments = list(f.at(ts.reshape(-1)).reshape(n_pts, -1, 2))
-    near = np.clip(np.rint(np.arange(n_pts) / m).astype(int), 0, sol.N - 1)
+    near_pt = np.clip(np.rint(np.arange(n_pts) / m).astype(int), 0, sol.N - 1)
+    if L > 1:
+        # beam set b holds points floor(i / L + 1/2) = b, centred on point b L (dense_schedule)
+        beam_of = np.clip(np.floor(np.arange(n_pts) / L + 0.5).astype(int), 0, None)
+        groups = [np.flatnonzero(beam_of == b) for b in range(int(beam_of[-1]) + 1)]
+        centre = np.array([min(b * L, n_pts - 1) for b in range(len(groups))])
+        rates = [q[j] for j in groups]
+        segments: list = [None] * len(groups)
+        if sol.gamma > 0:
+            ends = [np.clip([t[j[0]] - 0.5 * dt, t[j[-1]] + 0.5 * dt], t[0], t[-1]) for j in groups]
+            segments = [np.vstack([f.at(e[:1]), q[j], f.at(e[1:])]) for e, j in zip(ends, groups)]
+    else:
+        beam_of = np.arange(n_pts)
+        centre = beam_of
+        rates = None
+        segments = [None] * n_pts
+        if sol.gamma > 0 and segment_points > 0:
+            frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
+            ts = np.clip(t[:, None] + frac[None, :] * dt, t[0], t[-1])
+            segments = list(f.at(ts.reshape(-1)).reshape(n_pts, -1, 2))
+    near = near_pt[centre]
     warms = [(sol.w[i], sol.Rs[i]) for i in near]
-    n_chunks = max(1, min(n_pts, 4 * (default_workers() if workers is None else max(1, workers))))
-    bounds = np.linspace(0, n_pts, n_chunks + 1).astype(int)
-    items = [(q[a:b], segments[a:b], warms[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-    design = sol.design if sol.design in ("isac", "comm-only", "sensing-only") else "isac"
+    n_sets = len(centre)
+    n_chunks = max(1, min(n_sets, 4 * (default_workers() if workers is None else max(1, workers))))
+    bounds = np.linspace(0, n_sets, n_chunks + 1).astype(int)
+    items = [(q[centre[a:b]], segments[a:b], warms[a:b], sol.q[near[a:b]],
+              None if rates is None else rates[a:b])
+             for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
     parts = pmap(functools.partial(_retime_chunk, sc=sol.scenario, design=design, method=method,
-                                   max_iter=int(max_iter)), items, workers=workers,
-                 description="beams along the PX4 flight")
+                                   max_iter=int(max_iter), rtol=float(rtol)), items,
+                 workers=workers, description="beams along the PX4 flight")
     beams = [wr for part in parts for wr in part]
     extra = dict(sol.diagnostics)
     extra.update(flown_as=FLOWN_AS,
                  optimiser_avg_weighted_sum_rate=float(extra.get("optimiser_avg_weighted_sum_rate",
                                                                  sol.avg_weighted_sum_rate)),
                  flight_end_s=float(f.times_s[-1]), mission_tolerance_m=compiled.tolerance_m,
-                 mission_params=dict(compiled.params), retime_factor=m)
+                 mission_params=dict(compiled.params), retime_factor=m, retime_rtol=float(rtol))
     if "sub_slots" in extra:           # the schedule's points per optimiser slot
         extra["sub_slots"] = int(extra["sub_slots"]) * m
-    if "rate_points" in extra:         # every point now has its own beams (no beam sets)
-        extra.update(rate_points=1, beam_sub_slots=extra.get("sub_slots"))
-    return Solution.build(sol.scenario, q, np.stack([b[0] for b in beams]),
-                          np.stack([b[1] for b in beams]), design=sol.design, mode=sol.mode,
-                          gamma=sol.gamma, slot_s=dt, iterations=sol.iterations,
+    if "rate_points" in extra:         # beam sets of L points (L = 1: every point its own)
+        extra.update(rate_points=L, beam_sub_slots=extra["sub_slots"] // L)
+    return Solution.build(sol.scenario, q, np.stack([beams[b][0] for b in beam_of]),
+                          np.stack([beams[b][1] for b in beam_of]), design=sol.design,
+                          mode=sol.mode, gamma=sol.gamma, slot_s=dt, iterations=sol.iterations,
                           history=sol.history, solve_s=sol.solve_s, feasible=sol.feasible,
                           diagnostics=extra)

@@ -45,7 +45,7 @@ import numpy as np
 from ..beams import (BEAM_DESIGNS, BeamResult, Design, Method, infeasible_here,
                          min_sensing_power, optimize_beams)
 from ..errors import InfeasibleProblem
-from ..parallel import pmap
+from ..parallel import default_workers, pmap
 from ..model.scenario import Scenario
 from ..solution import HoverOptima, Solution
 
@@ -459,12 +459,16 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
     # (``exhaustive`` is the grid search by definition: neither is done there.)
     n_polish = n_mirror = 0
     final_step = None
-    if screen:      # one of each mirror pair; the mirror evaluation below makes the other
+    if screen or (polish and not exhaustive):
+        # one of each mirror pair; the mirror evaluation below makes the other (polishing both
+        # of a pair doubles the work for the same optima: with a vertical ULA the objective is
+        # exactly mirror-symmetric, and the polish compares all 8 neighbours of its centre)
         optima = _drop_mirrored(optima, axes, sc)
     if not exhaustive and polish:
         polish_fn = functools.partial(_polish, sc=sc, design=design, method=method,
                                       spacing_m=sc.search_step_m / 2, within=within)
-        if screen:
+        n_workers = default_workers() if workers is None else max(1, int(workers))
+        if screen or len(optima) < n_workers:      # the neighbours of each step in parallel
             polished = [polish_fn(e, parallel=True, workers=workers) for e in optima]
         else:
             polished = pmap(polish_fn, optima, workers=workers, description="P1 polish")
