@@ -118,6 +118,25 @@ def test_the_saved_plan_is_its_predicted_px4_flight(px4_flight):
     assert_allclose([it["params"][:2] for it in plan], [[it.param1, it.param2] for it in again.items])
 
 
+def test_the_flown_plan_keeps_the_schedules_beam_sets(px4_flight):
+    """The beams along the predicted flight are re-optimised per beam set, as the optimiser's
+    schedule holds them: every group of rate_points consecutive points (point i in group
+    floor(i / L + 1/2)) shares one beam set, and the groups differ."""
+    from isac_mission.solution import Solution
+    d, _, _ = px4_flight
+    sol = Solution.load(d)
+    L = int(sol.diagnostics["rate_points"])
+    assert L > 1
+    assert int(sol.diagnostics["beam_sub_slots"]) * L == int(sol.diagnostics["sub_slots"])
+    group = np.floor(np.arange(sol.N) / L + 0.5).astype(int)
+    for b in np.unique(group):
+        idx = np.flatnonzero(group == b)
+        assert_allclose(sol.w[idx], np.broadcast_to(sol.w[idx[0]], sol.w[idx].shape), atol=0)
+        assert_allclose(sol.Rs[idx], np.broadcast_to(sol.Rs[idx[0]], sol.Rs[idx].shape), atol=0)
+    changes = np.abs(np.diff(sol.w, axis=0)).max(axis=(1, 2)) > 0
+    assert changes.sum() > 0.5 * (group[-1])
+
+
 def test_loopback_flight_of_a_dynamics_aware_quick_plan_delivers_95_percent(px4_flight):
     from isac_mission.analysis.flown import review_flight
     from isac_mission.solution import Solution

@@ -96,10 +96,17 @@ def evaluate(sol, index: np.ndarray, positions_m: np.ndarray,
         w, R = sol.w[i], sol.Rs[i]
         h = channel.channels(p, sol.users, sol.antennas, sol.spacing_wavelengths, h_alt,
                              sol.ref_gain)
-        rate[sl] = channel.rates(h, w, R, sol.noise_w) @ sol.alpha
+        # eqs 7-9 as batched matrix products (channel's einsum forms, summed in another
+        # order: the same values to round-off, ~10x faster on thousands of instants)
+        hc = h.conj()
+        powers = np.abs(hc @ np.swapaxes(w, -1, -2)) ** 2              # (T, K receiver, beam)
+        signal = np.einsum("...kk->...k", powers)
+        interference = powers.sum(axis=-1) - signal + np.sum((hc @ R) * h, axis=-1).real
+        rate[sl] = np.log2(1.0 + signal / (interference + sol.noise_w)) @ sol.alpha
         if sol.gamma > 0:
             a = channel.steering(p, sol.targets, sol.antennas, sol.spacing_wavelengths, h_alt)
-            g = channel.beampattern_gains(a, w, R)
+            G = np.swapaxes(w, -1, -2) @ w.conj() + R                    # sum_k w_k w_k^H + R_s
+            g = np.sum((a.conj() @ G) * a, axis=-1).real
             thr = channel.sensing_thresholds(p, sol.targets, h_alt, sol.gamma)
             with np.errstate(divide="ignore"):
                 margin[sl] = 10.0 * np.log10(np.maximum(g, 0.0) / thr).min(axis=1)

@@ -13,7 +13,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ...model import channel
+from ...model import channel, trigpoly
 from ...analysis.plots import heatmap_grid, to_db
 from ...solution import Solution
 
@@ -132,8 +132,12 @@ def _grid_mesh(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _ground_gains(sol: Solution, n: int, pts: np.ndarray, q: np.ndarray, H: float) -> np.ndarray:
-    a = sol.scenario.channel.at_altitude(H).steering(q, pts)
-    return channel.beampattern_gains(a, sol.w[n], sol.Rs[n])
+    # a^H G a (eq. 9) as the beampattern polynomial P_G(w) (model/trigpoly): M - 1 real
+    # cosines and sines per grid point instead of M complex exponentials and a 3-operand
+    # einsum (channel.beampattern_gains), which took most of plan.rrd's time
+    om = trigpoly.phase(channel.cos_aod(np.asarray(q, float), pts, H), sol.spacing_wavelengths)
+    G = channel.total_covariance(sol.w[n], sol.Rs[n])
+    return trigpoly.basis(om, sol.antennas) @ trigpoly.autocorrelation(G)
 
 
 def evaluate_at(sol: Solution, n: int, position_m: Iterable[float],
@@ -152,9 +156,11 @@ class _Heatmap:
         self.xs, self.ys = heatmap_grid(sol, extent_m, step_m)
         gx, gy = np.meshgrid(self.xs, self.ys)
         self.pts = np.column_stack([gx.ravel(), gy.ravel()])
-        # one colour scale for the whole recording: the planned slots' maximum
-        top = max(float(np.max(to_db(_ground_gains(sol, n, self.pts, sol.q[n], sol.altitude_m))))
-                  for n in range(sol.N))
+        # one colour scale for the whole recording: the planned slots' maximum (their grids
+        # kept for the plan recording's frames, which are at the planned positions)
+        self._planned = [to_db(_ground_gains(sol, n, self.pts, sol.q[n], sol.altitude_m))
+                         for n in range(sol.N)]
+        top = max(float(np.max(g)) for g in self._planned)
         self.hi = top
         self.lo = top - HEATMAP_RANGE_DB
 
@@ -166,7 +172,10 @@ class _Heatmap:
                 static=True)
 
     def log_frame(self, rec: rr.RecordingStream, n: int, q: np.ndarray, H: float) -> None:
-        gdb = to_db(_ground_gains(self.sol, n, self.pts, q, H))
+        if H == self.sol.altitude_m and np.array_equal(np.asarray(q, float), self.sol.q[n]):
+            gdb = self._planned[n]
+        else:
+            gdb = to_db(_ground_gains(self.sol, n, self.pts, q, H))
         rec.log("world/beampattern",
                 rr.Mesh3D.from_fields(vertex_colors=_viridis(gdb, self.lo, self.hi)),
                 rr.AnyValues(gain_db=gdb.astype(np.float32)))
