@@ -221,7 +221,9 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                          workers=workers)
         gamma_map = gamma_max_map(sc, method=_resolved(method, sc), workers=workers)
     else:
+        from .flight.compiler import check_scenario
         from .planning.trajectory import plan_mobile
+        check_scenario(sc)        # a limit PX4 cannot be set to: exit 2 now, not after planning
         sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)
     # dynamics-aware: the saved plan is its predicted flight in PX4's mission mode
