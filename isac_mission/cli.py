@@ -230,7 +230,9 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         gamma_map = gamma_max_map(sc, method=_resolved(method, sc), workers=workers)
     else:
         from .flight.compiler import check_scenario
+        from .planning.feasibility import require_reachable
         from .planning.trajectory import plan_mobile
+        require_reachable(sc)     # an end out of reach: the shortest feasible duration first
         check_scenario(sc)        # a limit PX4 cannot be set to: exit 2 now, not after planning
         sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
                           acceptance=acceptance.value, sub_slots=sub_slots)

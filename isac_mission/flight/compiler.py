@@ -62,7 +62,7 @@ from ..errors import ScenarioError
 from ..model import dynamics, vehicle
 from . import px4_model
 from .mission import (MAV, SPEED_RTOL, SPEED_TYPE_GROUND, Home, Mission, MissionItem, _geodetic,
-                      _local, e7_to_deg, write_plan, write_waypoints)
+                      e7_to_deg, write_plan, write_waypoints)
 
 #: PX4's ranges (@min/@max of the parameter definitions, v1.14-v1.16) of what we set.
 PX4_RANGES = {
