@@ -34,6 +34,27 @@ def _east_north(m) -> tuple[float, float]:
     return float(e), float(n)
 
 
+def _start_mission(gcs: Gcs, mission) -> None:
+    """Upload ``mission``, arm and switch to PX4's AUTO.MISSION (each step acknowledged)."""
+    c = mavlink
+    assert gcs.upload(mission) == c.MAV_MISSION_ACCEPTED
+    assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == c.MAV_RESULT_ACCEPTED
+    assert gcs.command(c.MAV_CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                       *PX4_MISSION).result == c.MAV_RESULT_ACCEPTED
+
+
+def _next_reached(gcs: Gcs, what: str):
+    """The next MISSION_ITEM_REACHED after a position report, and that last position report
+    (where the vehicle was when the item was reported)."""
+    last = None
+    while True:
+        m = _until(gcs, ["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED"], None, 60, what)
+        if m.get_type() == "GLOBAL_POSITION_INT":
+            last = m
+        elif last is not None:
+            return m, last
+
+
 def test_mission_uploaded_in_flight_continues_at_the_same_seq_of_the_new_list(sitl):
     mock = sitl("--speedup", "10")
     old = sample_mission(alt=ALT, legs=((200.0, 0.0, 10.0, 0.0), (200.0, 200.0, 10.0, 0.0),
@@ -46,10 +67,7 @@ def test_mission_uploaded_in_flight_continues_at_the_same_seq_of_the_new_list(si
     c = mavlink
     with Gcs(mock.port) as gcs:
         gcs.connect()
-        assert gcs.upload(old) == c.MAV_MISSION_ACCEPTED
-        assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == c.MAV_RESULT_ACCEPTED
-        assert gcs.command(c.MAV_CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                           *PX4_MISSION).result == c.MAV_RESULT_ACCEPTED
+        _start_mission(gcs, old)
         _until(gcs, "MISSION_CURRENT", lambda m: m.seq == wp2, 60, f"item {wp2} current")
         time.sleep(0.3)                           # well into the leg toward the old item 3
         assert gcs.upload(new) == c.MAV_MISSION_ACCEPTED
@@ -58,14 +76,7 @@ def test_mission_uploaded_in_flight_continues_at_the_same_seq_of_the_new_list(si
         hb = _until(gcs, "HEARTBEAT", lambda m: m.get_srcSystem() == 1, 3, "HEARTBEAT")
         assert ((hb.custom_mode >> 16) & 0xFF, hb.custom_mode >> 24) == PX4_MISSION
         # the item reached next is the new list's item 3, where the vehicle is when it is reported
-        last = None
-        while True:
-            m = _until(gcs, ["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED"], None, 60,
-                       "MISSION_ITEM_REACHED after the update")
-            if m.get_type() == "GLOBAL_POSITION_INT":
-                last = m
-            elif last is not None:
-                break
+        m, last = _next_reached(gcs, "MISSION_ITEM_REACHED after the update")
         assert m.seq == wp2
         e, n = _east_north(last)
         assert math.hypot(e - 100.0, n - 60.0) <= 2.5, (e, n)   # NAV_ACC_RAD 2 m + one report
@@ -84,23 +95,13 @@ def test_mission_set_current_after_an_in_flight_update_flies_to_that_item(sitl):
     c = mavlink
     with Gcs(mock.port) as gcs:
         gcs.connect()
-        assert gcs.upload(old) == c.MAV_MISSION_ACCEPTED
-        assert gcs.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == c.MAV_RESULT_ACCEPTED
-        assert gcs.command(c.MAV_CMD_DO_SET_MODE, c.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                           *PX4_MISSION).result == c.MAV_RESULT_ACCEPTED
+        _start_mission(gcs, old)
         _until(gcs, "MISSION_CURRENT", lambda m: m.seq == 2, 60, "item 2 current")
         assert gcs.upload(new) == c.MAV_MISSION_ACCEPTED
         _until(gcs, "MISSION_CURRENT", lambda m: m.seq == 2, 3, "item 2 still current")
         gcs.mav.mission_set_current_send(1, 1, 3)
         _until(gcs, "MISSION_CURRENT", lambda m: m.seq == 3, 3, "item 3 current")
-        last = None
-        while True:
-            m = _until(gcs, ["GLOBAL_POSITION_INT", "MISSION_ITEM_REACHED"], None, 60,
-                       "MISSION_ITEM_REACHED")
-            if m.get_type() == "GLOBAL_POSITION_INT":
-                last = m
-            elif last is not None:
-                break
+        m, last = _next_reached(gcs, "MISSION_ITEM_REACHED")
         assert m.seq == 3                        # item 2 of the new list was skipped
         e, n = _east_north(last)
         assert math.hypot(e - 80.0, n + 40.0) <= 2.5, (e, n)
