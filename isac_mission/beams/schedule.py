@@ -81,6 +81,31 @@ def segment_scenario(sc: Scenario, center_m: np.ndarray, positions_m: np.ndarray
     return sc.replace(targets_m=virt)
 
 
+def beam_set_rows(times_s: np.ndarray, positions_m: np.ndarray, at, L: int, point_dt_s: float,
+                  sensing: bool) -> tuple[np.ndarray, list, list | None]:
+    """Beam sets of ``L`` consecutive points (point i in set floor(i / L + 1/2), so set b is
+    centred on point b L): ``beam_of`` (P,) int, each set's positions (its rate rows) and, with
+    ``sensing``, its sensing positions: the set's points and both ends of its interval
+    (``at(times (k,) [s]) -> (k, 2) [m]`` interpolates the path)."""
+    beam_of = np.floor(np.arange(len(times_s)) / L + 0.5).astype(int)
+    groups = [np.flatnonzero(beam_of == b) for b in range(int(beam_of[-1]) + 1)]
+    rates = [positions_m[j] for j in groups]
+    if not sensing:
+        return beam_of, rates, None
+    segments = []
+    for j in groups:
+        ends = at(np.array([times_s[j[0]] - 0.5 * point_dt_s, times_s[j[-1]] + 0.5 * point_dt_s]))
+        segments.append(np.vstack([ends[:1], positions_m[j], ends[1:]]))
+    return beam_of, rates, segments
+
+
+def interval_positions(times_s: np.ndarray, at, point_dt_s: float, points: int) -> np.ndarray:
+    """(P, points, 2) [m]: ``points`` positions spread over the interval in which each point's
+    beams are in force (times_s +- point_dt_s / 2; one point: the point itself)."""
+    frac = np.linspace(-0.5, 0.5, int(points)) if points > 1 else np.zeros(1)
+    return at(times_s[:, None] + frac[None, :] * point_dt_s)
+
+
 def _chain(item, sc: Scenario, method: str, design: str, max_iter: int, rtol: float = SCA_RTOL):
     """Beams along one slot's points, from the plan instant outward, each warm from the last.
 
@@ -142,18 +167,9 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
 
     segments = rates = None
     if L > 1:
-        rates, segments = [], []
-        for i in range(P):
-            j = np.flatnonzero(beam_of == i)
-            rates.append(q_all[j])
-            ends = at(np.array([tp[j[0]] - 0.5 * dt / SL, tp[j[-1]] + 0.5 * dt / SL]))
-            segments.append(np.vstack([ends[:1], q_all[j], ends[1:]]) if plan.gamma > 0
-                            else None)
-        if plan.gamma <= 0:
-            segments = None
+        _, rates, segments = beam_set_rows(tp, q_all, at, L, dt / SL, plan.gamma > 0)
     elif segment_points > 0:
-        frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
-        segments = at(t[:, None] + frac[None, :] * (dt / S))   # the interval of each point's beams
+        segments = interval_positions(t, at, dt / S, segment_points)
     slot_of = np.clip(np.floor(t / dt + 0.5).astype(int), 0, plan.N - 1)
     items = []
     for n in range(plan.N):

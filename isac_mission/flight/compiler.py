@@ -703,6 +703,7 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
     result gives the same items. ``diagnostics`` keep what the optimiser's schedule promised
     (``optimiser_avg_weighted_sum_rate``) and the predicted flight's end (``flight_end_s``)."""
     from ..beams.location import resolve_method
+    from ..beams.schedule import beam_set_rows, interval_positions
     from ..parallel import default_workers, pmap
     from ..solution import Solution
 
@@ -720,25 +721,24 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
     t = np.arange(n_pts) * dt
     q = f.at(t)
     near_pt = np.clip(np.rint(np.arange(n_pts) / m).astype(int), 0, sol.N - 1)
+
+    def at(ts):                        # the predicted flight, held within the plan window
+        ts = np.clip(ts, t[0], t[-1])
+        return f.at(ts.reshape(-1)).reshape(*ts.shape, 2)
+
     if L > 1:
-        # beam set b holds points floor(i / L + 1/2) = b, centred on point b L (dense_schedule)
-        beam_of = np.clip(np.floor(np.arange(n_pts) / L + 0.5).astype(int), 0, None)
-        groups = [np.flatnonzero(beam_of == b) for b in range(int(beam_of[-1]) + 1)]
-        centre = np.array([min(b * L, n_pts - 1) for b in range(len(groups))])
-        rates = [q[j] for j in groups]
-        segments: list = [None] * len(groups)
-        if sol.gamma > 0:
-            ends = [np.clip([t[j[0]] - 0.5 * dt, t[j[-1]] + 0.5 * dt], t[0], t[-1]) for j in groups]
-            segments = [np.vstack([f.at(e[:1]), q[j], f.at(e[1:])]) for e, j in zip(ends, groups)]
+        # beam sets as the optimiser's schedule holds them (beams.schedule.dense_schedule)
+        beam_of, rates, segments = beam_set_rows(t, q, at, L, dt, sol.gamma > 0)
+        centre = np.minimum(np.arange(len(rates)) * L, n_pts - 1)
+        if segments is None:
+            segments = [None] * len(rates)
     else:
         beam_of = np.arange(n_pts)
         centre = beam_of
         rates = None
         segments = [None] * n_pts
         if sol.gamma > 0 and segment_points > 0:
-            frac = np.linspace(-0.5, 0.5, int(segment_points)) if segment_points > 1 else np.zeros(1)
-            ts = np.clip(t[:, None] + frac[None, :] * dt, t[0], t[-1])
-            segments = list(f.at(ts.reshape(-1)).reshape(n_pts, -1, 2))
+            segments = list(interval_positions(t, at, dt, segment_points))
     near = near_pt[centre]
     warms = [(sol.w[i], sol.Rs[i]) for i in near]
     n_sets = len(centre)
