@@ -431,9 +431,10 @@ def is_dynamics_aware(sol: Any) -> bool:
     return sol.mode == "mobile" and getattr(sol, "max_accel_mps2", None) is not None
 
 
-def _compile_candidate(choice: tuple, sol: Any, end: str) -> Compiled:
+def _fit_candidate(choice: tuple, sol: Any, end: str) -> tuple:
+    """One candidate's items and predicted flight, not yet judged against the beams."""
     tol, jerk = choice
-    return compile_with(sol, float(tol), end=end, jerk=float(jerk))
+    return _fit(sol, float(tol), end=end, jerk=float(jerk))
 
 
 def compile_mission(sol: Any, *, end: str = "land",
@@ -443,7 +444,13 @@ def compile_mission(sol: Any, *, end: str = "land",
     tolerance of ``tolerances_m`` and jerk of ``jerks`` (module docstring, step 3), the
     candidates compiled across ``workers`` processes (None: all cores; the same result). A
     plan that is already the predicted flight (:func:`fly_as_planned`) is compiled with its own
-    choice."""
+    choice.
+
+    The choice is lexicographic: at rest at the end :data:`END_SLACK_S` before T, at rest by T
+    (both from the flight alone), the margin goal, then the delivered rate (the default jerk
+    unless another is clearly better). The beams are evaluated along a candidate's flight
+    (:func:`predict`, most of a candidate's cost) only where the flight alone does not already
+    rank it below another: the choice is the one of judging every candidate."""
     from ..parallel import pmap
 
     if not is_dynamics_aware(sol):
@@ -453,23 +460,35 @@ def compile_mission(sol: Any, *, end: str = "land",
     if d.get("flown_as") == FLOWN_AS:
         return compile_with(sol, float(d["mission_tolerance_m"]), end=end,
                             jerk=float(d["mission_params"]["MPC_JERK_AUTO"]))
-    best = None
     choices = [(tol, jerk) for jerk in jerks for tol in tolerances_m]
-    done = pmap(functools.partial(_compile_candidate, sol=sol, end=end), choices,
+    fits = pmap(functools.partial(_fit_candidate, sol=sol, end=end), choices,
                 workers=workers, description="PX4 mission candidates")
-    for (tol, jerk), c in zip(choices, done):
-        p = c.prediction
-        # the default jerk unless another is clearly better (0.5 % of the rate)
-        # at rest at the end by T first (the saved plan must end at rest), then the margin
+    end_m = np.asarray(sol.end_m, dtype=float)
+    end_s = float((sol.N - 1) * sol.slot_s)
+    # at rest at the end by T first (the saved plan must end at rest): the flight's own rank
+    rests = []
+    for _, _, _, flight, _ in fits:
+        rest = flight.rest_s(end_m, END_TOL_M, END_SPEED_MPS)
+        rests.append((bool(rest <= end_s - END_SLACK_S + 1e-9), bool(rest <= end_s + 1e-9)))
+    top = max(rests)
+    judged = [i for i, r in enumerate(rests) if r == top]
+    preds = pmap(functools.partial(predict, sol), [fits[i][3] for i in judged],
+                 workers=workers, description="PX4 mission candidates' beams")
+    best = None
+    for i, p in zip(judged, preds):
+        jerk = choices[i][1]
+        # then the margin, then the default jerk unless another is clearly better (0.5 % of
+        # the rate)
         key = (p.rests_with_slack, p.rests_by_end, p.worst_margin_db >= MARGIN_GOAL_DB,
                p.delivered * (1.005 if jerk == PX4_JERK_AUTO else 1.0))
         if best is None or key > best[0]:
-            best = (key, c)
+            wps, params, mission, _, tol = fits[i]
+            best = (key, Compiled(mission, params, wps, p, tol))
     return best[1]
 
 
-def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4_JERK_AUTO) -> Compiled:
-    """Compile with one merge tolerance ``tol_m`` [m] and predict the flight."""
+def _fit(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4_JERK_AUTO) -> tuple:
+    """(waypoints, parameters, mission, predicted flight, tolerance) for one merge tolerance."""
     A = vehicle.px4_acc_hor_mps2(sol.max_accel_mps2)      # MPC_ACC_HOR, per axis
     t, q = plan_path(sol)
     wps = waypoints_from_path(t, q, A, tol_m=tol_m)
@@ -477,7 +496,13 @@ def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4
     flight = fit_timing(wps, accel=A, vel_max=vel_max, jerk=jerk)
     params = required_params(sol, wps, jerk)
     mission = _items(sol, wps, end)
-    return Compiled(mission, params, wps, predict(sol, flight), tol_m)
+    return wps, params, mission, flight, tol_m
+
+
+def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4_JERK_AUTO) -> Compiled:
+    """Compile with one merge tolerance ``tol_m`` [m] and predict the flight."""
+    wps, params, mission, flight, tol = _fit(sol, tol_m, end=end, jerk=jerk)
+    return Compiled(mission, params, wps, predict(sol, flight), tol)
 
 
 def predict(sol: Any, flight: px4_model.ModelFlight) -> Prediction:
