@@ -132,12 +132,21 @@ def _grid_mesh(xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _ground_gains(sol: Solution, n: int, pts: np.ndarray, q: np.ndarray, H: float) -> np.ndarray:
-    # a^H G a (eq. 9) as the beampattern polynomial P_G(w) (model/trigpoly): M - 1 real
-    # cosines and sines per grid point instead of M complex exponentials and a 3-operand
-    # einsum (channel.beampattern_gains), which took most of plan.rrd's time
+    # a^H G a (eq. 9) as the beampattern polynomial P_G(w) = rho_0 + 2 Re sum_l rho_l e^{j l w}
+    # (model/trigpoly: the same value as basis(w) . theta), by Horner's rule in z = e^{j w}: one
+    # complex exponential per grid point instead of M complex exponentials and a 3-operand
+    # einsum (channel.beampattern_gains) or 2 (M - 1) cosines and sines (trigpoly.basis), which
+    # took most of plan.rrd's time
     om = trigpoly.phase(channel.cos_aod(np.asarray(q, float), pts, H), sol.spacing_wavelengths)
     G = channel.total_covariance(sol.w[n], sol.Rs[n])
-    return trigpoly.basis(om, sol.antennas) @ trigpoly.autocorrelation(G)
+    M = sol.antennas
+    th = trigpoly.autocorrelation(G)
+    rho = th[1:M] + 1j * th[M:]                   # rho_l, l = 1 .. M - 1
+    z = np.exp(1j * om)
+    acc = np.full(z.shape, rho[-1])
+    for r in rho[-2::-1]:
+        acc = acc * z + r
+    return th[0] + 2.0 * (acc * z).real
 
 
 def evaluate_at(sol: Solution, n: int, position_m: Iterable[float],
