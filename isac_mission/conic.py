@@ -38,6 +38,13 @@ SOLVER_ATTEMPTS: tuple[dict, ...] = (
          tol_gap_abs=1e-6, tol_gap_rel=1e-6, tol_feas=1e-6, max_iter=600),
 )
 
+#: The same attempts starting from the second: for problems the first one (faer, 1e-8) all but
+#: never solves to ``optimal``. The sensing SDP of a beam set (:mod:`beams.segment`: the
+#: sensing points seen from 5 nearby positions, rows 1e-3 apart) ended ``optimal_inaccurate``
+#: there at 84 of paper_px4's 101 beam sets along its PX4 flight, and was solved again.
+RETRY_FIRST_ATTEMPTS: tuple[dict, ...] = SOLVER_ATTEMPTS[1:] + SOLVER_ATTEMPTS[:1]
+
+
 def embed_functional(v: np.ndarray) -> np.ndarray:
     """Rows F with F . vec(Z) = v^H X v for the embedding above.
 
@@ -97,8 +104,10 @@ def psd_part(X: np.ndarray) -> np.ndarray:
     return (vecs * np.clip(vals, 0.0, None)[..., None, :]) @ np.swapaxes(vecs.conj(), -1, -2)
 
 
-def solve_checked(problem: cp.Problem, what: str) -> str:
-    """Solve a DPP problem, retrying with other solver settings; return the status.
+def solve_checked(problem: cp.Problem, what: str,
+                  attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> str:
+    """Solve a DPP problem, retrying with other solver settings (``attempts``, in order);
+    return the status.
 
     Raises
     ------
@@ -107,7 +116,7 @@ def solve_checked(problem: cp.Problem, what: str) -> str:
         point themselves (constraints recomputed), so an inaccurate answer is never trusted blindly.
     """
     last = "not solved"
-    for i, opts in enumerate(SOLVER_ATTEMPTS):
+    for i, opts in enumerate(attempts):
         try:
             with warnings.catch_warnings():
                 # cvxpy warns on inaccurate solutions; the status is checked right below.
@@ -125,7 +134,7 @@ def solve_checked(problem: cp.Problem, what: str) -> str:
             return problem.status
         last = problem.status
         log.debug("%s: attempt %d ended %s", what, i, last)
-        if problem.status == cp.OPTIMAL_INACCURATE and i == len(SOLVER_ATTEMPTS) - 1:
+        if problem.status == cp.OPTIMAL_INACCURATE and i == len(attempts) - 1:
             return problem.status
-    raise SolverFailed(f"{what}: the conic solver failed after {len(SOLVER_ATTEMPTS)} attempts "
+    raise SolverFailed(f"{what}: the conic solver failed after {len(attempts)} attempts "
                        f"(last: {last})")

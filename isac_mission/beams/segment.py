@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from ..conic import RETRY_FIRST_ATTEMPTS
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
@@ -121,7 +122,9 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
     R_min = R_full = None
     gamma_max = math.inf
     if gamma > 0:
-        sensing = min_sensing_power(ssc, q, "fast")
+        # its rows nearly repeat (the same points from nearby positions): the solver's
+        # first settings rarely reach optimal there (conic.RETRY_FIRST_ATTEMPTS)
+        sensing = min_sensing_power(ssc, q, "fast", attempts=RETRY_FIRST_ATTEMPTS)
         gamma_max = sensing.gamma_max
         if gamma > gamma_max:
             raise infeasible_here(ssc, sensing, gamma)

@@ -15,7 +15,7 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from ..conic import embed_functional, psd_part, solve_checked, unembed
+from ..conic import SOLVER_ATTEMPTS, embed_functional, psd_part, solve_checked, unembed
 from ..errors import InfeasibleProblem, SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
@@ -112,7 +112,8 @@ class SensingResult:
         return power_w * self.R_unit / self.power_unit
 
 
-def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult:
+def min_sensing_power(sc: Scenario, q, method: Method = "fast",
+                      attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> SensingResult:
     """FP4 / P9 at ``q``: the cheapest covariance meeting a_j^H R a_j >= d_j^2 for all j.
 
     By homogeneity this one SDP gives FP4 for every Gamma, the P9 optimum
@@ -120,7 +121,8 @@ def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult
     solves it with a Hermitian M x M matrix (real 2M x 2M embedding); ``"fast"`` with a real
     M x M Gram matrix of the beampattern polynomial, and returns the rank-one R = r r^H of its
     spectral factor r; ``"columns"`` by :func:`min_power_for_gains` (no M x M cone; R_unit of
-    rank <= J). ``"auto"`` is resolved by :func:`location.resolve_method`.
+    rank <= J). ``"auto"`` is resolved by :func:`location.resolve_method`. ``attempts``: the
+    conic solver's settings in order (:func:`conic.solve_checked`).
     """
     method = resolve_method(method, sc.M)
     t0 = time.perf_counter()
@@ -134,7 +136,7 @@ def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult
         prob, Z, F, s = _sensing_problem_sdr(sc.M, sc.J)
         F.value = embed_functional(a)
         s.value = d2 / scale * (1.0 + THRESHOLD_MARGIN)
-        solve_checked(prob, where)
+        solve_checked(prob, where, attempts)
         R = psd_part(unembed(Z.value))
     elif method == "columns":
         where = f"sensing LP at q=({q[0]:.1f}, {q[1]:.1f})"
@@ -144,7 +146,7 @@ def min_sensing_power(sc: Scenario, q, method: Method = "fast") -> SensingResult
         prob, theta, B, s = _sensing_problem_fast(sc.M, sc.J)
         B.value = trigpoly.basis(trigpoly.phase(cos_t, sc.spacing_wavelengths), sc.M)
         s.value = d2 / scale * (1.0 + THRESHOLD_MARGIN)
-        solve_checked(prob, where)
+        solve_checked(prob, where, attempts)
         r = trigpoly.spectral_factor(np.asarray(theta.value), sc.M)
         R = np.outer(r, r.conj())
     # Make the unit thresholds hold exactly on the recomputed gains (solver tolerance aside).
