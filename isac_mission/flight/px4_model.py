@@ -101,6 +101,39 @@ def look_ahead_speed(points, cruise: float, radius: float, p: Px4Params) -> floa
     return speed
 
 
+def _look_ahead3(pe: float, pn: float, tgt, nxt, cruise: float, radius: float, acc: float,
+                 jerk: float, traj_p: float, b: float) -> float:
+    """:func:`look_ahead_speed` over (vehicle, ``tgt``, ``nxt``), the flight's every step,
+    written out: the same operations in the same order (min/max as Python's, first of equals),
+    ``b`` = 4 acc^2 / jerk of :func:`braking_speed`."""
+    hypot, sqrt = math.hypot, math.sqrt
+    # tgt -> nxt (a stop at nxt): start_speed(tgt, nxt, nxt, 0) = min(cruise, braking to 0)
+    d = hypot(tgt[0] - nxt[0], tgt[1] - nxt[1])
+    c = 2.0 * acc * (0.0 if 0.0 > d else d) + 0.0 * 0.0
+    v = 0.5 * (-b + sqrt(b * b + 4.0 * c))
+    exit_speed = v if v < cruise else cruise
+    # vehicle -> tgt, passing tgt at min(corner law, exit_speed, cruise)
+    at_target = 0.0
+    if d > 0.001 and not d < radius:
+        ux, uy = _unit(tgt[0] - pe, tgt[1] - pn)
+        vx, vy = _unit(tgt[0] - nxt[0], tgt[1] - nxt[1])
+        dot = ux * vx + uy * vy
+        dot = dot if dot < 1.0 else 1.0
+        alpha = math.acos(dot if dot > -1.0 else -1.0)
+        alpha = 0.0 if 0.0 > alpha else alpha
+        alpha = math.pi - EPS if math.pi - EPS < alpha else alpha
+        corner = traj_p * acc * radius * math.tan(alpha / 2.0)
+        at_target = sqrt(0.0 if 0.0 > corner else corner)
+        if exit_speed < at_target:
+            at_target = exit_speed
+        if cruise < at_target:
+            at_target = cruise
+    d = hypot(pe - tgt[0], pn - tgt[1])
+    c = 2.0 * acc * (0.0 if 0.0 > d else d) + at_target * at_target
+    v = 0.5 * (-b + sqrt(b * b + 4.0 * c))
+    return v if v < cruise else cruise
+
+
 # --------------------------------------------------------------------------- VelocitySmoothing
 class _Axis:
     """One axis of ``VelocitySmoothing``: plan (T1, T2, T3) to a velocity set-point, integrate."""
@@ -131,23 +164,27 @@ class _Axis:
         return t1
 
     def plan(self, vel_sp: float) -> None:
-        """``updateDurations`` (``updateDurationsMinimizeTotalTime``)."""
-        self.vel_sp = min(max(vel_sp, -self.vmax), self.vmax)
+        """``updateDurations`` (``updateDurationsMinimizeTotalTime``). Runs twice per model
+        step: written with locals and Python's min/max spelled out (the same values)."""
+        vmax = self.vmax
+        v_sp = -vmax if -vmax > vel_sp else vel_sp          # max(vel_sp, -vmax)
+        v_sp = vmax if vmax < v_sp else v_sp                # min(., vmax)
+        self.vel_sp = v_sp
         self.t = 0.0
-        self.a0, self.v0, self.x0 = self.a, self.v, self.x
-        a0, j = self.a, self.jerk
-        v_zero_acc = self.v
+        a0, v, j = self.a, self.v, self.jerk
+        self.a0, self.v0, self.x0 = a0, v, self.x
+        v_zero_acc = v
         if abs(a0) > EPS:                           # computeVelAtZeroAcc
             tz = abs(a0) / j
-            v_zero_acc = self.v + a0 * tz - 0.5 * math.copysign(j, a0) * tz * tz
-        diff = self.vel_sp - v_zero_acc
+            v_zero_acc = v + a0 * tz - 0.5 * math.copysign(j, a0) * tz * tz
+        diff = v_sp - v_zero_acc
         d = (diff > 0) - (diff < 0) or (a0 > 0) - (a0 < 0)
         self.dir = d
         if d == 0:
             self.T1 = self.T2 = self.T3 = 0.0
             return
         jm = d * j
-        dv = self.vel_sp - self.v
+        dv = v_sp - v
         delta = 2.0 * a0 * a0 + 4.0 * jm * dv       # computeT1 (minimum total time)
         t1 = 0.0
         if delta >= 0.0:
@@ -157,13 +194,20 @@ class _Axis:
                 t1 = t1p
             elif t1m >= 0.0 and a0 / jm + t1m >= 0.0:
                 t1 = t1m
-        self.T1 = T1 = max(self._sat_t1(jm, t1), 0.0)
-        self.T3 = T3 = max(a0 / jm + T1, 0.0)       # computeT3
+        lim = self.acc
+        acc = a0 + jm * t1                          # _sat_t1
+        if acc > lim:
+            t1 = (lim - a0) / jm
+        elif acc < -lim:
+            t1 = (-lim - a0) / jm
+        self.T1 = T1 = 0.0 if 0.0 > t1 else t1
+        T3 = a0 / jm + T1                           # computeT3
+        self.T3 = T3 = 0.0 if 0.0 > T3 else T3
         den = a0 + jm * T1                          # computeT2
         t2 = 0.0
         if abs(den) > EPS:
             t2 = (-0.5 * T1 * T1 * jm - T1 * T3 * jm - T1 * a0 + 0.5 * T3 * T3 * jm - T3 * a0 + dv) / den
-        self.T2 = max(t2, 0.0)
+        self.T2 = 0.0 if 0.0 > t2 else t2
 
     def plan_total(self, T: float) -> None:
         """``updateDurationsGivenTotalTime``: the same set-point reached in exactly ``T``."""
@@ -178,17 +222,22 @@ class _Axis:
         if delta >= 0.0:
             sd = math.sqrt(delta)
             inv = 1.0 / (-2.0 * jm)
-            t1p, t1m = max((-b + sd) * inv, 0.0), max((-b - sd) * inv, 0.0)
+            t1p, t1m = (-b + sd) * inv, (-b - sd) * inv
+            t1p = 0.0 if 0.0 > t1p else t1p
+            t1m = 0.0 if 0.0 > t1m else t1m
             if t1p + a0 / jm + t1p <= T and a0 / jm + t1p >= 0.0:
                 t1 = t1p
             elif t1m + a0 / jm + t1m <= T and a0 / jm + t1m >= 0.0:
                 t1 = t1m
         self.T1 = T1 = self._sat_t1(jm, t1)
-        self.T3 = T3 = max(a0 / jm + T1, 0.0)
-        self.T2 = max(T - T1 - T3, 0.0)
+        T3 = a0 / jm + T1
+        self.T3 = T3 = 0.0 if 0.0 > T3 else T3
+        T2 = T - T1 - T3
+        self.T2 = 0.0 if 0.0 > T2 else T2
 
     def advance(self, dt: float) -> None:
-        """``updateTraj``: the state ``t`` into the current plan."""
+        """``updateTraj``: the state ``t`` into the current plan (the phases T1 at +jerk, T2 at
+        0, T3 at -jerk unrolled: this runs twice per model step)."""
         self.t += dt
         r = self.t
         jm = self.jerk * self.dir
@@ -196,7 +245,7 @@ class _Axis:
         for dur, jj in ((self.T1, jm), (self.T2, 0.0), (self.T3, -jm)):
             if r <= 0.0:
                 break
-            s = min(r, dur)
+            s = dur if dur < r else r                      # min(r, dur)
             x += v * s + 0.5 * a * s * s + jj * s * s * s / 6.0
             v += a * s + 0.5 * jj * s * s
             a += jj * s
@@ -269,6 +318,7 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
     ax = _Axis(P[0][0], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
     ay = _Axis(P[0][1], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
     cruise_cmd = -1.0                              # <= 0: MPC_XY_CRUISE
+    b_brake = 4.0 * p.MPC_ACC_HOR * p.MPC_ACC_HOR / p.MPC_JERK_AUTO   # braking_speed's b
 
     def nxt_of(k: int):
         if k + 1 < n and wps[k].hold_s <= 0.0:
@@ -372,7 +422,8 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
                 l1 = max(R, 5.0)
                 at = math.sqrt(l1 * l1 - cross * cross) if l1 > cross else 0.0
                 cp = (cx + at * ux, cy + at * uy)
-        speed = look_ahead_speed(((pe, pn), w_tgt, w_next), cruise, R, p)
+        speed = _look_ahead3(pe, pn, w_tgt, w_next, cruise, R, p.MPC_ACC_HOR, p.MPC_JERK_AUTO,
+                             p.MPC_XY_TRAJ_P, b_brake)
         if turning:
             speed = min(max_prev, speed)
         else:
@@ -383,9 +434,10 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
         ay.advance(step_s)
         ax.plan(ux * speed)
         ay.plan(uy * speed)
-        longest, other = (ax, ay) if ax.total >= ay.total else (ay, ax)
-        if longest.total > EPS and other.total < longest.total:
-            other.plan_total(longest.total)
+        tx, ty = ax.T1 + ax.T2 + ax.T3, ay.T1 + ay.T2 + ay.T3        # _Axis.total
+        longest, other, lt, ot = (ax, ay, tx, ty) if tx >= ty else (ay, ax, ty, tx)
+        if lt > EPS and ot < lt:
+            other.plan_total(lt)
         ts.append(t)
         xs.append(ax.x)
         ys.append(ay.x)
