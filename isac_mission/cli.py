@@ -139,29 +139,51 @@ def _mid_slots(n: int) -> list[int]:
 
 
 def write_plan_outputs(sol, sc, out_dir: Path, *, scenario_text: str | None,
-                       gamma_map=None, report: list | None = None, compiled=None) -> list[Path]:
+                       gamma_map=None, report: list | None = None, compiled=None,
+                       workers: int | None = 1) -> list[Path]:
     """solution.npz, summary.json, mission files, plan.rrd and the figures for one Solution,
     written as one set with manifest.json last (isac_mission.outputs): a failure or an interrupt
     part way leaves the folder's previous set as it was.
 
     ``report`` (a list) receives the compiler's lines on flying a dynamics-aware plan in PX4's
-    mission mode (flight/compiler.py); ``compiled`` = the mission already compiled for ``sol``."""
+    mission mode (flight/compiler.py); ``compiled`` = the mission already compiled for ``sol``;
+    ``workers`` > 1 draws the figures in worker processes while this one writes plan.rrd."""
     from .outputs import OutputSet
 
     try:
         with OutputSet(out_dir) as staged:
             _write_plan_files(sol, sc, staged.staging, scenario_text=scenario_text,
-                              gamma_map=gamma_map, report=report, compiled=compiled)
+                              gamma_map=gamma_map, report=report, compiled=compiled,
+                              workers=workers)
     except OSError as exc:      # disk full, quota, read-only: the place given, not our bug
         raise ScenarioError(f"{out_dir}: cannot write the outputs ({exc.strerror or exc}); "
                             f"the folder's previous files are unchanged") from None
     return staged.committed
 
 
-def _write_plan_files(sol, sc, out_dir: Path, *, scenario_text: str | None, gamma_map,
-                      report: list | None = None, compiled=None) -> None:
+def _figures(job) -> list[Path]:
+    """The figures of a plan's outputs, ``(solution, [(name, path, keywords), ...])``: one job,
+    so that one process imports matplotlib."""
     from .analysis import plots
-    from .flight import compiler, recording
+
+    sol, figures = job
+    out = []
+    for name, path, kw in figures:
+        if name == "hover_map":
+            out.append(plots.plot_hover_map(sol, path, **kw))
+        elif name == "trajectory":
+            out.append(plots.plot_trajectory({sol.design: sol}, path))
+        elif name == "convergence":
+            out.append(plots.plot_convergence(sol, path))
+        else:
+            out.append(plots.plot_beampattern_slot(sol, kw["slot"], path))
+    return out
+
+
+def _write_plan_files(sol, sc, out_dir: Path, *, scenario_text: str | None, gamma_map,
+                      report: list | None = None, compiled=None, workers: int | None = 1) -> None:
+    from .flight import compiler
+    from .parallel import pmap_beside
 
     sol.save(out_dir)
     written = [out_dir / "solution.npz", out_dir / "summary.json"]
@@ -170,19 +192,25 @@ def _write_plan_files(sol, sc, out_dir: Path, *, scenario_text: str | None, gamm
     written += paths
     if compiled is not None and report is not None:
         report += compiler.report_lines(compiled, sol)
-    written.append(recording.record_plan(sol, out_dir / "plan.rrd", scenario_text=scenario_text))
     if sol.mode == "hover":
-        kw = {}
+        kw = dict(optima_m=[p.tolist() for p in sol.hover_points_m])
         if gamma_map is not None:
-            kw = dict(grid_x_m=gamma_map.xs, grid_y_m=gamma_map.ys,
+            kw.update(grid_x_m=gamma_map.xs, grid_y_m=gamma_map.ys,
                       gamma_max_map=gamma_map.gamma_max, scenario_gamma=sc.gamma)
-        written.append(plots.plot_hover_map(sol, out_dir / "hover_map.png",
-                                            optima_m=[p.tolist() for p in sol.hover_points_m], **kw))
+        figures = [("hover_map", out_dir / "hover_map.png", kw)]
     else:
-        written.append(plots.plot_trajectory({sol.design: sol}, out_dir / "trajectory.png"))
-        written.append(plots.plot_convergence(sol, out_dir / "convergence.png"))
-        for n in _mid_slots(sol.N):
-            written.append(plots.plot_beampattern_slot(sol, n, out_dir / f"beampattern_slot_{n + 1}.png"))
+        figures = [("trajectory", out_dir / "trajectory.png", {}),
+                   ("convergence", out_dir / "convergence.png", {})]
+        figures += [("beampattern", out_dir / f"beampattern_slot_{n + 1}.png", {"slot": n})
+                    for n in _mid_slots(sol.N)]
+
+    def record():
+        from .flight import recording
+        return recording.record_plan(sol, out_dir / "plan.rrd", scenario_text=scenario_text)
+
+    # the figures in a worker process while this one writes plan.rrd (both seconds long)
+    rrd, (pngs,) = pmap_beside(_figures, [(sol, figures)], record, workers=workers)
+    written += [rrd] + pngs
 
 
 @app.command()
@@ -250,7 +278,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                   f"schedule", highlight=False)
     flight_report: list[str] = []
     files = write_plan_outputs(sol, sc, out_dir, scenario_text=scenario_text, gamma_map=gamma_map,
-                               report=flight_report, compiled=compiled)
+                               report=flight_report, compiled=compiled, workers=workers)
     err.print(f"{sol.mode} {sol.design}: average weighted sum rate "
               f"{sol.avg_weighted_sum_rate:.4f} bps/Hz over {sol.N} slot(s), "
               f"{sol.iterations} iterations, {time.perf_counter() - t0:.1f} s", highlight=False)
@@ -715,7 +743,7 @@ def demo(scenario: Path = typer.Option(Path("missions/quick_px4.toml"),
     sol, compiled = compiler.prepare(sol, workers=workers)
     flight_report: list[str] = []
     write_plan_outputs(sol, sc, out_dir, scenario_text=scenario.read_text(), gamma_map=gamma_map,
-                       report=flight_report, compiled=compiled)
+                       report=flight_report, compiled=compiled, workers=workers)
     err.print(f"      average weighted sum rate {sol.avg_weighted_sum_rate:.3f} bps/Hz "
               f"({time.perf_counter() - t0:.1f} s)", highlight=False)
     for line in flight_report:

@@ -101,6 +101,40 @@ def test_a_new_set_replaces_the_old_and_drops_the_old_sets_extra_files(old_set, 
     assert not [p for p in d.iterdir() if p.name.startswith(".")]       # no staging, no temp
 
 
+def test_figures_drawn_in_a_worker_process_give_the_same_set(tmp_path, written_set,
+                                                              quick_solution):
+    """workers=2: the figures are drawn in a pool process while this one writes plan.rrd; the
+    set is the serial one (plan.rrd differs only by its recording id, so its manifest entry)."""
+    d = tmp_path / "out"
+    write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text=None, workers=2)
+    assert outputs.verify_set(d)
+    a, b = snapshot(written_set), snapshot(d)
+    assert set(a) == set(b)
+    assert {n for n in a if n.endswith(".png")} >= {"trajectory.png", "convergence.png"}
+    for name in set(a) - {"plan.rrd", outputs.MANIFEST}:
+        assert a[name] == b[name], name
+
+
+def test_a_failing_recording_waits_for_the_worker_and_keeps_the_previous_set(
+        old_set, quick_solution, monkeypatch):
+    """plan.rrd fails (disk full) while a worker draws the figures: the worker is waited for,
+    the folder is byte for byte the previous set and nothing is left in it (no staging)."""
+    from isac_mission.flight import recording
+
+    d = old_set
+    before = snapshot(d)
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(recording, "record_plan", full)
+    with pytest.raises(ScenarioError, match="No space left on device"):
+        write_plan_outputs(quick_solution, quick_solution.scenario, d, scenario_text=None,
+                           workers=2)
+    time.sleep(0.5)                     # a worker still writing would show up now
+    assert snapshot(d) == before
+
+
 @pytest.mark.parametrize("fail_at", ["first file", "a middle file", "last file", "first sync",
                                      "last sync", "manifest"])
 def test_a_full_disk_during_plan_keeps_the_previous_set(old_set, quick_solution, monkeypatch,
