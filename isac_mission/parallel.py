@@ -157,9 +157,9 @@ def pmap_beside(fn: Callable[[T], R], items: Sequence[T] | Iterable[T], local: C
     """``(local(), [fn(x) for x in items])`` with the items in the worker processes while
     ``local`` runs in this process (for independent writers: the figures beside the
     recording). One worker: everything here, in order. An exception (or an interrupt) in
-    ``local`` cancels the items not started and waits for the running ones before it
-    propagates, so that no worker writes after the caller has cleaned up; a worker that dies
-    has its items run here."""
+    ``local`` or an item cancels the items not started and waits for the running ones before
+    it propagates, so that no worker writes after the caller has cleaned up; a worker that
+    dies has its items run here."""
     items = list(items)
     workers = default_workers() if workers is None else max(1, int(workers))
     workers = min(workers, len(items) + 1)          # this process runs ``local``
@@ -168,18 +168,18 @@ def pmap_beside(fn: Callable[[T], R], items: Sequence[T] | Iterable[T], local: C
         return first, [fn(x) for x in items]
     pool = _pool(workers)
     futures = [pool.submit(fn, x) for x in items]
+    out: list[R] = []
     try:
         first = local()
+        for x, f in zip(items, futures):
+            try:
+                out.append(f.result())
+            except BrokenProcessPool:
+                _POOLS.pop(workers, None)
+                out.append(fn(x))
     except BaseException:
         for f in futures:
             f.cancel()
         wait(futures)
         raise
-    out: list[R] = []
-    for x, f in zip(items, futures):
-        try:
-            out.append(f.result())
-        except BrokenProcessPool:
-            _POOLS.pop(workers, None)
-            out.append(fn(x))
     return first, out
