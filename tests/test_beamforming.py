@@ -112,11 +112,19 @@ def test_fast_matches_sdr_and_every_constraint_holds(quick, fast_and_sdr, q):
 @pytest.mark.parametrize("q", QUICK_POINTS)
 def test_fast_follows_the_same_sca_iterates_as_sdr(fast_and_sdr, q):
     """Same surrogate, exactly equivalent cone: as many SCA steps, and the histories agree step
-    by step over their whole length."""
+    by step. At the converged end a step's gain is at the solvers' accuracy (~1e-7 relative),
+    so one method may record it as a hair of progress where the other sees a hair of loss (the
+    same iteration count, one history entry more): that last entry must then be a gain below the
+    stopping tolerance."""
     fast, sdr = fast_and_sdr[q]
-    assert len(fast.history) == len(sdr.history) >= 4
+    n = min(len(fast.history), len(sdr.history))
+    assert n >= 4
+    assert abs(len(fast.history) - len(sdr.history)) <= 1, (fast.history, sdr.history)
     assert fast.iterations == sdr.iterations
-    assert_allclose(fast.history, sdr.history, rtol=HISTORY_RTOL)
+    assert_allclose(fast.history[:n], sdr.history[:n], rtol=HISTORY_RTOL)
+    for r in (fast, sdr):
+        tail_gain = np.diff(r.history[n - 1:])
+        assert np.all(tail_gain <= bf.SCA_RTOL * abs(r.history[-1])), r.history
 
 
 @pytest.mark.slow
