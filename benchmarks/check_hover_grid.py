@@ -18,6 +18,7 @@ the best grid rate and where, and the relative excess of the grid's best over th
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -51,6 +52,16 @@ def check_point(path: Path, half_m: float, step_m: float) -> dict:
     if arrays is not None:
         n = int(np.argmin(np.linalg.norm(arrays["q"] - q0, axis=1))) if fhf else 0
         warm = (arrays["w"][n], arrays["Rs"][n])
+    rate = None if fhf else float(row["avg_weighted_sum_rate"])
+    out = grid_check(sc, design, method, q0, rate, warm, half_m, step_m)
+    out["point"] = path.stem
+    return out
+
+
+def grid_check(sc, design: str, method: str, q0: np.ndarray, rate: float | None, warm,
+               half_m: float, step_m: float) -> dict:
+    """Best of the ``step_m`` grid of half-width ``half_m`` about q0 (cold and from ``warm``)
+    against ``rate`` (None: the better of cold and warm at q0)."""
     offsets = np.arange(-half_m, half_m + 1e-9, step_m)
     best, best_q = -np.inf, None
     for dx in offsets:
@@ -63,28 +74,65 @@ def check_point(path: Path, half_m: float, step_m: float) -> dict:
             r = max(rates)
             if r > best:
                 best, best_q = r, q
-    if fhf:     # the row's rate is the trajectory's; the P1 rate is the one at q0
+    if rate is None:     # the row's rate is the trajectory's; the P1 rate is the one at q0
         rate = max(placement.evaluate_location(sc, q0, design, method).objective,
                    placement.evaluate_location(sc, q0, design, method, warm=warm).objective
                    if warm is not None else -np.inf)
-    else:
-        rate = float(row["avg_weighted_sum_rate"])
     excess = (best - rate) / rate
-    return {"point": path.stem, "x_m": q0[0], "y_m": q0[1], "rate": rate, "grid_best": best,
+    return {"x_m": q0[0], "y_m": q0[1], "rate": rate, "grid_best": best,
             "grid_best_at_m": best_q.tolist(), "excess": excess, "met": excess <= GOAL_RTOL,
             "grid_points": len(offsets) ** 2}
 
 
+def plan_and_check(scenario: Path, antennas: int | None, gamma_db: float | None, reachable: bool,
+                   half_m: float, step_m: float, workers: int) -> dict:
+    """P1 planned here (as the hover sweep plans it, or with ``reachable`` as the mobile planner
+    does for its fly-hover-fly start) and its reported point checked."""
+    import functools
+    import time
+    from isac_mission.planning.feasibility import reachable_mask
+    sc = im.load_scenario(scenario)
+    if antennas is not None:
+        sc = sc.replace(antennas=antennas)
+    if gamma_db is not None:
+        sc = sc.replace(gamma_db=gamma_db)
+    t0 = time.perf_counter()
+    sol = placement.plan_hover(sc, "isac", workers=workers,
+                               within=functools.partial(reachable_mask, sc) if reachable else None)
+    p1_s = time.perf_counter() - t0
+    out = grid_check(sc, "isac", sol.extra.get("method", "fast"), sol.q[0],
+                     sol.avg_weighted_sum_rate, (sol.w[0], sol.Rs[0]), half_m, step_m)
+    out.update(point=f"{scenario.stem} M={sc.M} Gamma={gamma_db} dB"
+               f"{' reachable' if reachable else ''}", p1_s=p1_s,
+               polish_evaluations=sol.extra.get("polish_evaluations"),
+               polish_final_step_m=sol.extra.get("polish_final_step_m"),
+               optima=[list(p) for p in sol.hover_optima.points_m])
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("points", nargs="+", type=Path)
+    ap.add_argument("points", nargs="*", type=Path)
+    ap.add_argument("--plan", type=Path, default=None, metavar="SCENARIO",
+                    help="plan P1 of this scenario here (no point files) and check it")
+    ap.add_argument("--antennas", default=None, help="with --plan: comma-separated M values")
+    ap.add_argument("--gamma-db", default=None, help="with --plan: comma-separated Gammas [dB]")
+    ap.add_argument("--reachable", action="store_true",
+                    help="with --plan: P1 over the reachable region (the mobile FHF start)")
+    ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--half", type=float, default=2.0, help="grid half-width [m]")
     ap.add_argument("--step", type=float, default=1.0, help="grid step [m]")
     ap.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = ap.parse_args(argv)
     out = []
-    for p in args.points:
-        r = check_point(p, args.half, args.step)
+    jobs = [functools.partial(check_point, p, args.half, args.step) for p in args.points]
+    if args.plan is not None:
+        ms = [int(v) for v in args.antennas.split(",")] if args.antennas else [None]
+        gs = [float(v) for v in args.gamma_db.split(",")] if args.gamma_db else [None]
+        jobs += [functools.partial(plan_and_check, args.plan, m, g, args.reachable, args.half,
+                                   args.step, args.workers) for m in ms for g in gs]
+    for job in jobs:
+        r = job()
         out.append(r)
         print(f"{r['point']}: reported ({r['x_m']:.3f}, {r['y_m']:.3f}) {r['rate']:.6f}; best of "
               f"{r['grid_points']} grid points {r['grid_best']:.6f} at "

@@ -70,21 +70,59 @@ def hover(quick):
 
 def test_hover_point_beats_the_1m_grid_around_it(quick, hover):
     """The polish goes below the 25 m grid: no point of a 1 m grid around the reported
-    point is better by more than 0.05 %."""
+    point (the point itself included) is better by more than 0.05 %, solved from the cold
+    start or from the reported beams (benchmarks/check_hover_grid.py's test)."""
     assert hover.extra["polish_final_step_m"] <= 2 * placement.POLISH_TOL_M
     rate = hover.avg_weighted_sum_rate
+    warm = (hover.w[0], hover.Rs[0])
     for dx in (-1.0, 0.0, 1.0):
         for dy in (-1.0, 0.0, 1.0):
-            if dx == dy == 0.0:
-                continue
-            ev = placement.evaluate_location(quick, hover.q[0] + [dx, dy], "isac", "fast")
-            assert ev.objective <= rate * (1 + 5e-4), (dx, dy, ev.objective, rate)
+            q = hover.q[0] + [dx, dy]
+            for start in (None, warm):
+                ev = placement.evaluate_location(quick, q, "isac", "fast", warm=start)
+                assert ev.objective <= rate * (1 + 5e-4), (dx, dy, start is None,
+                                                           ev.objective, rate)
     # the mirror image is reported with the same rate
     pts = np.array(hover.hover_optima.points_m)
     assert len(pts) == 2
     assert_allclose(pts[1], [1000.0 - pts[0][0], pts[0][1]], atol=1e-9)
     assert_allclose(hover.hover_optima.objectives[1], hover.hover_optima.objectives[0],
                     rtol=1e-6)
+
+
+def test_shared_refinement_cache_changes_no_result(quick):
+    """The refinement's cache of cold solves (shared between starts, one solve per mirror pair)
+    gives the compass search the values it would compute itself (a mirror point's cold solve
+    agrees to the coarse tolerance, not bit for bit): same path, same end."""
+    axes = placement.mirror_axes(quick)
+    start = placement.evaluate_location(quick, [400.0, 500.0], "isac", "fast",
+                                        rtol=placement.COARSE_RTOL)
+    alone, n_alone = placement._compass_parallel(start, quick, "isac", "fast", 50.0, 25.0, None,
+                                                 False, 1)
+    cache = placement._Cache(quick, axes)
+    first, n_first = placement._compass_parallel(
+        placement.evaluate_location(quick, [600.0, 500.0], "isac", "fast",
+                                    rtol=placement.COARSE_RTOL),
+        quick, "isac", "fast", 50.0, 25.0, None, False, 1, cache)
+    shared, n_shared = placement._compass_parallel(start, quick, "isac", "fast", 50.0, 25.0, None,
+                                                   False, 1, cache)
+    assert_allclose(shared.q, alone.q)
+    assert_allclose(shared.objective, alone.objective, rtol=placement.COARSE_RTOL)
+    # the first search was the mirror image of this one: nothing is solved twice
+    assert_allclose(first.q, [1000.0 - alone.q[0], alone.q[1]])
+    assert n_shared < n_alone and n_first == n_alone
+
+
+def test_polish_climbs_by_gradient_and_reports_its_final_step(quick):
+    """The continuous ascent from a grid point gains, ends where no 1 m grid point solved cold
+    is better (its own multi-start check) and reports a final step below the tolerance."""
+    ev = placement.evaluate_location(quick, [450.0, 425.0], "isac", "fast")
+    best, n, step = placement._polish(ev, quick, "isac", "fast", 12.5)
+    assert best.objective > ev.objective * (1 + 1e-3)
+    assert step < placement.POLISH_TOL_M and n > 0
+    g = placement._value_gradient(quick, best, "isac")
+    g0 = placement._value_gradient(quick, ev, "isac")
+    assert np.linalg.norm(g) < 0.1 * np.linalg.norm(g0)
 
 
 def test_antenna_sweep_is_monotone_by_continuation(quick, tmp_path):

@@ -203,25 +203,64 @@ def _neighbours(sc: Scenario, centre: np.ndarray, h: float, within, diagonal_uni
 
 def _compass_parallel(start: Evaluation, sc: Scenario, design: Design, method: Method,
                       spacing_m: float, min_spacing_m: float, within, warm_starts: bool,
-                      workers) -> tuple[Evaluation, int]:
+                      workers, cache: "_Cache | None" = None) -> tuple[Evaluation, int]:
+    """``cache``: cold evaluations shared between searches (several starts climb the same hill;
+    on a symmetric layout a point and its mirror image share one solve); only without warm
+    starts, whose values depend on the path."""
     best, h, evaluated = start, spacing_m, 0
-    seen: dict[tuple, Evaluation] = {}
+    if cache is None or warm_starts:
+        cache = _Cache(sc, [])
     while h >= min_spacing_m - 1e-9:
         warm = ((best.beams.w, best.beams.R) if warm_starts and best.beams is not None
                 and design != "sensing-only" else None)
         pts = _neighbours(sc, best.q, h, within, diagonal_unit=False)
-        new = [p for p in pts if (round(p[0], 6), round(p[1], 6)) not in seen]
+        new, keys = [], set()
+        for p in pts:
+            k = cache.key(p)
+            if cache.get(p) is None and k not in keys:
+                new.append(p)
+                keys.add(k)
         for p, ev in zip(new, _evaluate_many(new, sc, design, method, warm, COARSE_RTOL,
                                              workers)):
-            seen[(round(p[0], 6), round(p[1], 6))] = ev
+            cache.put(ev)
         evaluated += len(new)
-        cand = max((seen[(round(p[0], 6), round(p[1], 6))] for p in pts),
-                   key=lambda e: e.objective, default=None)
+        cand = max((cache.get(p) for p in pts), key=lambda e: e.objective, default=None)
         if cand is not None and cand.objective > best.objective * (1 + 1e-9) + 1e-12:
             best = cand
         else:
             h /= 2.0
     return best, evaluated
+
+
+class _Cache:
+    """Evaluations by location, a point and its mirror images (``axes``) under one key; an
+    image's entry is returned at the asked point without its beams (the value is the same:
+    the mirrored beams give the mirror point exactly the same rates)."""
+
+    def __init__(self, sc: Scenario, axes: list[tuple[str, float]]) -> None:
+        self._refl = []
+        for name, c in axes:
+            self._refl.append((0 if name == "x" else 1, c))
+        self._d: dict[tuple, Evaluation] = {}
+
+    def _images(self, p: np.ndarray) -> list[np.ndarray]:
+        out = [np.asarray(p, float)]
+        for i, c in self._refl:
+            out += [_reflect(o, i, c) for o in out]
+        return out
+
+    def key(self, p) -> tuple:
+        return min((round(float(o[0]), 6), round(float(o[1]), 6)) for o in self._images(p))
+
+    def get(self, p) -> Evaluation | None:
+        ev = self._d.get(self.key(p))
+        if ev is None or np.linalg.norm(ev.q - p) <= 1e-6:
+            return ev
+        return Evaluation(q=np.asarray(p, float), objective=ev.objective,
+                          gamma_max=ev.gamma_max, beams=None)
+
+    def put(self, ev: Evaluation) -> None:
+        self._d.setdefault(self.key(ev.q), ev)
 
 
 def _refine(start: Evaluation, sc: Scenario, design: Design, method: Method,
@@ -231,17 +270,180 @@ def _refine(start: Evaluation, sc: Scenario, design: Design, method: Method,
                            warm_starts, parallel, workers)
 
 
+def _value_gradient(sc: Scenario, ev: Evaluation, design: Design) -> np.ndarray | None:
+    """dV/dq (2,) [bps/Hz per m] of the value with re-optimised beams at ``ev``: the fixed-beam
+    gradient (eqs 26-36) plus the sensing multipliers' term (envelope theorem with the active
+    constraints, :func:`gradients.sensing_multiplier_grad`). None for sensing-only (its value,
+    a minimum over the sensing points, has no such gradient)."""
+    from .trajectory.gradients import sensing_multiplier_grad, slot_objective_and_grad
+    b = ev.beams
+    if design == "sensing-only" or b is None:
+        return None
+    q, w, R = ev.q[None], b.w[None], b.R[None]
+    _, g = slot_objective_and_grad(sc, q, w, R)
+    if design == "isac" and sc.gamma > 0 and b.sensing_dual is not None:
+        g = g + sensing_multiplier_grad(sc, q, w, R, np.asarray(b.sensing_dual)[None], sc.gamma)
+    return g[0]
+
+
+def _evaluate_start(item, sc: Scenario, design: Design, method: Method) -> Evaluation:
+    """evaluate_location at ``item = (point, warm beams or None)`` (picklable for pmap)."""
+    p, warm = item
+    return evaluate_location(sc, p, design, method, warm)
+
+
+def _evaluate_starts(items: list, sc: Scenario, design: Design, method: Method, parallel: bool,
+                     workers) -> list[Evaluation]:
+    fn = functools.partial(_evaluate_start, sc=sc, design=design, method=method)
+    if parallel:
+        return pmap(fn, items, workers=workers, description="P1 polish")
+    return [fn(it) for it in items]
+
+
+def _inside(sc: Scenario, p: np.ndarray, within) -> bool:
+    lo = np.array([sc.search_x_m[0], sc.search_y_m[0]])
+    hi = np.array([sc.search_x_m[1], sc.search_y_m[1]])
+    if np.any(p < lo - 1e-9) or np.any(p > hi + 1e-9):
+        return False
+    return within is None or bool(within(p[None, :])[0])
+
+
+def _better(ev: Evaluation, than: Evaluation) -> bool:
+    return ev.objective > than.objective * (1 + POLISH_RTOL)
+
+
+def _gradient_ascent(best: Evaluation, sc: Scenario, design: Design, method: Method, h: float,
+                     tol_m: float, within, parallel: bool, workers) -> tuple[Evaluation, int, float]:
+    """Quasi-Newton ascent on V(q) (BFGS in 2D on the gradient of :func:`_value_gradient`,
+    which every solve gives for free): from the centre, the points at t = 1 and t = 1/2 of the
+    quasi-Newton step d (|d| at most ``h``; the first step is along the gradient at length h),
+    warm-started from the centre's beams (a sub-step move keeps its served users); move to the
+    better improving one and update the inverse-Hessian model, else shrink the step by 4;
+    stop when the step falls below ``tol_m``. Steepest ascent zigzags on the anisotropic V
+    (twice the solves on quick.toml). Returns (best, evaluations, the shortest step tried [m])."""
+    n, last, cap = 0, h, h
+    g = _value_gradient(sc, best, design)
+    H = None
+    t = 1.0
+    while True:
+        gn = float(np.linalg.norm(g)) if g is not None else 0.0
+        if not np.isfinite(gn) or gn <= 1e-12:
+            break
+        if H is None:
+            H = np.eye(2) * (cap / gn)
+        d = H @ g
+        dn = float(np.linalg.norm(d))
+        if dn > cap:
+            d, dn = d * (cap / dn), cap
+        if t * dn < tol_m:
+            last = min(last, t * dn)
+            break
+        warm = (best.beams.w, best.beams.R)
+        steps = [s for s in (t, t / 2) if _inside(sc, best.q + s * d, within)]
+        if not steps:
+            t /= 4.0
+            continue
+        evs = _evaluate_starts([(best.q + s * d, warm) for s in steps], sc, design, method,
+                               parallel and len(steps) > 1, workers)
+        n += len(evs)
+        last = min(last, min(steps) * dn)
+        cand = max((e for e in evs if _better(e, best) and e.beams is not None),
+                   key=lambda e: e.objective, default=None)
+        if cand is None:
+            t /= 4.0
+            continue
+        g_new = _value_gradient(sc, cand, design)
+        sv, yv = cand.q - best.q, -(g_new - g)      # BFGS on -V (a minimisation)
+        sy = float(sv @ yv)
+        if sy > 1e-12 * float(np.linalg.norm(sv) * np.linalg.norm(yv)):
+            rho = 1.0 / sy
+            V = np.eye(2) - rho * np.outer(sv, yv)
+            H = V @ H @ V.T + rho * np.outer(sv, sv)
+        best, g, t = cand, g_new, 1.0
+    return best, n, last
+
+
+def _grid_check(best: Evaluation, sc: Scenario, design: Design, method: Method, ring_m: float,
+                within, parallel: bool, workers) -> tuple[Evaluation, int]:
+    """Multi-start around the polished point: the 3 x 3 grid of spacing ``ring_m`` about it
+    (the centre included) solved from the cold start, and the centre from the beams of every
+    grid point better than it; returns the best of all (and the number of solves). The cold
+    start ends in different local optima of the beam problem (different served users) metres
+    apart, so a neighbour's basin can be better at the centre itself. (From the centre's own
+    beams the grid points stay in its basin, where the ascent has converged.)"""
+    pts = [best.q + ring_m * np.array([dx, dy], float) for dx in (-1, 0, 1) for dy in (-1, 0, 1)
+           if (dx, dy) != (0, 0)]
+    pts = [p for p in pts if _inside(sc, p, within)]
+    items = [(best.q, None)] + [(p, None) for p in pts]
+    evs = _evaluate_starts(items, sc, design, method, parallel, workers)
+    n = len(evs)
+    cross = [(best.q, (e.beams.w, e.beams.R)) for e in evs[: 1 + len(pts)]
+             if e.beams is not None and e.objective > best.objective * (1 + POLISH_RTOL)]
+    if cross:       # the centre from the better basins' beams
+        evs += _evaluate_starts(cross, sc, design, method, parallel, workers)
+        n += len(cross)
+    for ev in evs:
+        if np.isfinite(ev.objective) and _better(ev, best):
+            best = ev
+    return best, n
+
+
+#: The polish's final multi-start grid (:func:`_grid_check`): spacing [m] and how many times
+#: the ascent may restart from a better grid point.
+POLISH_GRID_M = 1.0
+POLISH_RESTARTS = 3
+#: ... when the grid's best beats the ascent's end by more than this (relative; the SCA's
+#: tolerance is 1e-5, the goal of issue 16 is 5e-4).
+POLISH_RESTART_RTOL = 1e-4
+
+
 def _polish(start: Evaluation, sc: Scenario, design: Design, method: Method, spacing_m: float,
             within=None, tol_m: float | None = None, parallel: bool = False,
             workers: int | None = None) -> tuple[Evaluation, int, float]:
+    """Continuous local search below the grid step (not restricted to any lattice), solved to
+    the full SCA tolerance: steepest ascent on the value V(q) with re-optimised beams, along
+    its gradient with the sensing multipliers (:func:`_gradient_ascent`), from step
+    ``spacing_m`` down to ``tol_m`` (default :data:`POLISH_TOL_M`); then a multi-start
+    :func:`_grid_check` of spacing :data:`POLISH_GRID_M` about the result (cold starts, the
+    centre's beams at the grid points and the grid points' beams at the centre); if it finds
+    a better point (another local optimum of the beam problem), the ascent restarts there, at
+    most :data:`POLISH_RESTARTS` times. Sensing-only (no gradient): the compass search of
+    :func:`_polish_compass`. Returns (best, evaluations, final step [m]).
+
+    Infeasible points (Gamma_max < Gamma, outside the search area or ``within``) are skipped.
+    ``parallel``: the trial points are evaluated across ``workers`` processes (same result).
+    """
+    tol_m = POLISH_TOL_M if tol_m is None else tol_m
+    if start.beams is None or not np.isfinite(start.objective):
+        return start, 0, float(spacing_m)
+    if design == "sensing-only":
+        return _polish_compass(start, sc, design, method, spacing_m, within, tol_m, parallel,
+                               workers)
+    best, n, h = _gradient_ascent(start, sc, design, method, float(spacing_m), tol_m, within,
+                                  parallel, workers)
+    final = h
+    for _ in range(POLISH_RESTARTS):
+        checked, k = _grid_check(best, sc, design, method, POLISH_GRID_M, within, parallel,
+                                 workers)
+        n += k
+        if checked.objective <= best.objective * (1 + POLISH_RESTART_RTOL):
+            best = checked      # within the SCA's own tolerance: no new basin to climb
+            break
+        best, k, final = _gradient_ascent(checked, sc, design, method, POLISH_GRID_M, tol_m,
+                                          within, parallel, workers)
+        n += k
+    return best, n, final
+
+
+def _polish_compass(start: Evaluation, sc: Scenario, design: Design, method: Method,
+                    spacing_m: float, within=None, tol_m: float | None = None,
+                    parallel: bool = False,
+                    workers: int | None = None) -> tuple[Evaluation, int, float]:
     """Continuous pattern search below the grid step: the 8 compass/diagonal neighbours at
     spacing h (not restricted to any lattice), solved to the full SCA tolerance and warm-started
     from the centre's beams (a sub-metre move keeps the served users); move to the best improving
     one, halve h when none improves by more than ``POLISH_RTOL`` (relative), stop when h falls
     below ``tol_m`` (default :data:`POLISH_TOL_M`). Returns (best, evaluations, final h [m]).
-
-    Infeasible neighbours (Gamma_max < Gamma, outside the search area or ``within``) are skipped.
-    ``parallel``: the neighbours are evaluated across ``workers`` processes (same result).
     """
     tol_m = POLISH_TOL_M if tol_m is None else tol_m
     best, h, n = start, float(spacing_m), 0
@@ -441,18 +643,33 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         if screen:      # few starts: the neighbours of each compass step in parallel instead
             starts = starts[:SCREEN_CANDIDATES]
             results = [ref(e, parallel=True, workers=workers) for e in starts]
-        else:
+        elif warm_refinement:
             results = pmap(ref, starts, workers=workers, description="P1 refinement")
+        else:
+            # One start after the other, the neighbours of each compass step in parallel, all
+            # sharing one cache of the cold solves (the coarse ones too): starts climb the same
+            # hills (on paper.toml three of four end at the same point) and, on a symmetric
+            # layout, mirror images cost one solve.
+            cache = _Cache(sc, axes)
+            for e in evals:
+                cache.put(e)
+            results = [_compass_parallel(e, sc, design, method, step / 2, sc.search_step_m,
+                                         within, False, workers, cache) for e in starts]
         finals = [r[0] for r in results]
         n_eval += sum(r[1] for r in results)
         # The search compared locations at the coarse tolerance; solve the winners fully.
         top = max(e.objective for e in finals)
-        win = [i for i, e in enumerate(finals) if top - e.objective <= 10 * OPTIMA_RTOL * abs(top)]
+        win, won = [], _Cache(sc, axes)
+        for i, e in enumerate(finals):      # one solve per point (and mirror pair)
+            if top - e.objective <= 10 * OPTIMA_RTOL * abs(top) and won.get(e.q) is None:
+                win.append(i)
+                won.put(e)
         full = functools.partial(_evaluate_points, sc=sc, design=design, method=method, rtol=None)
         solved = pmap(full, [finals[i].q[None, :] for i in win], workers=workers,
                       description="P1 optima")
-        for i, (ev,) in zip(win, solved):
-            finals[i] = ev
+        # (the others are more than 10 x OPTIMA_RTOL below, or repeat a winner or its image,
+        # which the mirror evaluation below re-makes)
+        finals = [ev for (ev,) in solved]
     optima = _distinct_optima(finals, 1.5 * sc.search_step_m)
     # Below the grid: the best optima are polished by a continuous pattern search, then every
     # optimum's mirror image (on a symmetric layout) is evaluated, not assumed.
