@@ -146,7 +146,9 @@ def test_search_region_restriction(quick, hover_isac):
     assert np.all(optima[:, 0] <= 500.0)
     # the western mirror image of the unrestricted optimum
     assert_allclose(sol.avg_weighted_sum_rate, hover_isac.avg_weighted_sum_rate, rtol=2e-3)
-    assert sol.extra["locations_evaluated"] < hover_isac.extra["locations_evaluated"]
+    # (on this symmetric layout the full search solves one of each mirror pair: the western
+    # half is no cheaper)
+    assert sol.extra["locations_evaluated"] <= hover_isac.extra["locations_evaluated"]
 
 
 def test_screened_search_finds_the_full_search_optimum_and_both_mirrors(quick, hover_isac):

@@ -16,8 +16,15 @@
    8 of 50 random locations a warm start from a 20 m neighbour ends in a different local
    optimum (6 worse, by up to 18 %), because the SCA keeps the neighbour's served users; the
    P1 search with cold refinement finds the same optima in less CPU time. Neighbours are
-   compared at ``COARSE_RTOL`` too; the winners are then solved to the full tolerance;
-3. every refined optimum within ``OPTIMA_RTOL`` of the best and at a distinct location is
+   compared at ``COARSE_RTOL`` too; the winners are then solved to the full tolerance.
+   With cold starts the starts are refined one after the other (the 8 neighbours of a step in
+   parallel) sharing one cache of solves, the coarse ones included; a point and its mirror
+   image share an entry (on paper.toml three of the four starts climb to the same point:
+   79 -> 21 refinement solves);
+3. the polish below the grid (:func:`_polish`): quasi-Newton ascent along the value's
+   gradient with the sensing multipliers, then a multi-start check of the 1 m grid about the
+   result that restarts the ascent in a better local optimum of the beam problem;
+4. every refined optimum within ``OPTIMA_RTOL`` of the best and at a distinct location is
    reported: symmetric layouts give both mirror-image optima (``Solution.hover_optima``).
 
 ``exhaustive=True`` evaluates every point of the ``step_m`` grid instead.
@@ -561,6 +568,52 @@ def _distinct_optima(evals: list[Evaluation], min_dist_m: float) -> list[Evaluat
     return out
 
 
+def _centred_grid(sc: Scenario, step: float) -> np.ndarray:
+    """The ``step`` grid over the search area, its leftover margin split equally on both
+    sides of each axis (the grid is mirror-symmetric when the area is)."""
+    g = sc.search_grid(step)
+    span = np.array([sc.search_x_m[1] - sc.search_x_m[0], sc.search_y_m[1] - sc.search_y_m[0]])
+    used = g.max(axis=0) - g.min(axis=0)
+    return g + 0.5 * np.maximum(span - used, 0.0)
+
+
+def _mirror_copy(ev: Evaluation, p: np.ndarray, sc: Scenario,
+                 axes: list[tuple[str, float]]) -> Evaluation | None:
+    """``ev`` carried to its mirror image ``p``: the same value, the mirrored users' beams
+    swapped (:func:`mirror_candidates`; the same rates exactly), no multipliers."""
+    for img, warm in mirror_candidates(sc, [ev], axes):
+        if np.linalg.norm(img - p) > 1e-6:
+            continue
+        q = np.asarray(p, dtype=float)
+        b = ev.beams
+        if b is not None:
+            b = dataclasses.replace(b, q=q, w=b.w if warm is None else warm[0],
+                                    sensing_dual=None)
+        return Evaluation(q=q, objective=ev.objective, gamma_max=ev.gamma_max, beams=b)
+    return None
+
+
+def _coarse(grid: np.ndarray, axes, fn, chunks_of, workers, label: str,
+            sc: Scenario) -> tuple[list[Evaluation], int]:
+    """``fn`` over the grid's chunks, one solve per mirror pair of grid points; (evaluations
+    of every grid point, solves)."""
+    cache = _Cache(sc, axes)
+    first: dict[tuple, int] = {}
+    for i, p in enumerate(grid):
+        first.setdefault(cache.key(p), i)
+    uniq = sorted(first.values())
+    solved = [e for part in pmap(fn, chunks_of(grid[uniq]), workers=workers, description=label)
+              for e in part]
+    by_key = {cache.key(e.q): e for e in solved}
+    out = []
+    for p in grid:
+        e = by_key[cache.key(p)]
+        if np.linalg.norm(e.q - p) > 1e-6:
+            e = _mirror_copy(e, p, sc, axes)
+        out.append(e)
+    return out, len(uniq)
+
+
 def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast",
                exhaustive: bool = False, coarse_factor: int = 4, candidates: int = 4,
                workers: int | None = None,
@@ -585,7 +638,10 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
     """
     t0 = time.perf_counter()
     step = sc.search_step_m if exhaustive else sc.search_step_m * coarse_factor
-    grid = sc.search_grid(step)
+    axes = [] if exhaustive else mirror_axes(sc)
+    # The coarse grid is centred in the search area: on a symmetric layout it is then
+    # symmetric too, and a point and its mirror image share one solve.
+    grid = sc.search_grid(step) if exhaustive else _centred_grid(sc, step)
     if within is not None:
         grid = grid[within(grid)]
         if len(grid) == 0:
@@ -594,15 +650,15 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
     if screen_steps is None:
         screen_steps = SCREEN_STEPS if sc.M >= SCREEN_FROM_M else 0
     screen = screen_steps > 0 and not exhaustive and design != "sensing-only"
-    chunks = np.array_split(grid, max(1, min(len(grid), 8 * (workers or 2))))
+
+    def chunks_of(points):
+        return np.array_split(points, max(1, min(len(points), 8 * (workers or 2))))
     fn = functools.partial(_evaluate_points, sc=sc, design=design, method=method,
                            rtol=None if exhaustive else COARSE_RTOL,
                            max_iter=screen_steps if screen else None)
     label = ("P1 exhaustive search" if exhaustive else
              "P1 coarse screen" if screen else "P1 coarse search")
-    evals = [e for part in pmap(fn, chunks, workers=workers, description=label) for e in part]
-    n_eval = len(evals)
-    axes = [] if exhaustive else mirror_axes(sc)
+    evals, n_eval = _coarse(grid, axes, fn, chunks_of, workers, label, sc)
     n_continued = 0
     if screen:
         ranked = sorted([e for e in evals if np.isfinite(e.objective)], key=lambda e: -e.objective)
@@ -633,25 +689,25 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
         if screen:      # only the continued points compete; one of each mirror pair
             ranked = sorted([done[k] for k in done], key=lambda e: -e.objective)
             ranked = _drop_mirrored(ranked, axes, sc)
-        else:
-            ranked = sorted(feasible, key=lambda e: -e.objective)
+        else:       # one of each mirror pair (the image climbs the image of the same hill)
+            ranked = _drop_mirrored(sorted(feasible, key=lambda e: -e.objective), axes, sc)
         top = ranked[0].objective
         starts = ranked[:candidates] + [e for e in ranked[candidates:]
                                         if top - e.objective <= 1e-3 * abs(top)]
         ref = functools.partial(_refine, sc=sc, design=design, method=method, spacing_m=step / 2,
                                 within=within, warm_starts=warm_refinement)
-        if screen:      # few starts: the neighbours of each compass step in parallel instead
+        if screen:
             starts = starts[:SCREEN_CANDIDATES]
-            results = [ref(e, parallel=True, workers=workers) for e in starts]
-        elif warm_refinement:
+        if warm_refinement:
             results = pmap(ref, starts, workers=workers, description="P1 refinement")
         else:
             # One start after the other, the neighbours of each compass step in parallel, all
-            # sharing one cache of the cold solves (the coarse ones too): starts climb the same
-            # hills (on paper.toml three of four end at the same point) and, on a symmetric
-            # layout, mirror images cost one solve.
+            # sharing one cache of the cold solves (the coarse ones too; of a screen only the
+            # continued ones, the others stopped early): starts climb the same hills (on
+            # paper.toml three of four end at the same point) and, on a symmetric layout,
+            # mirror images cost one solve.
             cache = _Cache(sc, axes)
-            for e in evals:
+            for e in (list(done.values()) if screen else evals):
                 cache.put(e)
             results = [_compass_parallel(e, sc, design, method, step / 2, sc.search_step_m,
                                          within, False, workers, cache) for e in starts]
