@@ -61,7 +61,7 @@ COARSE_RTOL = 1e-3
 #: Optima whose objective is within this relative distance of the best are all reported.
 OPTIMA_RTOL = 2e-3
 #: The polish (continuous pattern search below the grid step) stops below this step [m] ...
-POLISH_TOL_M = 0.25
+POLISH_TOL_M = 0.1
 #: ... and a move must gain more than this (relative) to count as an improvement.
 POLISH_RTOL = 1e-6
 #: P1 plans every design the per-location beams know.
