@@ -10,7 +10,9 @@ and method) is evaluated at every point of a ``--step`` (1 m) grid of half-width
 warm-started from the reported beams (the point file's ``.npz``), keeping the better. The
 point's own scenario is rebuilt from the file. Prints one line per point: the reported rate,
 the best grid rate and where, and the relative excess of the grid's best over the reported rate
-(goal: <= 0.05 %).
+(goal: <= 0.05 %). A fly-hover-fly point's grid is restricted to the region a trajectory can
+reach (``feasibility.reachable_mask``), where the mobile planner's P1 searches: there the
+P1 optimum can lie on the region's edge, with better points just outside.
 
     .venv/bin/python benchmarks/check_hover_grid.py out/bench-sweeps/paper-gamma-hover/points/gamma=-43_hover_isac.json ...
 """
@@ -31,8 +33,13 @@ sys.path.insert(0, str(ROOT))
 import isac_mission as im  # noqa: E402
 from isac_mission.analysis import sweep as sw  # noqa: E402
 from isac_mission.planning import placement  # noqa: E402
+from isac_mission.planning.feasibility import reachable_mask  # noqa: E402
 
 GOAL_RTOL = 5e-4
+
+
+class _Skip(Exception):
+    """A point file that has no hover point to check (an infeasible row)."""
 
 
 def check_point(path: Path, half_m: float, step_m: float) -> dict:
@@ -42,7 +49,7 @@ def check_point(path: Path, half_m: float, step_m: float) -> dict:
     row = data["row"]
     fhf = row["mode"] == "mobile" and row["design"] == "fly-hover-fly"
     if not row["feasible"] or not (row["mode"] == "hover" or fhf):
-        raise SystemExit(f"{path}: not a feasible hover or fly-hover-fly point")
+        raise _Skip(f"{path}: not a feasible hover or fly-hover-fly point, skipped")
     sc = im.parse_scenario(data["scenario"])
     design = "isac" if fhf else row["design"]      # FHF hovers at the ISAC P1 optimum
     method = row["method"]
@@ -53,20 +60,27 @@ def check_point(path: Path, half_m: float, step_m: float) -> dict:
         n = int(np.argmin(np.linalg.norm(arrays["q"] - q0, axis=1))) if fhf else 0
         warm = (arrays["w"][n], arrays["Rs"][n])
     rate = None if fhf else float(row["avg_weighted_sum_rate"])
-    out = grid_check(sc, design, method, q0, rate, warm, half_m, step_m)
+    # FHF's hover point is P1 over the region a trajectory can reach (the mobile planner's
+    # search): grid points outside it are no candidates
+    within = functools.partial(reachable_mask, sc) if fhf else None
+    out = grid_check(sc, design, method, q0, rate, warm, half_m, step_m, within)
     out["point"] = path.stem
     return out
 
 
 def grid_check(sc, design: str, method: str, q0: np.ndarray, rate: float | None, warm,
-               half_m: float, step_m: float) -> dict:
+               half_m: float, step_m: float, within=None) -> dict:
     """Best of the ``step_m`` grid of half-width ``half_m`` about q0 (cold and from ``warm``)
-    against ``rate`` (None: the better of cold and warm at q0)."""
+    against ``rate`` (None: the better of cold and warm at q0); grid points where ``within``
+    is False are left out."""
     offsets = np.arange(-half_m, half_m + 1e-9, step_m)
-    best, best_q = -np.inf, None
+    best, best_q, n = -np.inf, None, 0
     for dx in offsets:
         for dy in offsets:
             q = q0 + [dx, dy]
+            if within is not None and not within(q[None, :])[0]:
+                continue
+            n += 1
             rates = [placement.evaluate_location(sc, q, design, method).objective]
             if warm is not None:
                 rates.append(placement.evaluate_location(sc, q, design, method,
@@ -81,16 +95,14 @@ def grid_check(sc, design: str, method: str, q0: np.ndarray, rate: float | None,
     excess = (best - rate) / rate
     return {"x_m": q0[0], "y_m": q0[1], "rate": rate, "grid_best": best,
             "grid_best_at_m": best_q.tolist(), "excess": excess, "met": excess <= GOAL_RTOL,
-            "grid_points": len(offsets) ** 2}
+            "grid_points": n}
 
 
 def plan_and_check(scenario: Path, antennas: int | None, gamma_db: float | None, reachable: bool,
                    half_m: float, step_m: float, workers: int) -> dict:
     """P1 planned here (as the hover sweep plans it, or with ``reachable`` as the mobile planner
     does for its fly-hover-fly start) and its reported point checked."""
-    import functools
     import time
-    from isac_mission.planning.feasibility import reachable_mask
     sc = im.load_scenario(scenario)
     if antennas is not None:
         sc = sc.replace(antennas=antennas)
@@ -101,7 +113,8 @@ def plan_and_check(scenario: Path, antennas: int | None, gamma_db: float | None,
                                within=functools.partial(reachable_mask, sc) if reachable else None)
     p1_s = time.perf_counter() - t0
     out = grid_check(sc, "isac", sol.extra.get("method", "fast"), sol.q[0],
-                     sol.avg_weighted_sum_rate, (sol.w[0], sol.Rs[0]), half_m, step_m)
+                     sol.avg_weighted_sum_rate, (sol.w[0], sol.Rs[0]), half_m, step_m,
+                     functools.partial(reachable_mask, sc) if reachable else None)
     out.update(point=f"{scenario.stem} M={sc.M} Gamma={gamma_db} dB"
                f"{' reachable' if reachable else ''}", p1_s=p1_s,
                polish_evaluations=sol.extra.get("polish_evaluations"),
@@ -132,7 +145,11 @@ def main(argv=None) -> int:
         jobs += [functools.partial(plan_and_check, args.plan, m, g, args.reachable, args.half,
                                    args.step, args.workers) for m in ms for g in gs]
     for job in jobs:
-        r = job()
+        try:
+            r = job()
+        except _Skip as exc:
+            print(exc, flush=True)
+            continue
         out.append(r)
         print(f"{r['point']}: reported ({r['x_m']:.3f}, {r['y_m']:.3f}) {r['rate']:.6f}; best of "
               f"{r['grid_points']} grid points {r['grid_best']:.6f} at "
