@@ -125,6 +125,18 @@ def test_polish_climbs_by_gradient_and_reports_its_final_step(quick):
     assert np.linalg.norm(g) < 0.1 * np.linalg.norm(g0)
 
 
+def test_continued_hover_start_reports_its_mirror_image(quick):
+    """A sweep's hover start from the neighbour's solution (e.g. comm-only from the ISAC
+    optimum) that wins keeps both mirror optima: the image is evaluated from the mirrored
+    beams (same rates, every constraint met)."""
+    ev = placement.evaluate_location(quick, [440.5, 425.0], "isac", "fast")
+    prev = {"q": ev.q[None], "w": ev.beams.w[None], "Rs": ev.beams.R[None]}
+    start, _ = cont.continued_solution(quick, prev, "hover", "isac", "fast")
+    pts = np.array(start.hover_optima.points_m)
+    assert_allclose(pts, [[440.5, 425.0], [559.5, 425.0]])
+    assert_allclose(start.hover_optima.objectives, [ev.objective, ev.objective], rtol=1e-9)
+
+
 def test_antenna_sweep_is_monotone_by_continuation(quick, tmp_path):
     res = sw.run_sweep(quick, "antennas", [4, 6], mode="hover", out_dir=tmp_path,
                        designs=("isac", "comm-only"), workers=2, figures=False)
