@@ -4,8 +4,10 @@ For each row: the plan (``isac-mission plan`` into ``--plans DIR/<row>``, reused
 state at the middle of the horizon perturbed to ``--behind`` metres behind the plan (the vehicle is
 where the plan was a moment ago, with the plan's velocity of then: a tracking lag), and
 :func:`isac_mission.planning.replan.replan_rest` from it with ``--budget`` seconds and
-``--workers`` processes: wall time (first call in the process = cold, then warm), trust-region
-rounds, predicted rate of the re-planned rest vs continuing the plan from that state (the
+``--workers`` processes: wall time (first call after the flight-start preparation
+:func:`~isac_mission.planning.replan.prepare` = cold, then warm; the preparation is timed apart,
+as ``fly --replan`` runs it before take-off), its stages (rejoin SOCP, the start's beams,
+the trust-region rounds), trust-region rounds, predicted rate of the re-planned rest vs continuing the plan from that state (the
 rejoin trajectory with re-optimised beams) and vs the plan's own rest. The reference job is
 ``benchmarks/baseline_sca.py`` at one location of paper.toml (480, 520), timed in the same run
 (before the rows, and again after them with ``--baseline-twice``). Goal: re-plan of the remaining
@@ -72,6 +74,11 @@ def converged_rates(r, workers: int) -> dict:
     return out
 
 
+def stages(run: dict) -> str:
+    st = run.get("stages_s") or {}
+    return " / ".join(f"{st.get(k, 0.0):.2f}" for k in ("rejoin", "start", "rounds"))
+
+
 def reference_job() -> float:
     from baseline_sca import baseline_sca
     from isac_mission import load_scenario
@@ -92,10 +99,12 @@ def main(argv=None) -> int:
                     help="budget as a fraction of the reference job timed in this run")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--baseline-twice", action="store_true")
+    ap.add_argument("--no-prepare", action="store_true",
+                    help="skip the flight-start preparation (the problems compile in the first call)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_replan.json"))
     args = ap.parse_args(argv)
     from common import load, provenance
-    from isac_mission.planning.replan import FlownPlan, replan_rest
+    from isac_mission.planning.replan import FlownPlan, prepare, replan_rest
     from isac_mission.solution import Solution
 
     plans = Path(args.plans)
@@ -113,6 +122,8 @@ def main(argv=None) -> int:
         sol = Solution.load(dirs[row])
         flown = FlownPlan.of(sol)
         t_half = 0.5 * flown.end_s - flown.offset_s          # the middle, on the flown clock
+        prep_s = prepare(sol, workers=args.workers) if not args.no_prepare else 0.0
+        print(f"{row}: flight-start preparation {prep_s:.2f} s, load {load()}", flush=True)
         runs = []
         for label, behind in (("cold", args.behind), ("warm", args.behind + 2.0)):
             p, v, lag = perturbed_state(flown, t_half, behind)
@@ -127,7 +138,7 @@ def main(argv=None) -> int:
                   f"{r.rounds} rounds{' (budget)' if r.budget_hit else ''}; rest "
                   f"{r.predicted_rate:.4f} vs continue {r.continue_rate:.4f} vs plan "
                   f"{r.plan_rate:.4f} bps/Hz; {r.reason}", flush=True)
-        rec["rows"].append({"row": row, "scenario": ROWS[row], "runs": runs})
+        rec["rows"].append({"row": row, "scenario": ROWS[row], "prepare_s": prep_s, "runs": runs})
     if args.baseline_twice:
         ref.append(reference_job())
         print(f"reference job again: {ref[-1]:.1f} s, load {load()}")
@@ -139,13 +150,15 @@ def main(argv=None) -> int:
     rec["load_end"] = load()
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(rec, indent=2, default=float))
-    print("\n| row | call | behind [m] | status | wall [s] | / reference | rounds | rest [bps/Hz] "
+    print("\n| row | call | behind [m] | status | wall [s] | / reference | rejoin / start / rounds [s] "
+          "| rounds | rest [bps/Hz] "
           "| continue | continue, plan's beams | plan's rest | gain vs continue | gain, converged beams |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rec["rows"]:
         for run in row["runs"]:
             print(f"| {row['row']} | {run['call']} | {run['behind_m']:g} | {run['status']} | "
-                  f"{run['wall_s']:.2f} | {run['ratio_to_reference']:.3f} | {run['rounds']}"
+                  f"{run['wall_s']:.2f} | {run['ratio_to_reference']:.3f} | {stages(run)}"
+                  f" | {run['rounds']}"
                   f"{' (budget)' if run['budget_hit'] else ''} | {run['predicted_rate']:.4f} | "
                   f"{run['continue_rate']:.4f} | {run['continue_plan_beams_rate']:.4f} | "
                   f"{run['plan_rate']:.4f} | {run['predicted_gain']:+.4f} | "

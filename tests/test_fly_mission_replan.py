@@ -167,12 +167,16 @@ def test_compiled_rest_starts_at_the_state_ends_landing_at_the_end_on_the_rest_c
     tau = 0.35 * sol.N * sol.slot_s
     i = int(round(tau / sol.slot_s))
     v = (sol.q[i + 1] - sol.q[i - 1]) / (2 * sol.slot_s)
-    res = rp.replan_rest(sol, tau, sol.q[i] + [1.0, -1.0], v, budget_s=1.0, workers=1)
+    res = rp.replan_rest(sol, tau, sol.q[i] + [1.0, -1.0], v, budget_s=1.0, workers=1,
+                         flight_mode="mission")
     assert res.solution is not None, res.reason
     rest = res.solution
+    # planned as the plan is, for PX4's per-axis MPC_ACC_HOR
+    assert rest.scenario.rest_accel == pytest.approx(sol.scenario.plan_accel_mps2)
     mp = sol.diagnostics["mission_params"]
     mission, wps, flight, (t, pos) = compile_rest(rest, tolerance_m=sol.diagnostics["mission_tolerance_m"],
-                                                  jerk=mp["MPC_JERK_AUTO"], vel_max=mp["MPC_XY_VEL_MAX"])
+                                                  jerk=mp["MPC_JERK_AUTO"], vel_max=mp["MPC_XY_VEL_MAX"],
+                                                  acc_hor=mp["MPC_ACC_HOR"])
     # the path starts at the moving average's point for the state: s(t_0) = q_0 + (v_0 - v) dt / 8
     # (model.dynamics.smooth_positions with the virtual point q_-1 = q_0 - v dt)
     v_first = (rest.q[1] - rest.q[0]) / rest.slot_s
@@ -189,6 +193,15 @@ def test_compiled_rest_starts_at_the_state_ends_landing_at_the_end_on_the_rest_c
     entry = np.asarray(flight.entry_s[:len(wps)])
     assert np.all(np.isfinite(entry)) and np.all(np.diff(entry) > 0)
     assert abs(entry[-1] - wps[-1].plan_time_s) <= 0.2 * wps[-1].plan_time_s
+    # the same rest planned at the vehicle's full A (as offboard) is flown later by PX4 at
+    # MPC_ACC_HOR = A / sqrt 2: why mission mode plans it at the plan's acceleration
+    fast = rp.replan_rest(sol, tau, sol.q[i] + [1.0, -1.0], v, budget_s=1.0, workers=1,
+                          flight_mode="offboard").solution
+    _, wps_a, flight_a, _ = compile_rest(fast, tolerance_m=sol.diagnostics["mission_tolerance_m"],
+                                         jerk=mp["MPC_JERK_AUTO"], vel_max=mp["MPC_XY_VEL_MAX"],
+                                         acc_hor=mp["MPC_ACC_HOR"])
+    late_a = flight_a.entry_s[len(wps_a) - 1] - wps_a[-1].plan_time_s
+    assert late_a > entry[-1] - wps[-1].plan_time_s
 
 
 # ------------------------------------------------------------------------------ in flight

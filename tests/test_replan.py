@@ -12,8 +12,9 @@ from numpy.testing import assert_allclose
 
 from conftest import MISSIONS
 from isac_mission.model import channel
+from isac_mission.planning import replan as rp
 from isac_mission.planning.replan import (AccelerationFromState, FlownPlan, continue_prediction,
-                                          flight_positions, replan_rest)
+                                          flight_positions, replan_rest, rest_accel_for)
 
 RTOL = 1e-6
 
@@ -153,3 +154,43 @@ def test_replan_too_close_to_the_end_is_too_late(straight_px4):
     f = FlownPlan.of(straight_px4)
     r = replan_rest(straight_px4, f.end_s - f.dt, straight_px4.end_m, (0.0, 0.0), workers=1)
     assert r.status == "too late"
+
+
+def test_mission_mode_rest_is_planned_at_the_plans_acceleration(straight_px4):
+    """PX4's mission mode flies the uploaded rest per axis at MPC_ACC_HOR = A / sqrt 2: the rest
+    is planned at the plan's 0.85 A / sqrt 2, offboard at A (acceleration recomputed by hand)."""
+    sc = straight_px4.scenario
+    t = 0.5 * FlownPlan.of(straight_px4).end_s
+    p, v = _behind(straight_px4, t, 12.0)
+    r = replan_rest(straight_px4, t, p, v, budget_s=120.0, workers=1, flight_mode="mission")
+    assert r.status in ("improved", "no gain"), r.reason
+    plan_accel = 0.85 * sc.max_accel_mps2 / math.sqrt(2.0)
+    assert_allclose(rest_accel_for(sc, "mission"), plan_accel, rtol=1e-12)
+    assert rest_accel_for(sc, "offboard") == sc.max_accel_mps2
+    for s in (r.solution, r.continued):
+        vel = np.vstack([v, np.diff(s.q, axis=0) / s.slot_s, [0.0, 0.0]])
+        acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / s.slot_s
+        assert acc.max() <= plan_accel * (1 + RTOL)
+    # the velocity now is kept: the first step leaves with it within the plan's acceleration
+    assert s.scenario.rest_accel == pytest.approx(plan_accel)
+    with pytest.raises(ValueError, match="flight_mode"):
+        rest_accel_for(sc, "manual")
+
+
+def test_prepare_builds_every_problem_a_replan_solves(straight_px4):
+    """After prepare, a re-plan (at a rest length not used before) builds no cvxpy problem: the
+    rejoin and trust-region problems of every rest length are compiled (DPP) beforehand."""
+    from isac_mission.planning.trajectory import subproblems
+    f = FlownPlan.of(straight_px4)
+    assert rp.prepare(straight_px4, workers=1) > 0.0
+    caches = (rp._rejoin_problem, subproblems._p8_problem)
+    sizes = {c: c.cache_info().currsize for c in caches}
+    for m in range(rp.MIN_STEPS, f.q.shape[0] + rp.MAX_LATE_STEPS):
+        prob = rp._rejoin_problem(m + 1, True)[0]
+        assert prob._cache.param_prog is not None, m        # compiled, parameters only left
+    t = 0.3 * f.end_s
+    p, v = _behind(straight_px4, t, 8.0)
+    r = replan_rest(straight_px4, t, p, v, budget_s=120.0, workers=1, max_rounds=2)
+    assert r.status in ("improved", "no gain"), r.reason
+    assert {c: c.cache_info().currsize for c in caches} == sizes
+    assert set(r.stages_s) == {"rejoin", "start", "rounds"}

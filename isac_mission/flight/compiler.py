@@ -468,15 +468,27 @@ def compile_mission(sol: Any, *, end: str = "land",
     return best[1]
 
 
+def compile_path(sol: Any, t: np.ndarray, q: np.ndarray, tol_m: float, *, end: str = "land",
+                 jerk: float = PX4_JERK_AUTO, vel_max: float | None = None,
+                 acc_hor: float | None = None) -> tuple[Mission, list[Waypoint], px4_model.ModelFlight]:
+    """(mission, waypoints, modelled PX4 flight) of the flyable path (``t`` [s], ``q`` (L, 2)
+    [m]) of ``sol`` (steps 2-5): the plan's path (:func:`compile_with`) or a re-planned rest's
+    from the vehicle's state (flight.replan_mission). ``acc_hor``: PX4's MPC_ACC_HOR (default
+    max_accel_mps2 / sqrt 2, as :func:`required_params` sets it); ``vel_max``: MPC_XY_VEL_MAX
+    (default the plan's speed limit within PX4's range)."""
+    A = vehicle.px4_acc_hor_mps2(sol.max_accel_mps2) if acc_hor is None else float(acc_hor)
+    wps = waypoints_from_path(t, q, A, tol_m=tol_m)
+    if vel_max is None:
+        vel_max = min(PX4_RANGES["MPC_XY_VEL_MAX"][1], max(float(sol.max_speed_mps), 1.0))
+    flight = fit_timing(wps, accel=A, vel_max=float(vel_max), jerk=jerk)
+    return _items(sol, wps, end), wps, flight
+
+
 def compile_with(sol: Any, tol_m: float, *, end: str = "land", jerk: float = PX4_JERK_AUTO) -> Compiled:
     """Compile with one merge tolerance ``tol_m`` [m] and predict the flight."""
-    A = vehicle.px4_acc_hor_mps2(sol.max_accel_mps2)      # MPC_ACC_HOR, per axis
     t, q = plan_path(sol)
-    wps = waypoints_from_path(t, q, A, tol_m=tol_m)
-    vel_max = min(PX4_RANGES["MPC_XY_VEL_MAX"][1], max(float(sol.max_speed_mps), 1.0))
-    flight = fit_timing(wps, accel=A, vel_max=vel_max, jerk=jerk)
+    mission, wps, flight = compile_path(sol, t, q, tol_m, end=end, jerk=jerk)
     params = required_params(sol, wps, jerk)
-    mission = _items(sol, wps, end)
     return Compiled(mission, params, wps, predict(sol, flight), tol_m)
 
 

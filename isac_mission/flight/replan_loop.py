@@ -94,6 +94,8 @@ def rest_beam_schedule(plan, rest, tau_r: float, window_slots: float = 3.0):
 
 class ReplanLoop:
     """Re-planning in flight for :func:`~isac_mission.flight.offboard.fly_offboard` (module doc).
+    The rest is planned for :attr:`flight_mode` (:func:`~isac_mission.planning.replan.
+    rest_accel_for`: offboard, the vehicle's acceleration norm).
 
     ``replan_fn`` is :func:`~isac_mission.planning.replan.replan_rest` (a parameter so that a
     test can make it slow or failing); ``recorder`` a :class:`FlightRecorder` or None;
@@ -133,11 +135,13 @@ class ReplanLoop:
         self._home = None
         self._t0 = 0.0
         self._last_tau = -math.inf
-        # the beam workers are forked now, before the flight's threads exist (fork-safe)
-        from ..parallel import default_workers, pmap
-        n = default_workers() if workers is None else int(workers)
-        if n > 1:
-            pmap(abs, [0] * n, workers=n, description="re-plan workers")
+        # Before the flight: every convex problem of a re-plan built once here and in the beam
+        # workers, forked now, before the flight's threads exist (fork-safe); a re-plan in
+        # flight then only sets Parameters and re-solves (rp.prepare)
+        self.prepare_s = rp.prepare(sol, workers=workers, flight_mode=self.flight_mode)
+
+    #: How the rest is flown (its acceleration limit): :func:`rp.rest_accel_for`.
+    flight_mode = "offboard"
 
     # ----------------------------------------------------------------- the hook
     def start(self, plan: OffboardPlan, home, t0_s: float = 0.0) -> None:
@@ -241,7 +245,8 @@ class ReplanLoop:
             return f"cadence {self.cadence_s:g} s"
         if self.threshold is None:
             return None
-        pred, plan_rate = rp.continue_prediction(a.solution, tau - a.offset_s, p, v)
+        pred, plan_rate = rp.continue_prediction(a.solution, tau - a.offset_s, p, v,
+                                                 flight_mode=self.flight_mode)
         if not (math.isfinite(plan_rate) and plan_rate > 0):
             return None
         short = 1.0 - pred / plan_rate if math.isfinite(pred) else 1.0
@@ -270,7 +275,8 @@ class ReplanLoop:
             return
         self._last_tau = tau
         fut = self._pool.submit(self.replan_fn, a.solution, tau - a.offset_s, p, v,
-                                budget_s=self.budget_s, workers=self.workers)
+                                budget_s=self.budget_s, workers=self.workers,
+                                flight_mode=self.flight_mode)
         t_wall = time.perf_counter()
         try:
             res = fut.result(timeout=self.timeout_s)

@@ -10,8 +10,10 @@ trigger, cadence, budget, timeout and events) fed by the mission monitor's telem
   recorder's); the vehicle's state is its telemetry position and velocity in the scenario's
   local frame.
 * **Compile (worker thread).** An "improved" rest (:func:`~isac_mission.planning.replan.
-  replan_rest`) is compiled as ``plan`` compiles a plan for PX4's mission mode
-  (:mod:`~isac_mission.flight.compiler`): its flyable path from now (leaving with the current
+  replan_rest`, planned at the plan's acceleration ``plan_accel_mps2`` = 0.85 A / sqrt 2 as the
+  plan itself: PX4 flies it per axis at MPC_ACC_HOR = A / sqrt 2) is compiled as ``plan``
+  compiles a plan for PX4's mission mode (:func:`~isac_mission.flight.compiler.compile_path`,
+  the same steps and MPC_ACC_HOR): its flyable path from now (leaving with the current
   velocity, :func:`~isac_mission.planning.replan.flight_positions`), stop waypoints, straight
   runs merged with the plan's own tolerance, acceptance radii from PX4's corner law, each leg's
   DO_CHANGE_SPEED and each stop's hold fitted in :mod:`px4_model` with the MPC_JERK_AUTO and
@@ -51,6 +53,7 @@ import numpy as np
 import pymap3d
 
 from ..errors import LinkError
+from ..model import vehicle
 from ..planning import replan as rp
 from . import compiler
 from .link import MAV, FlightInterrupted
@@ -68,14 +71,17 @@ UPLOAD_WALL_S = 0.5
 CURRENT_WAIT_S = 1.0
 
 
-def compile_rest(rest, *, tolerance_m: float, jerk: float, vel_max: float):
-    """(mission, waypoints, model flight) of a re-planned rest (module doc, "Compile")."""
-    A = float(rest.max_accel_mps2)
+def compile_rest(rest, *, tolerance_m: float, jerk: float, vel_max: float,
+                 acc_hor: float | None = None):
+    """(mission, waypoints, model flight, (t, path)) of a re-planned rest (module doc,
+    "Compile"): :func:`compiler.compile_path`, as the plan, with the MPC_ACC_HOR ``acc_hor``
+    (default max_accel_mps2 / sqrt 2), MPC_JERK_AUTO and MPC_XY_VEL_MAX the vehicle flies."""
     steps = max(int(math.ceil(float(rest.slot_s) / compiler.PATH_STEP_S)), 1)
     t, pos = rp.flight_positions(rest, steps)
-    wps = compiler.waypoints_from_path(t, pos, A, tol_m=float(tolerance_m))
-    flight = compiler.fit_timing(wps, accel=A, vel_max=float(vel_max), jerk=float(jerk))
-    return compiler._items(rest, wps, "land"), wps, flight, (t, pos)
+    mission, wps, flight = compiler.compile_path(rest, t, pos, float(tolerance_m), end="land",
+                                                 jerk=float(jerk), vel_max=float(vel_max),
+                                                 acc_hor=acc_hor)
+    return mission, wps, flight, (t, pos)
 
 
 def upload_items(mission, wps, target: int) -> tuple[list[MissionItem], int]:
@@ -98,7 +104,10 @@ def upload_items(mission, wps, target: int) -> tuple[list[MissionItem], int]:
 class MissionReplanLoop(ReplanLoop):
     """Re-planning in mission mode (module doc). ``start_item_seq``: the mission seq of the
     waypoint at q[0] (its MISSION_ITEM_REACHED starts the plan clock); the other options are
-    :class:`ReplanLoop`'s."""
+    :class:`ReplanLoop`'s. The rest is planned at the plan's acceleration (``flight_mode``
+    "mission") and compiled with the MPC_ACC_HOR the vehicle was set to."""
+
+    flight_mode = "mission"
 
     def __init__(self, sol, *, start_item_seq: int, max_jump_m: float = MISSION_MAX_JUMP_M,
                  **kw) -> None:
@@ -108,6 +117,7 @@ class MissionReplanLoop(ReplanLoop):
         self.jerk = float(mp.get("MPC_JERK_AUTO", compiler.PX4_JERK_AUTO))
         self.vel_max = float(mp.get("MPC_XY_VEL_MAX", min(float(sol.max_speed_mps),
                                                           compiler.PX4_RANGES["MPC_XY_VEL_MAX"][1])))
+        self.acc_hor = float(mp.get("MPC_ACC_HOR", vehicle.px4_acc_hor_mps2(sol.max_accel_mps2)))
         self.tolerance_m = float(d.get("mission_tolerance_m", compiler.STRAIGHT_TOLS_M[1]))
         self.start_item_seq = int(start_item_seq)
         self._origin = tuple(float(v) for v in np.asarray(sol.origin, dtype=float)[:3])
@@ -161,7 +171,7 @@ class MissionReplanLoop(ReplanLoop):
     # ----------------------------------------------------------------- worker side
     def _prepare(self, res, vel, tau: float, reason: str) -> tuple:
         compiled = compile_rest(res.solution, tolerance_m=self.tolerance_m, jerk=self.jerk,
-                                vel_max=self.vel_max)
+                                vel_max=self.vel_max, acc_hor=self.acc_hor)
         return (res, compiled, tau, reason)
 
     # ----------------------------------------------------------------- flight thread

@@ -15,7 +15,9 @@ points q'[0..m] at t + k dt', with
 * speed ||q'[k+1] - q'[k]|| <= V_max dt' (eq. 13);
 * with ``max_accel_mps2``, ||v'[k] - v'[k-1]|| <= A dt' for k = 0 .. m with v'[-1] = v, the
   vehicle's velocity now (in place of the plan's rest at departure), and the rest at the end
-  v'[m] = 0 (:mod:`~isac_mission.model.dynamics`): :class:`AccelerationFromState`;
+  v'[m] = 0 (:mod:`~isac_mission.model.dynamics`): :class:`AccelerationFromState`. A is the
+  vehicle's ``max_accel_mps2`` offboard and the plan's ``plan_accel_mps2`` (0.85 A / sqrt 2) in
+  PX4's mission mode, which flies the rest through its per-axis smoothing (:func:`rest_accel_for`);
 * the sensing constraints (14a) at every slot (beams by P3 per slot, as in P6).
 
 When the end cannot be reached on time from this state, the rest takes up to MAX_LATE_STEPS more
@@ -126,28 +128,60 @@ class AccelerationFromState(vehicle.AccelerationLimit):
 @dataclasses.dataclass(frozen=True, eq=False)
 class RestScenario(Scenario):
     """The scenario of the remaining horizon: ``start_m`` = the position now, the slots of the
-    rest, and the vehicle's velocity now as the state the first step leaves from."""
+    rest, and the vehicle's velocity now as the state the first step leaves from.
+
+    ``rest_accel_mps2``: the acceleration-norm limit the rest is planned with (None: the
+    vehicle's ``max_accel_mps2``, :func:`rest_accel_for`)."""
 
     initial_velocity_mps: tuple = (0.0, 0.0)
+    rest_accel_mps2: float | None = None
+
+    @property
+    def rest_accel(self) -> float | None:
+        """The acceleration-norm limit of the rest [m/s^2] (None: kinematic)."""
+        if self.max_accel_mps2 is None:
+            return None
+        return self.max_accel_mps2 if self.rest_accel_mps2 is None else self.rest_accel_mps2
 
     @functools.cached_property
     def vehicle_limits(self) -> tuple:
-        if self.max_accel_mps2 is None:
+        if self.rest_accel is None:
             return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),)
         return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),
-                AccelerationFromState(self.max_accel_mps2, self.slot_s,
+                AccelerationFromState(self.rest_accel, self.slot_s,
                                       self.initial_velocity_mps))
 
 
+def rest_accel_for(sc: Scenario, flight_mode: str) -> float | None:
+    """The acceleration-norm limit a rest is planned with [m/s^2] for ``flight_mode``:
+
+    * ``"mission"``: :attr:`Scenario.plan_accel_mps2` (0.85 A / sqrt 2), as the plan itself: PX4
+      flies the uploaded rest through FlightTaskAuto's per-axis smoothing at MPC_ACC_HOR =
+      A / sqrt(2) (:data:`vehicle.PX4_AXIS_FACTOR`), so a rest at A would be flown late;
+    * ``"offboard"``: the vehicle's A. An offboard set-point (position, velocity and
+      acceleration feed-forward) goes straight to mc_pos_control's PositionControl: no flight
+      task smooths it, the velocity is capped as a norm (MPC_XY_VEL_MAX, ControlMath::
+      constrainXY) and the acceleration only through the tilt limit (ControlMath::limitTilt,
+      MPC_TILTMAX_AIR); MPC_ACC_HOR is not applied, per axis or otherwise.
+    """
+    if flight_mode == "mission":
+        return sc.plan_accel_mps2
+    if flight_mode == "offboard":
+        return sc.max_accel_mps2
+    raise ValueError(f"flight_mode: 'mission' or 'offboard', got {flight_mode!r}")
+
+
 def rest_scenario(sc: Scenario, position_m, velocity_mps, steps: int,
-                  remaining_s: float) -> RestScenario:
-    """The :class:`RestScenario` of ``steps`` steps over ``remaining_s`` from ``position_m``."""
+                  remaining_s: float, accel_mps2: float | None = None) -> RestScenario:
+    """The :class:`RestScenario` of ``steps`` steps over ``remaining_s`` from ``position_m``,
+    planned at the acceleration-norm limit ``accel_mps2`` (None: ``sc.max_accel_mps2``)."""
     dt = float(remaining_s) / int(steps)
     base = sc.replace(slots=int(steps) + 1, duration_s=dt * (int(steps) + 1))
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Scenario)}
     fields["start_m"] = np.asarray(position_m, dtype=float).reshape(2).copy()
     return RestScenario(**fields, initial_velocity_mps=tuple(
-        float(x) for x in np.asarray(velocity_mps, dtype=float).reshape(2)))
+        float(x) for x in np.asarray(velocity_mps, dtype=float).reshape(2)),
+        rest_accel_mps2=None if accel_mps2 is None else float(accel_mps2))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,7 +252,7 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
     is out of reach at the acceleration limit).
     """
     n = sub.slots
-    accel = sub.max_accel_mps2 is not None
+    accel = sub.rest_accel is not None
     prob, q, par = _rejoin_problem(n, accel)
     par["target"].value = np.asarray(target_m, dtype=float)
     par["p0"].value = sub.start_m
@@ -226,7 +260,7 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
     par["vstep"].value = sub.max_step_m * (1 - REJOIN_MARGIN)
     if accel:
         par["v0dt"].value = np.asarray(sub.initial_velocity_mps) * sub.slot_s
-        par["amax"].value = sub.max_accel_mps2 * sub.slot_s ** 2 * (1 - REJOIN_MARGIN)
+        par["amax"].value = sub.rest_accel * sub.slot_s ** 2 * (1 - REJOIN_MARGIN)
     try:
         solve_checked(prob, "rejoin trajectory")
     except SolverFailed as exc:
@@ -241,14 +275,14 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
 
 
 def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: int, dt2: float,
-            t_now: float):
+            t_now: float, accel_mps2: float | None = None):
     """(rest scenario, its sparse times, rejoin trajectory, slots late). When the end cannot be
     reached on time from this state, the rest arrives up to MAX_LATE_STEPS plan slots late (as a
     mission would) rather than not at all."""
     late = 0
     while True:
         times = t_now + np.arange(m + 1) * dt2
-        sub = rest_scenario(sc, p, v, m, m * dt2)
+        sub = rest_scenario(sc, p, v, m, m * dt2, accel_mps2)
         try:
             return sub, times, rejoin_trajectory(sub, flown.position(times)), late
         except InfeasibleProblem:
@@ -258,12 +292,14 @@ def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: i
             m, dt2 = m + 1, flown.dt
 
 
-def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps
-                        ) -> tuple[float, float]:
+def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps,
+                        flight_mode: str = "offboard") -> tuple[float, float]:
     """(rate of continuing the plan from this state, the plan's own rate) over the rest
     [bps/Hz]: the rejoin trajectory flown with the plan's beams in force at each instant, vs the
     plan at its own positions. (nan, nan) when too little is left; (-inf, plan) when no
-    trajectory from this state meets the limits. Cheap (one small SOCP): the trigger."""
+    trajectory from this state meets the limits (at :func:`rest_accel_for` ``flight_mode``).
+    Cheap (one small SOCP): the trigger."""
+    accel_mps2 = rest_accel_for(plan.scenario, flight_mode)
     flown = FlownPlan.of(plan)
     rest = rest_instants(flown, time_s)
     if rest is None:
@@ -273,7 +309,7 @@ def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps
     p = np.asarray(position_m, dtype=float).reshape(2)
     v = np.asarray(velocity_mps, dtype=float).reshape(2)
     try:
-        sub, times, q0, _ = _rejoin(flown, plan.scenario, p, v, m, dt2, t_now)
+        sub, times, q0, _ = _rejoin(flown, plan.scenario, p, v, m, dt2, t_now, accel_mps2)
     except InfeasibleProblem:
         return -math.inf, plan_rate
     idx = flown.beams_index(times[1:])
@@ -328,6 +364,71 @@ def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
 
 
 # ---------------------------------------------------------------------------------------------
+# Built before the flight
+# ---------------------------------------------------------------------------------------------
+
+def _warm_slot(item, sc: Scenario, method: str, design: str) -> int:
+    """One slot's sensing and beam problems solved once in this process (cvxpy compiles each
+    problem at its first solve and keeps it: :func:`prepare`)."""
+    q, warm = item
+    try:
+        r = _slot_beams_capped((q, warm), sc, method, design, START_BEAM_ITERS)
+    except Exception:               # a warm-up only: the re-plan reports its own failures
+        return -1
+    return int(r[2])
+
+
+def prepare(plan: Solution, *, workers: int | None = None, method: str = "fast",
+            flight_mode: str = "offboard") -> float:
+    """Build, before the flight, every convex problem a re-plan of ``plan`` solves, so that a
+    re-plan in flight only sets Parameters (DPP) and re-solves (returns the wall time [s]).
+
+    In this process: the rejoin SOCP and the trust-region step (P8.l) for every rest length a
+    re-plan can meet (MIN_STEPS .. N - 1 steps, + MAX_LATE_STEPS late), each solved once on a
+    trivial instance (cvxpy compiles a problem at its first solve; the parameters differ per
+    re-plan, the structure does not). In each of the ``workers`` kept pool processes (forked
+    now if they are not up, after the builds above, so they inherit them) and here: the slot
+    sensing problem and the beam problems (P3, fast method, each active-set size met) by one
+    converged warm solve at plan points. The pool stays up for the flight
+    (:mod:`~isac_mission.parallel`)."""
+    from ..parallel import default_workers
+
+    t0 = time.perf_counter()
+    if plan.mode != "mobile":
+        return 0.0
+    sc = plan.scenario
+    flown = FlownPlan.of(plan)
+    accel = rest_accel_for(sc, flight_mode)
+    gamma = plan.gamma if plan.design != "comm-only" else 0.0
+    design = "comm-only" if gamma <= 0 else "isac"
+    end = np.asarray(sc.end_m, dtype=float)
+    N = flown.q.shape[0]
+    for m in range(MIN_STEPS, N + MAX_LATE_STEPS):
+        sub = rest_scenario(sc, end, (0.0, 0.0), m, m * flown.dt, accel)
+        if gamma != sub.gamma:
+            sub = sub.replace(gamma=gamma)
+        q = np.repeat(end[None, :], m + 1, axis=0)
+        try:
+            rejoin_trajectory(sub, q)
+            sb = None
+            if gamma > 0:
+                sb = (np.zeros((m + 1, sc.K, sc.M), complex),
+                      np.repeat(np.asarray(plan.Rs[-1:]), m + 1, axis=0))
+            p8_trial(sub, q, np.ones((m + 1, 2)), np.zeros(m + 1), gamma, sb)
+        except (InfeasibleProblem, SolverFailed):     # a warm-up only
+            pass
+    n = default_workers() if workers is None else max(1, int(workers))
+    ks = np.linspace(0, plan.N - 1, max(2 * n, 2)).round().astype(int)
+    items = [(np.asarray(plan.q[k], dtype=float), (plan.w[k], plan.Rs[k])) for k in ks]
+    fn = functools.partial(_warm_slot, sc=sc if gamma == sc.gamma else sc.replace(gamma=gamma),
+                           method=method, design=design)
+    fn(items[0])                      # here too: a round with one slot runs in this process
+    if n > 1:
+        pmap(fn, items, workers=n, description="re-plan warm-up")
+    return time.perf_counter() - t0
+
+
+# ---------------------------------------------------------------------------------------------
 # The re-plan
 # ---------------------------------------------------------------------------------------------
 
@@ -347,7 +448,8 @@ class ReplanResult:
         continuing delivers without re-optimising any beam)
     predicted_gain : predicted_rate - continue_rate [bps/Hz] (>= 0)
     solve_s : wall time of the call [s]; rounds : trust-region rounds; budget_hit : the loop
-        ended on the time budget
+        ended on the time budget; stages_s : wall time per stage [s] ("rejoin": the rejoin SOCP,
+        "start": the beams at it, "rounds": the trust-region loop)
     """
 
     status: str
@@ -361,6 +463,7 @@ class ReplanResult:
     continue_plan_beams_rate: float = math.nan
     predicted_gain: float = 0.0
     solve_s: float = 0.0
+    stages_s: dict = dataclasses.field(default_factory=dict)
     rounds: int = 0
     budget_hit: bool = False
 
@@ -374,7 +477,8 @@ class ReplanResult:
                 "plan_rate": self.plan_rate,
                 "continue_plan_beams_rate": self.continue_plan_beams_rate,
                 "predicted_gain": self.predicted_gain,
-                "solve_s": self.solve_s, "rounds": self.rounds, "budget_hit": self.budget_hit}
+                "solve_s": self.solve_s, "rounds": self.rounds, "budget_hit": self.budget_hit,
+                "stages_s": dict(self.stages_s)}
 
 
 def rest_instants(flown: FlownPlan, time_s: float) -> tuple[int, float, float] | None:
@@ -396,7 +500,7 @@ def plan_rest_rate(flown: FlownPlan, times_s: np.ndarray) -> np.ndarray:
 def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                 budget_s: float = BUDGET_S, method: str = "fast", workers: int | None = None,
                 max_rounds: int = 30, min_gain: float = 0.0,
-                beam_iters: int = BEAM_ITERS) -> ReplanResult:
+                beam_iters: int = BEAM_ITERS, flight_mode: str = "offboard") -> ReplanResult:
     """Re-plan the rest of ``plan`` from the state now (module docstring). Never raises for a
     problem of the re-plan itself: failures come back as a status.
 
@@ -408,20 +512,30 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
     min_gain : a re-plan gaining no more than this [bps/Hz] is "no gain"
     beam_iters : SCA iterations per slot and round (every solve warm-starts from the plan's or
         the last round's beams; the same cap for "continue" and the re-plan)
+    flight_mode : "offboard" (the rest at the vehicle's acceleration norm A) or "mission" (at
+        the plan's 0.85 A / sqrt 2, as PX4's mission mode flies it): :func:`rest_accel_for`
     """
     t0 = time.perf_counter()
     deadline = t0 + float(budget_s)
     p = np.asarray(position_m, dtype=float).reshape(2)
     v = np.asarray(velocity_mps, dtype=float).reshape(2)
 
+    stages: dict = {}
+
+    def stage(name: str, since: float) -> float:
+        now = time.perf_counter()
+        stages[name] = now - since
+        return now
+
     def done(status: str, reason: str, **kw) -> ReplanResult:
         return ReplanResult(status=status, reason=reason, plan_time_s=float(time_s),
-                            solve_s=time.perf_counter() - t0, **kw)
+                            solve_s=time.perf_counter() - t0, stages_s=stages, **kw)
 
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and math.isfinite(time_s)):
         return done("failed", "the vehicle state is not finite")
     if plan.mode != "mobile":
         return done("failed", "only a mobile plan can be re-planned")
+    accel_mps2 = rest_accel_for(plan.scenario, flight_mode)
     flown = FlownPlan.of(plan)
     rest = rest_instants(flown, time_s)
     if rest is None:
@@ -431,7 +545,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
     sc = plan.scenario
     try:
         plan_rate = float(plan_rest_rate(flown, times[1:]).mean())
-        sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now)
+        sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now, accel_mps2)
+        t_start = stage("rejoin", t0)
         m, dt2 = sub.slots - 1, sub.slot_s
         warm_idx = flown.beams_index(times)
         warm_idx[-1] = plan.N - 1        # the flown solution's last point is exactly the end
@@ -463,6 +578,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
             return done("infeasible", "beams at the rejoin trajectory miss the sensing "
                         "threshold", plan_rate=plan_rate)
         values = slot_objectives(subd, q0, b.w, b.R)
+        t_loop = stage("start", t_start)
         cont_rate = float(values[1:].mean())
         continued = Solution.build(subd, q0, b.w, b.R, design=plan.design, mode="mobile",
                                    gamma=gamma, diagnostics={"replan": "rejoin"})
@@ -496,6 +612,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         res = reoptimising_loop(subd, q0, (b.w, b.R, b.sensing_dual), values, solve_trial,
                                 reoptimise, max_outer=int(max_rounds), outer_rtol=1e-4,
                                 what="re-plan")
+        stage("rounds", t_loop)
     except (InfeasibleProblem, SolverFailed, ValueError) as exc:   # ScenarioError is one
         return done("infeasible" if isinstance(exc, InfeasibleProblem) else "failed",
                     str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
