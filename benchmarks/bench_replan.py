@@ -99,6 +99,8 @@ def main(argv=None) -> int:
                     help="budget as a fraction of the reference job timed in this run")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--baseline-twice", action="store_true")
+    ap.add_argument("--step-slots", default="1",
+                    help="plan slots per step of the rest, comma-separated (e.g. 1,2)")
     ap.add_argument("--no-prepare", action="store_true",
                     help="skip the flight-start preparation (the problems compile in the first call)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_replan.json"))
@@ -110,6 +112,7 @@ def main(argv=None) -> int:
     plans = Path(args.plans)
     plans.mkdir(parents=True, exist_ok=True)
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
+    steps = [int(k) for k in args.step_slots.split(",") if k.strip()]
     dirs = {r: ensure_plan(r, plans, args.workers) for r in rows}
     rec: dict = {"provenance": provenance(), "cores": os.cpu_count(),
                  "workers": args.workers, "behind_m": args.behind, "load_start": load(), "rows": []}
@@ -125,13 +128,18 @@ def main(argv=None) -> int:
         prep_s = prepare(sol, workers=args.workers) if not args.no_prepare else 0.0
         print(f"{row}: flight-start preparation {prep_s:.2f} s, load {load()}", flush=True)
         runs = []
-        for label, behind in (("cold", args.behind), ("warm", args.behind + 2.0)):
+        calls = [(f"{label}, step {k}" if len(steps) > 1 else label, behind, k) for k in steps
+                 for label, behind in (("cold" if k == steps[0] else "first", args.behind),
+                                       ("warm", args.behind + 2.0))]
+        for label, behind, k in calls:
             p, v, lag = perturbed_state(flown, t_half, behind)
             t0 = time.perf_counter()
-            r = replan_rest(sol, t_half, p, v, budget_s=budget, workers=args.workers)
+            r = replan_rest(sol, t_half, p, v, budget_s=budget, workers=args.workers,
+                            step_slots=k)
             wall = time.perf_counter() - t0
             conv = converged_rates(r, args.workers) if r.solution is not None else {}
-            runs.append({"call": label, "behind_m": behind, "lag_s": lag, "wall_s": wall,
+            runs.append({"call": label, "step_slots": k, "behind_m": behind, "lag_s": lag,
+                         "wall_s": wall,
                          "load": load(), **r.as_dict(), **conv,
                          "rest_steps": None if r.solution is None else r.solution.N - 1})
             print(f"{row} {label}: {behind:g} m behind (lag {lag:.2f} s), {r.status} in {wall:.2f} s, "

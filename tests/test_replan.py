@@ -194,3 +194,21 @@ def test_prepare_builds_every_problem_a_replan_solves(straight_px4):
     assert r.status in ("improved", "no gain"), r.reason
     assert {c: c.cache_info().currsize for c in caches} == sizes
     assert set(r.stages_s) == {"rejoin", "start", "rounds"}
+
+
+def test_rest_steps_of_two_slots_end_with_the_plan_and_fall_back_to_one_near_the_end(straight_px4):
+    f = FlownPlan.of(straight_px4)
+    n = f.q.shape[0] - 1
+    t = 1.3 * f.dt
+    m, dt2, now = rp.rest_instants(f, t, step_slots=2)
+    assert m == round((f.end_s - now) / (2 * f.dt)) and m * dt2 == pytest.approx(f.end_s - now)
+    assert rp.rest_instants(f, t, step_slots=1)[0] == round((f.end_s - now) / f.dt)
+    # near the end two-slot steps would leave fewer than MIN_STEPS: one slot per step
+    late = f.end_s - (rp.MIN_STEPS + 0.2) * f.dt
+    assert rp.rest_instants(f, late, step_slots=2)[0] == rp.MIN_STEPS
+    assert n >= 2 * rp.MIN_STEPS
+    r = replan_rest(straight_px4, 0.5 * f.end_s, *_behind(straight_px4, 0.5 * f.end_s, 12.0),
+                    budget_s=120.0, workers=1, step_slots=2, max_rounds=3)
+    assert r.solution is not None, r.reason
+    assert r.solution.diagnostics["replan"]["step_slots"] == 2
+    assert r.solution.slot_s == pytest.approx(rp.rest_instants(f, 0.5 * f.end_s, 2)[1])

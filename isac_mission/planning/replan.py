@@ -8,8 +8,9 @@ horizon, warm-started from the current plan, under a time budget.
 The remaining horizon
 ---------------------
 Let the plan (sparse, N slots of dt) be at plan time t (slot instants n dt) and R = (N - 1) dt - t
-the time left. The rest is m = round(R / dt) steps of dt' = R / m (so it ends when the plan ends),
-points q'[0..m] at t + k dt', with
+the time left. The rest is m = round(R / (k dt)) steps of dt' = R / m (so it ends when the plan
+ends; k = ``step_slots`` plan slots per step, :data:`STEP_SLOTS`),
+points q'[0..m] at t + i dt', with
 
 * q'[0] = p, the vehicle's position now, and q'[m] = q^F (eq. 12);
 * speed ||q'[k+1] - q'[k]|| <= V_max dt' (eq. 13);
@@ -68,9 +69,21 @@ from .trajectory.trust_region import reoptimising_loop
 
 #: Default time budget of one re-plan [s] (the loop returns its best iterate when it runs out).
 BUDGET_S = 2.0
-#: SCA iterations per slot beam solve in a re-plan (warm-started: a few steps track the optimum;
-#: one step is ~0.03 s on paper.toml at M = 12 on an idle core).
-BEAM_ITERS = 2
+#: SCA iterations per slot beam solve in a trust-region round of a re-plan (warm-started from the
+#: slot's current beams; one step is ~0.03 s on paper.toml at M = 12 on an idle core). One step
+#: under-estimates a trial's gain (its beams are not converged), so the loop accepts less than
+#: it could, never more: on paper_px4 the trajectories so accepted gain more with converged
+#: beams than predicted (benchmarks/RESULTS.md, fourth session).
+BEAM_ITERS = 1
+#: Plan slots per step of the rest: every beam solve of the start and of a round is one step, so
+#: 2 halves a re-plan's work (paper_px4: the start alone at one slot per step filled 0.1 x the
+#: reference job at load 3, no round fitted); the rest's rate and sensing are then held at every
+#: other plan instant. Falls back to one slot when fewer than MIN_STEPS steps would be left.
+STEP_SLOTS = 2
+#: Initial trust-region radius of a re-plan, as a fraction of the step's largest displacement
+#: V dt' (the planner's TR_INIT_FRAC is 0.5): the start is the converged plan rejoined, and on
+#: paper_px4 a first trial at 0.5 V dt' (20 m) was always rejected, one at 5 m accepted.
+TR_INIT_FRAC = 0.125
 #: ... and for the start (the rejoin trajectory: "continue"), to the planner's tolerance.
 START_BEAM_ITERS = 50
 #: Fewest steps a re-plan is made for (a shorter rest is flown as planned).
@@ -275,10 +288,10 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
 
 
 def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: int, dt2: float,
-            t_now: float, accel_mps2: float | None = None):
+            t_now: float, accel_mps2: float | None = None, late_step_s: float | None = None):
     """(rest scenario, its sparse times, rejoin trajectory, slots late). When the end cannot be
-    reached on time from this state, the rest arrives up to MAX_LATE_STEPS plan slots late (as a
-    mission would) rather than not at all."""
+    reached on time from this state, the rest arrives up to MAX_LATE_STEPS steps of
+    ``late_step_s`` (default one plan slot) late (as a mission would) rather than not at all."""
     late = 0
     while True:
         times = t_now + np.arange(m + 1) * dt2
@@ -289,7 +302,7 @@ def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: i
             if late >= MAX_LATE_STEPS:
                 raise
             late += 1
-            m, dt2 = m + 1, flown.dt
+            m, dt2 = m + 1, flown.dt if late_step_s is None else float(late_step_s)
 
 
 def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps,
@@ -320,7 +333,8 @@ def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps,
 # Per-slot beams with a capped number of SCA iterations (P6 for the re-plan)
 # ---------------------------------------------------------------------------------------------
 
-def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: int):
+def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: int,
+                       rtol: float = BEAM_RTOL):
     """P3 at one slot, warm-started, at most ``max_iter`` SCA iterations (as slots._slot_beams)."""
     q, warm = item
     full = None
@@ -331,7 +345,7 @@ def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: i
             # sensing row of the next trajectory step (FullPowerSensing), so it goes back too
             sens = min_sensing_power(sc, q, method)
             full = sens.full_power(sc.max_power_w)
-        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=BEAM_RTOL,
+        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=rtol,
                            max_iter=max_iter, sensing=sens)
     except (InfeasibleProblem, SolverFailed) as exc:
         return None, None, 0, type(exc).__name__, None, full
@@ -341,7 +355,7 @@ def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: i
 def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
                       only: np.ndarray | None = None, method: str = "fast",
                       workers: int | None = None, max_iter: int = 2,
-                      full: FullPowerSensing | None = None) -> BeamRound:
+                      full: FullPowerSensing | None = None, rtol: float = BEAM_RTOL) -> BeamRound:
     """P6 at ``q`` warm-started from ``warm`` = (w, R[, sensing_dual]) per slot, each slot capped
     at ``max_iter`` SCA iterations (the warm beams are the plan's or the previous round's, a
     few steps track them), across processes; slots outside ``only`` keep ``warm``. A slot whose
@@ -352,7 +366,7 @@ def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
     todo = np.ones(N, bool) if only is None else np.asarray(only, bool)
     idx = np.flatnonzero(todo)
     fn = functools.partial(_slot_beams_capped, sc=sc, method=method, design=design,
-                           max_iter=int(max_iter))
+                           max_iter=int(max_iter), rtol=float(rtol))
     res = pmap(fn, [(q[n], (warm[0][n], warm[1][n])) for n in idx], workers=workers,
                description="re-plan beams") if idx.size else []
     if full is not None:
@@ -481,15 +495,18 @@ class ReplanResult:
                 "stages_s": dict(self.stages_s)}
 
 
-def rest_instants(flown: FlownPlan, time_s: float) -> tuple[int, float, float] | None:
-    """(steps m, step dt', sparse time now) of the rest at flown time ``time_s``; None when
-    fewer than :data:`MIN_STEPS` steps are left."""
+def rest_instants(flown: FlownPlan, time_s: float, step_slots: int = 1
+                  ) -> tuple[int, float, float] | None:
+    """(steps m, step dt', sparse time now) of the rest at flown time ``time_s``, each step about
+    ``step_slots`` plan slots (one slot when that leaves fewer than :data:`MIN_STEPS` steps);
+    None when fewer than :data:`MIN_STEPS` plan slots are left."""
     t = float(time_s) + flown.offset_s
     remaining = flown.end_s - t
-    m = int(round(remaining / flown.dt)) if remaining > 0 else 0
-    if m < MIN_STEPS:
-        return None
-    return m, remaining / m, t
+    for k in dict.fromkeys((max(int(step_slots), 1), 1)):
+        m = int(round(remaining / (k * flown.dt))) if remaining > 0 else 0
+        if m >= MIN_STEPS:
+            return m, remaining / m, t
+    return None
 
 
 def plan_rest_rate(flown: FlownPlan, times_s: np.ndarray) -> np.ndarray:
@@ -500,7 +517,8 @@ def plan_rest_rate(flown: FlownPlan, times_s: np.ndarray) -> np.ndarray:
 def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                 budget_s: float = BUDGET_S, method: str = "fast", workers: int | None = None,
                 max_rounds: int = 30, min_gain: float = 0.0,
-                beam_iters: int = BEAM_ITERS, flight_mode: str = "offboard") -> ReplanResult:
+                beam_iters: int = BEAM_ITERS, flight_mode: str = "offboard",
+                step_slots: int = STEP_SLOTS, radius_m: float | None = None) -> ReplanResult:
     """Re-plan the rest of ``plan`` from the state now (module docstring). Never raises for a
     problem of the re-plan itself: failures come back as a status.
 
@@ -514,6 +532,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         the last round's beams; the same cap for "continue" and the re-plan)
     flight_mode : "offboard" (the rest at the vehicle's acceleration norm A) or "mission" (at
         the plan's 0.85 A / sqrt 2, as PX4's mission mode flies it): :func:`rest_accel_for`
+    step_slots : plan slots per step of the rest (:func:`rest_instants`, :data:`STEP_SLOTS`)
+    radius_m : initial trust-region radius [m] (default :data:`TR_INIT_FRAC` x V dt')
     """
     t0 = time.perf_counter()
     deadline = t0 + float(budget_s)
@@ -537,7 +557,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         return done("failed", "only a mobile plan can be re-planned")
     accel_mps2 = rest_accel_for(plan.scenario, flight_mode)
     flown = FlownPlan.of(plan)
-    rest = rest_instants(flown, time_s)
+    rest = rest_instants(flown, time_s, step_slots)
     if rest is None:
         return done("too late", f"fewer than {MIN_STEPS} slots left")
     m, dt2, t_now = rest
@@ -545,7 +565,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
     sc = plan.scenario
     try:
         plan_rate = float(plan_rest_rate(flown, times[1:]).mean())
-        sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now, accel_mps2)
+        sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now, accel_mps2,
+                                       late_step_s=dt2 if dt2 > 1.5 * flown.dt else None)
         t_start = stage("rejoin", t0)
         m, dt2 = sub.slots - 1, sub.slot_s
         warm_idx = flown.beams_index(times)
@@ -611,7 +632,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
 
         res = reoptimising_loop(subd, q0, (b.w, b.R, b.sensing_dual), values, solve_trial,
                                 reoptimise, max_outer=int(max_rounds), outer_rtol=1e-4,
-                                what="re-plan")
+                                what="re-plan", radius0=TR_INIT_FRAC * subd.max_step_m
+                                if radius_m is None else float(radius_m))
         stage("rounds", t_loop)
     except (InfeasibleProblem, SolverFailed, ValueError) as exc:   # ScenarioError is one
         return done("infeasible" if isinstance(exc, InfeasibleProblem) else "failed",
@@ -630,6 +652,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                                                  "sparse_time_s": t_now, "steps": m,
                                                  "slot_s": dt2, "stopped": stopped,
                                                  "late_steps": late,
+                                                 "step_slots": int(step_slots),
                                                  "velocity_mps": v.tolist()}})
     gain = rate - cont_rate
     status = "improved" if gain > float(min_gain) else "no gain"

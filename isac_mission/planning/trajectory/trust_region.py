@@ -199,7 +199,7 @@ def _limit_feasible_subset(sc: Scenario, q: np.ndarray, q_try: np.ndarray, good:
 
 def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndarray,
                        solve_trial, reoptimise, *, max_outer: int, outer_rtol: float,
-                       what: str) -> OuterResult:
+                       what: str, radius0: float | None = None) -> OuterResult:
     """Algorithm 1 with the acceptance test on re-optimised beams (``acceptance="reoptimised"``).
 
     Each outer iteration: one trial trajectory from the convex model at (q, state)
@@ -211,7 +211,8 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
     subset of them, see :func:`_limit_feasible_subset`) unless the whole trial gains more;
     slots that lost (or became infeasible), or gained less than TR_SHRINK_RATIO of the
     prediction, halve their radius, and freeze below TR_MIN; slots that gained more than
-    TR_GROW_RATIO of it on the boundary double it (at most to the initial radius).
+    TR_GROW_RATIO of it on the boundary double it (at most to the initial radius, TR_INIT_FRAC
+    x V or ``radius0`` [m] if smaller: a re-plan starts next to a converged plan).
 
     Stopping, with a certificate (:class:`Stationarity`): only when every radius is frozen (at
     its floor), or when the model's best predicted gain at the current point and radii (the
@@ -223,7 +224,8 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
     N = q.shape[0]
     V = sc.max_step_m
     rmin = TR_MIN_FRAC * V
-    psi = np.full(N, TR_INIT_FRAC * V)
+    r0 = TR_INIT_FRAC * V if radius0 is None else min(float(radius0), TR_INIT_FRAC * V)
+    psi = np.full(N, r0)
     psi[0] = psi[-1] = 0.0
     if N <= 2:
         psi[:] = 0.0
@@ -281,7 +283,7 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
             rho = np.where(pred > 0, gain / np.where(pred > 0, pred, 1.0), 0.0)
         poor = good & (rho < TR_SHRINK_RATIO)
         grow = good & (rho > TR_GROW_RATIO) & (length >= 0.9 * psi)
-        psi[grow] = np.minimum(2.0 * psi[grow], TR_INIT_FRAC * V)
+        psi[grow] = np.minimum(2.0 * psi[grow], r0)
         _shrink(psi, bad | poor, length, rmin)
         entry["shrunk"] = int((bad | poor).sum())
         entry["grown"] = int(grow.sum())
