@@ -8,14 +8,17 @@ horizon, warm-started from the current plan, under a time budget.
 The remaining horizon
 ---------------------
 Let the plan (sparse, N slots of dt) be at plan time t (slot instants n dt) and R = (N - 1) dt - t
-the time left. The rest is m = round(R / dt) steps of dt' = R / m (so it ends when the plan ends),
-points q'[0..m] at t + k dt', with
+the time left. The rest is m = round(R / (k dt)) steps of dt' = R / m (so it ends when the plan
+ends; k = ``step_slots`` plan slots per step, :data:`STEP_SLOTS`),
+points q'[0..m] at t + i dt', with
 
 * q'[0] = p, the vehicle's position now, and q'[m] = q^F (eq. 12);
 * speed ||q'[k+1] - q'[k]|| <= V_max dt' (eq. 13);
 * with ``max_accel_mps2``, ||v'[k] - v'[k-1]|| <= A dt' for k = 0 .. m with v'[-1] = v, the
   vehicle's velocity now (in place of the plan's rest at departure), and the rest at the end
-  v'[m] = 0 (:mod:`~isac_mission.model.dynamics`): :class:`AccelerationFromState`;
+  v'[m] = 0 (:mod:`~isac_mission.model.dynamics`): :class:`AccelerationFromState`. A is the
+  vehicle's ``max_accel_mps2`` offboard and the plan's ``plan_accel_mps2`` (0.85 A / sqrt 2) in
+  PX4's mission mode, which flies the rest through its per-axis smoothing (:func:`rest_accel_for`);
 * the sensing constraints (14a) at every slot (beams by P3 per slot, as in P6).
 
 When the end cannot be reached on time from this state, the rest takes up to MAX_LATE_STEPS more
@@ -66,9 +69,21 @@ from .trajectory.trust_region import reoptimising_loop
 
 #: Default time budget of one re-plan [s] (the loop returns its best iterate when it runs out).
 BUDGET_S = 2.0
-#: SCA iterations per slot beam solve in a re-plan (warm-started: a few steps track the optimum;
-#: one step is ~0.03 s on paper.toml at M = 12 on an idle core).
-BEAM_ITERS = 2
+#: SCA iterations per slot beam solve in a trust-region round of a re-plan (warm-started from the
+#: slot's current beams; one step is ~0.03 s on paper.toml at M = 12 on an idle core). One step
+#: under-estimates a trial's gain (its beams are not converged), so the loop accepts less than
+#: it could, never more: on paper_px4 the trajectories so accepted gain more with converged
+#: beams than predicted (benchmarks/RESULTS.md, fourth session).
+BEAM_ITERS = 1
+#: Plan slots per step of the rest: every beam solve of the start and of a round is one step, so
+#: 2 halves a re-plan's work (paper_px4: the start alone at one slot per step filled 0.1 x the
+#: reference job at load 3, no round fitted); the rest's rate and sensing are then held at every
+#: other plan instant. Falls back to one slot when fewer than MIN_STEPS steps would be left.
+STEP_SLOTS = 2
+#: Initial trust-region radius of a re-plan, as a fraction of the step's largest displacement
+#: V dt' (the planner's TR_INIT_FRAC is 0.5): the start is the converged plan rejoined, and on
+#: paper_px4 a first trial at 0.5 V dt' (20 m) was always rejected, one at 5 m accepted.
+TR_INIT_FRAC = 0.125
 #: ... and for the start (the rejoin trajectory: "continue"), to the planner's tolerance.
 START_BEAM_ITERS = 50
 #: Fewest steps a re-plan is made for (a shorter rest is flown as planned).
@@ -126,28 +141,60 @@ class AccelerationFromState(vehicle.AccelerationLimit):
 @dataclasses.dataclass(frozen=True, eq=False)
 class RestScenario(Scenario):
     """The scenario of the remaining horizon: ``start_m`` = the position now, the slots of the
-    rest, and the vehicle's velocity now as the state the first step leaves from."""
+    rest, and the vehicle's velocity now as the state the first step leaves from.
+
+    ``rest_accel_mps2``: the acceleration-norm limit the rest is planned with (None: the
+    vehicle's ``max_accel_mps2``, :func:`rest_accel_for`)."""
 
     initial_velocity_mps: tuple = (0.0, 0.0)
+    rest_accel_mps2: float | None = None
+
+    @property
+    def rest_accel(self) -> float | None:
+        """The acceleration-norm limit of the rest [m/s^2] (None: kinematic)."""
+        if self.max_accel_mps2 is None:
+            return None
+        return self.max_accel_mps2 if self.rest_accel_mps2 is None else self.rest_accel_mps2
 
     @functools.cached_property
     def vehicle_limits(self) -> tuple:
-        if self.max_accel_mps2 is None:
+        if self.rest_accel is None:
             return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),)
         return (vehicle.SpeedLimit(self.max_speed_mps, self.slot_s),
-                AccelerationFromState(self.max_accel_mps2, self.slot_s,
+                AccelerationFromState(self.rest_accel, self.slot_s,
                                       self.initial_velocity_mps))
 
 
+def rest_accel_for(sc: Scenario, flight_mode: str) -> float | None:
+    """The acceleration-norm limit a rest is planned with [m/s^2] for ``flight_mode``:
+
+    * ``"mission"``: :attr:`Scenario.plan_accel_mps2` (0.85 A / sqrt 2), as the plan itself: PX4
+      flies the uploaded rest through FlightTaskAuto's per-axis smoothing at MPC_ACC_HOR =
+      A / sqrt(2) (:data:`vehicle.PX4_AXIS_FACTOR`), so a rest at A would be flown late;
+    * ``"offboard"``: the vehicle's A. An offboard set-point (position, velocity and
+      acceleration feed-forward) goes straight to mc_pos_control's PositionControl: no flight
+      task smooths it, the velocity is capped as a norm (MPC_XY_VEL_MAX, ControlMath::
+      constrainXY) and the acceleration only through the tilt limit (ControlMath::limitTilt,
+      MPC_TILTMAX_AIR); MPC_ACC_HOR is not applied, per axis or otherwise.
+    """
+    if flight_mode == "mission":
+        return sc.plan_accel_mps2
+    if flight_mode == "offboard":
+        return sc.max_accel_mps2
+    raise ValueError(f"flight_mode: 'mission' or 'offboard', got {flight_mode!r}")
+
+
 def rest_scenario(sc: Scenario, position_m, velocity_mps, steps: int,
-                  remaining_s: float) -> RestScenario:
-    """The :class:`RestScenario` of ``steps`` steps over ``remaining_s`` from ``position_m``."""
+                  remaining_s: float, accel_mps2: float | None = None) -> RestScenario:
+    """The :class:`RestScenario` of ``steps`` steps over ``remaining_s`` from ``position_m``,
+    planned at the acceleration-norm limit ``accel_mps2`` (None: ``sc.max_accel_mps2``)."""
     dt = float(remaining_s) / int(steps)
     base = sc.replace(slots=int(steps) + 1, duration_s=dt * (int(steps) + 1))
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(Scenario)}
     fields["start_m"] = np.asarray(position_m, dtype=float).reshape(2).copy()
     return RestScenario(**fields, initial_velocity_mps=tuple(
-        float(x) for x in np.asarray(velocity_mps, dtype=float).reshape(2)))
+        float(x) for x in np.asarray(velocity_mps, dtype=float).reshape(2)),
+        rest_accel_mps2=None if accel_mps2 is None else float(accel_mps2))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,7 +265,7 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
     is out of reach at the acceleration limit).
     """
     n = sub.slots
-    accel = sub.max_accel_mps2 is not None
+    accel = sub.rest_accel is not None
     prob, q, par = _rejoin_problem(n, accel)
     par["target"].value = np.asarray(target_m, dtype=float)
     par["p0"].value = sub.start_m
@@ -226,7 +273,7 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
     par["vstep"].value = sub.max_step_m * (1 - REJOIN_MARGIN)
     if accel:
         par["v0dt"].value = np.asarray(sub.initial_velocity_mps) * sub.slot_s
-        par["amax"].value = sub.max_accel_mps2 * sub.slot_s ** 2 * (1 - REJOIN_MARGIN)
+        par["amax"].value = sub.rest_accel * sub.slot_s ** 2 * (1 - REJOIN_MARGIN)
     try:
         solve_checked(prob, "rejoin trajectory")
     except SolverFailed as exc:
@@ -241,29 +288,31 @@ def rejoin_trajectory(sub: RestScenario, target_m: np.ndarray) -> np.ndarray:
 
 
 def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: int, dt2: float,
-            t_now: float):
+            t_now: float, accel_mps2: float | None = None, late_step_s: float | None = None):
     """(rest scenario, its sparse times, rejoin trajectory, slots late). When the end cannot be
-    reached on time from this state, the rest arrives up to MAX_LATE_STEPS plan slots late (as a
-    mission would) rather than not at all."""
+    reached on time from this state, the rest arrives up to MAX_LATE_STEPS steps of
+    ``late_step_s`` (default one plan slot) late (as a mission would) rather than not at all."""
     late = 0
     while True:
         times = t_now + np.arange(m + 1) * dt2
-        sub = rest_scenario(sc, p, v, m, m * dt2)
+        sub = rest_scenario(sc, p, v, m, m * dt2, accel_mps2)
         try:
             return sub, times, rejoin_trajectory(sub, flown.position(times)), late
         except InfeasibleProblem:
             if late >= MAX_LATE_STEPS:
                 raise
             late += 1
-            m, dt2 = m + 1, flown.dt
+            m, dt2 = m + 1, flown.dt if late_step_s is None else float(late_step_s)
 
 
-def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps
-                        ) -> tuple[float, float]:
+def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps,
+                        flight_mode: str = "offboard") -> tuple[float, float]:
     """(rate of continuing the plan from this state, the plan's own rate) over the rest
     [bps/Hz]: the rejoin trajectory flown with the plan's beams in force at each instant, vs the
     plan at its own positions. (nan, nan) when too little is left; (-inf, plan) when no
-    trajectory from this state meets the limits. Cheap (one small SOCP): the trigger."""
+    trajectory from this state meets the limits (at :func:`rest_accel_for` ``flight_mode``).
+    Cheap (one small SOCP): the trigger."""
+    accel_mps2 = rest_accel_for(plan.scenario, flight_mode)
     flown = FlownPlan.of(plan)
     rest = rest_instants(flown, time_s)
     if rest is None:
@@ -273,7 +322,7 @@ def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps
     p = np.asarray(position_m, dtype=float).reshape(2)
     v = np.asarray(velocity_mps, dtype=float).reshape(2)
     try:
-        sub, times, q0, _ = _rejoin(flown, plan.scenario, p, v, m, dt2, t_now)
+        sub, times, q0, _ = _rejoin(flown, plan.scenario, p, v, m, dt2, t_now, accel_mps2)
     except InfeasibleProblem:
         return -math.inf, plan_rate
     idx = flown.beams_index(times[1:])
@@ -284,7 +333,8 @@ def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps
 # Per-slot beams with a capped number of SCA iterations (P6 for the re-plan)
 # ---------------------------------------------------------------------------------------------
 
-def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: int):
+def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: int,
+                       rtol: float = BEAM_RTOL):
     """P3 at one slot, warm-started, at most ``max_iter`` SCA iterations (as slots._slot_beams)."""
     q, warm = item
     full = None
@@ -295,7 +345,7 @@ def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: i
             # sensing row of the next trajectory step (FullPowerSensing), so it goes back too
             sens = min_sensing_power(sc, q, method)
             full = sens.full_power(sc.max_power_w)
-        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=BEAM_RTOL,
+        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=rtol,
                            max_iter=max_iter, sensing=sens)
     except (InfeasibleProblem, SolverFailed) as exc:
         return None, None, 0, type(exc).__name__, None, full
@@ -305,7 +355,7 @@ def _slot_beams_capped(item, sc: Scenario, method: str, design: str, max_iter: i
 def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
                       only: np.ndarray | None = None, method: str = "fast",
                       workers: int | None = None, max_iter: int = 2,
-                      full: FullPowerSensing | None = None) -> BeamRound:
+                      full: FullPowerSensing | None = None, rtol: float = BEAM_RTOL) -> BeamRound:
     """P6 at ``q`` warm-started from ``warm`` = (w, R[, sensing_dual]) per slot, each slot capped
     at ``max_iter`` SCA iterations (the warm beams are the plan's or the previous round's, a
     few steps track them), across processes; slots outside ``only`` keep ``warm``. A slot whose
@@ -316,7 +366,7 @@ def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
     todo = np.ones(N, bool) if only is None else np.asarray(only, bool)
     idx = np.flatnonzero(todo)
     fn = functools.partial(_slot_beams_capped, sc=sc, method=method, design=design,
-                           max_iter=int(max_iter))
+                           max_iter=int(max_iter), rtol=float(rtol))
     res = pmap(fn, [(q[n], (warm[0][n], warm[1][n])) for n in idx], workers=workers,
                description="re-plan beams") if idx.size else []
     if full is not None:
@@ -325,6 +375,71 @@ def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
                 full.cache[_key(q[n], None)] = r[5]
     return assemble_round(sc, N, warm, ((n, r[:5]) for n, r in zip(idx, res)),
                           solved=int(idx.size), t0=t0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Built before the flight
+# ---------------------------------------------------------------------------------------------
+
+def _warm_slot(item, sc: Scenario, method: str, design: str) -> int:
+    """One slot's sensing and beam problems solved once in this process (cvxpy compiles each
+    problem at its first solve and keeps it: :func:`prepare`)."""
+    q, warm = item
+    try:
+        r = _slot_beams_capped((q, warm), sc, method, design, START_BEAM_ITERS)
+    except Exception:               # a warm-up only: the re-plan reports its own failures
+        return -1
+    return int(r[2])
+
+
+def prepare(plan: Solution, *, workers: int | None = None, method: str = "fast",
+            flight_mode: str = "offboard") -> float:
+    """Build, before the flight, every convex problem a re-plan of ``plan`` solves, so that a
+    re-plan in flight only sets Parameters (DPP) and re-solves (returns the wall time [s]).
+
+    In this process: the rejoin SOCP and the trust-region step (P8.l) for every rest length a
+    re-plan can meet (MIN_STEPS .. N - 1 steps, + MAX_LATE_STEPS late), each solved once on a
+    trivial instance (cvxpy compiles a problem at its first solve; the parameters differ per
+    re-plan, the structure does not). In each of the ``workers`` kept pool processes (forked
+    now if they are not up, after the builds above, so they inherit them) and here: the slot
+    sensing problem and the beam problems (P3, fast method, each active-set size met) by one
+    converged warm solve at plan points. The pool stays up for the flight
+    (:mod:`~isac_mission.parallel`)."""
+    from ..parallel import default_workers
+
+    t0 = time.perf_counter()
+    if plan.mode != "mobile":
+        return 0.0
+    sc = plan.scenario
+    flown = FlownPlan.of(plan)
+    accel = rest_accel_for(sc, flight_mode)
+    gamma = plan.gamma if plan.design != "comm-only" else 0.0
+    design = "comm-only" if gamma <= 0 else "isac"
+    end = np.asarray(sc.end_m, dtype=float)
+    N = flown.q.shape[0]
+    for m in range(MIN_STEPS, N + MAX_LATE_STEPS):
+        sub = rest_scenario(sc, end, (0.0, 0.0), m, m * flown.dt, accel)
+        if gamma != sub.gamma:
+            sub = sub.replace(gamma=gamma)
+        q = np.repeat(end[None, :], m + 1, axis=0)
+        try:
+            rejoin_trajectory(sub, q)
+            sb = None
+            if gamma > 0:
+                sb = (np.zeros((m + 1, sc.K, sc.M), complex),
+                      np.repeat(np.asarray(plan.Rs[-1:]), m + 1, axis=0))
+            p8_trial(sub, q, np.ones((m + 1, 2)), np.zeros(m + 1), gamma, sb)
+        except (InfeasibleProblem, SolverFailed):     # a warm-up only
+            pass
+    n = default_workers() if workers is None else max(1, int(workers))
+    ks = np.linspace(0, plan.N - 1, max(2 * n, 2)).round().astype(int)
+    items = [(np.asarray(plan.q[k], dtype=float), (plan.w[k], plan.Rs[k])) for k in ks]
+    fn = functools.partial(_warm_slot, sc=sc if gamma == sc.gamma else sc.replace(gamma=gamma),
+                           method=method, design=design)
+    fn(items[0])                      # here too: a round with one slot runs in this process
+    if n > 1:
+        pmap(fn, items, workers=n, description="re-plan warm-up")
+    return time.perf_counter() - t0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -347,7 +462,8 @@ class ReplanResult:
         continuing delivers without re-optimising any beam)
     predicted_gain : predicted_rate - continue_rate [bps/Hz] (>= 0)
     solve_s : wall time of the call [s]; rounds : trust-region rounds; budget_hit : the loop
-        ended on the time budget
+        ended on the time budget; stages_s : wall time per stage [s] ("rejoin": the rejoin SOCP,
+        "start": the beams at it, "rounds": the trust-region loop)
     """
 
     status: str
@@ -361,6 +477,7 @@ class ReplanResult:
     continue_plan_beams_rate: float = math.nan
     predicted_gain: float = 0.0
     solve_s: float = 0.0
+    stages_s: dict = dataclasses.field(default_factory=dict)
     rounds: int = 0
     budget_hit: bool = False
 
@@ -374,18 +491,22 @@ class ReplanResult:
                 "plan_rate": self.plan_rate,
                 "continue_plan_beams_rate": self.continue_plan_beams_rate,
                 "predicted_gain": self.predicted_gain,
-                "solve_s": self.solve_s, "rounds": self.rounds, "budget_hit": self.budget_hit}
+                "solve_s": self.solve_s, "rounds": self.rounds, "budget_hit": self.budget_hit,
+                "stages_s": dict(self.stages_s)}
 
 
-def rest_instants(flown: FlownPlan, time_s: float) -> tuple[int, float, float] | None:
-    """(steps m, step dt', sparse time now) of the rest at flown time ``time_s``; None when
-    fewer than :data:`MIN_STEPS` steps are left."""
+def rest_instants(flown: FlownPlan, time_s: float, step_slots: int = 1
+                  ) -> tuple[int, float, float] | None:
+    """(steps m, step dt', sparse time now) of the rest at flown time ``time_s``, each step about
+    ``step_slots`` plan slots (one slot when that leaves fewer than :data:`MIN_STEPS` steps);
+    None when fewer than :data:`MIN_STEPS` plan slots are left."""
     t = float(time_s) + flown.offset_s
     remaining = flown.end_s - t
-    m = int(round(remaining / flown.dt)) if remaining > 0 else 0
-    if m < MIN_STEPS:
-        return None
-    return m, remaining / m, t
+    for k in dict.fromkeys((max(int(step_slots), 1), 1)):
+        m = int(round(remaining / (k * flown.dt))) if remaining > 0 else 0
+        if m >= MIN_STEPS:
+            return m, remaining / m, t
+    return None
 
 
 def plan_rest_rate(flown: FlownPlan, times_s: np.ndarray) -> np.ndarray:
@@ -396,7 +517,8 @@ def plan_rest_rate(flown: FlownPlan, times_s: np.ndarray) -> np.ndarray:
 def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                 budget_s: float = BUDGET_S, method: str = "fast", workers: int | None = None,
                 max_rounds: int = 30, min_gain: float = 0.0,
-                beam_iters: int = BEAM_ITERS) -> ReplanResult:
+                beam_iters: int = BEAM_ITERS, flight_mode: str = "offboard",
+                step_slots: int = STEP_SLOTS, radius_m: float | None = None) -> ReplanResult:
     """Re-plan the rest of ``plan`` from the state now (module docstring). Never raises for a
     problem of the re-plan itself: failures come back as a status.
 
@@ -408,22 +530,34 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
     min_gain : a re-plan gaining no more than this [bps/Hz] is "no gain"
     beam_iters : SCA iterations per slot and round (every solve warm-starts from the plan's or
         the last round's beams; the same cap for "continue" and the re-plan)
+    flight_mode : "offboard" (the rest at the vehicle's acceleration norm A) or "mission" (at
+        the plan's 0.85 A / sqrt 2, as PX4's mission mode flies it): :func:`rest_accel_for`
+    step_slots : plan slots per step of the rest (:func:`rest_instants`, :data:`STEP_SLOTS`)
+    radius_m : initial trust-region radius [m] (default :data:`TR_INIT_FRAC` x V dt')
     """
     t0 = time.perf_counter()
     deadline = t0 + float(budget_s)
     p = np.asarray(position_m, dtype=float).reshape(2)
     v = np.asarray(velocity_mps, dtype=float).reshape(2)
 
+    stages: dict = {}
+
+    def stage(name: str, since: float) -> float:
+        now = time.perf_counter()
+        stages[name] = now - since
+        return now
+
     def done(status: str, reason: str, **kw) -> ReplanResult:
         return ReplanResult(status=status, reason=reason, plan_time_s=float(time_s),
-                            solve_s=time.perf_counter() - t0, **kw)
+                            solve_s=time.perf_counter() - t0, stages_s=stages, **kw)
 
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v)) and math.isfinite(time_s)):
         return done("failed", "the vehicle state is not finite")
     if plan.mode != "mobile":
         return done("failed", "only a mobile plan can be re-planned")
+    accel_mps2 = rest_accel_for(plan.scenario, flight_mode)
     flown = FlownPlan.of(plan)
-    rest = rest_instants(flown, time_s)
+    rest = rest_instants(flown, time_s, step_slots)
     if rest is None:
         return done("too late", f"fewer than {MIN_STEPS} slots left")
     m, dt2, t_now = rest
@@ -431,7 +565,9 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
     sc = plan.scenario
     try:
         plan_rate = float(plan_rest_rate(flown, times[1:]).mean())
-        sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now)
+        sub, times, q0, late = _rejoin(flown, sc, p, v, m, dt2, t_now, accel_mps2,
+                                       late_step_s=dt2 if dt2 > 1.5 * flown.dt else None)
+        t_start = stage("rejoin", t0)
         m, dt2 = sub.slots - 1, sub.slot_s
         warm_idx = flown.beams_index(times)
         warm_idx[-1] = plan.N - 1        # the flown solution's last point is exactly the end
@@ -463,6 +599,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
             return done("infeasible", "beams at the rejoin trajectory miss the sensing "
                         "threshold", plan_rate=plan_rate)
         values = slot_objectives(subd, q0, b.w, b.R)
+        t_loop = stage("start", t_start)
         cont_rate = float(values[1:].mean())
         continued = Solution.build(subd, q0, b.w, b.R, design=plan.design, mode="mobile",
                                    gamma=gamma, diagnostics={"replan": "rejoin"})
@@ -495,7 +632,9 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
 
         res = reoptimising_loop(subd, q0, (b.w, b.R, b.sensing_dual), values, solve_trial,
                                 reoptimise, max_outer=int(max_rounds), outer_rtol=1e-4,
-                                what="re-plan")
+                                what="re-plan", radius0=TR_INIT_FRAC * subd.max_step_m
+                                if radius_m is None else float(radius_m))
+        stage("rounds", t_loop)
     except (InfeasibleProblem, SolverFailed, ValueError) as exc:   # ScenarioError is one
         return done("infeasible" if isinstance(exc, InfeasibleProblem) else "failed",
                     str(exc).splitlines()[0] if str(exc) else type(exc).__name__,
@@ -513,6 +652,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                                                  "sparse_time_s": t_now, "steps": m,
                                                  "slot_s": dt2, "stopped": stopped,
                                                  "late_steps": late,
+                                                 "step_slots": int(step_slots),
                                                  "velocity_mps": v.tolist()}})
     gain = rate - cont_rate
     status = "improved" if gain > float(min_gain) else "no gain"
