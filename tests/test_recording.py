@@ -330,3 +330,24 @@ def test_start_item_and_empty_flight(sol, tmp_path):
     s = recording.summarize(tmp_path / "e.rrd")
     assert s["kind"] == "flight" and s["samples"] == 0 and s["avg_sum_rate"] is None
     assert "telemetry samples:      0" in recording.review_text(tmp_path / "e.rrd")
+
+
+@pytest.mark.parametrize("antennas", [1, 2, 4, 16])
+def test_ground_heat_map_gain_is_the_beampattern_gain_eq_9(antennas):
+    """plan.rrd's heat map evaluates a^H (sum w w^H + R_s) a by Horner's rule on the beampattern
+    polynomial; it must equal the direct quadratic form (channel.beampattern_gains) at every
+    ground point, one antenna included (no lag terms)."""
+    from types import SimpleNamespace
+    from isac_mission.flight.recording.common import _ground_gains
+
+    rng = np.random.default_rng(antennas)
+    K, H, spacing = 3, 80.0, 0.5
+    w = rng.normal(size=(K, antennas)) + 1j * rng.normal(size=(K, antennas))
+    B = rng.normal(size=(antennas, antennas)) + 1j * rng.normal(size=(antennas, antennas))
+    Rs = B @ B.conj().T
+    sol = SimpleNamespace(w=w[None], Rs=Rs[None], antennas=antennas, spacing_wavelengths=spacing)
+    q = np.array([410.0, 380.0])
+    gx, gy = np.meshgrid(np.linspace(300, 700, 9), np.linspace(200, 700, 7))
+    pts = np.column_stack([gx.ravel(), gy.ravel()])
+    a = channel.steering(q, pts, antennas, spacing, H)
+    assert_allclose(_ground_gains(sol, 0, pts, q, H), channel.beampattern_gains(a, w, Rs), rtol=1e-10)

@@ -142,6 +142,8 @@ def _ground_gains(sol: Solution, n: int, pts: np.ndarray, q: np.ndarray, H: floa
     M = sol.antennas
     th = trigpoly.autocorrelation(G)
     rho = th[1:M] + 1j * th[M:]                   # rho_l, l = 1 .. M - 1
+    if M == 1:                                    # one antenna: no lag terms, the same gain everywhere
+        return np.full(np.shape(om), float(th[0]))
     z = np.exp(1j * om)
     acc = np.full(z.shape, rho[-1])
     for r in rho[-2::-1]:
