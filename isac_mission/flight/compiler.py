@@ -134,6 +134,12 @@ class Waypoint:
     depart_s: float = 0.0   # plan departure (stops)
 
 
+def _rests(end_rest_s: float, end_s: float) -> tuple[bool, bool]:
+    """(at rest at the end point :data:`END_SLACK_S` before the plan's end time ``end_s``, at
+    rest there by ``end_s``), the flight being at rest there from ``end_rest_s`` [s]."""
+    return (bool(end_rest_s <= end_s - END_SLACK_S + 1e-9), bool(end_rest_s <= end_s + 1e-9))
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Prediction:
     """What the compiled mission is predicted to deliver against the plan."""
@@ -149,12 +155,12 @@ class Prediction:
     @property
     def rests_by_end(self) -> bool:
         """At rest at the end point by the plan's end time (the saved plan ends at rest)."""
-        return bool(self.end_rest_s <= self.end_s + 1e-9)
+        return _rests(self.end_rest_s, self.end_s)[1]
 
     @property
     def rests_with_slack(self) -> bool:
         """At rest at the end point :data:`END_SLACK_S` before the plan's end time."""
-        return bool(self.end_rest_s <= self.end_s - END_SLACK_S + 1e-9)
+        return _rests(self.end_rest_s, self.end_s)[0]
 
     @property
     def ratio(self) -> float:
@@ -466,10 +472,8 @@ def compile_mission(sol: Any, *, end: str = "land",
     end_m = np.asarray(sol.end_m, dtype=float)
     end_s = float((sol.N - 1) * sol.slot_s)
     # at rest at the end by T first (the saved plan must end at rest): the flight's own rank
-    rests = []
-    for _, _, _, flight, _ in fits:
-        rest = flight.rest_s(end_m, END_TOL_M, END_SPEED_MPS)
-        rests.append((bool(rest <= end_s - END_SLACK_S + 1e-9), bool(rest <= end_s + 1e-9)))
+    rests = [_rests(flight.rest_s(end_m, END_TOL_M, END_SPEED_MPS), end_s)
+             for _, _, _, flight, _ in fits]
     top = max(rests)
     judged = [i for i, r in enumerate(rests) if r == top]
     preds = pmap(functools.partial(predict, sol), [fits[i][3] for i in judged],
