@@ -32,6 +32,15 @@ def test_steering_norm_is_m():
     assert_allclose(np.sum(np.abs(a) ** 2, axis=-1), 12.0)
 
 
+@pytest.mark.parametrize("antennas", [1, 2, 3, 16])
+def test_steering_by_powers_equals_the_exponential_form(antennas):
+    cos_theta = np.random.default_rng(3).uniform(0.05, 1.0, (4, 9))
+    a = ch.steering_by_powers(cos_theta, antennas, 0.5)
+    assert a.shape == (4, 9, antennas)
+    assert_allclose(a, ch.steering_from_cos(cos_theta, antennas, 0.5), rtol=0, atol=1e-13)
+    assert_allclose(a[..., 0], 1.0)
+
+
 def test_channel_hand_value_m2():
     beta = 1e-6
     h = ch.channels(np.zeros(2), np.array([[100.0, 0.0]]), 2, 0.5, H, beta)[0]

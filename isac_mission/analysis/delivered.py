@@ -79,20 +79,6 @@ def beams_in_force(sol, times_s: np.ndarray, t0_s: float | None = None) -> np.nd
     return np.clip(np.floor((t - t0) / sol.slot_s + 0.5).astype(int), 0, sol.N - 1)
 
 
-def _steering(cos_theta: np.ndarray, antennas: int, spacing: float) -> np.ndarray:
-    """:func:`channel.steering_from_cos` (eq. 4) as powers of z = e^{j 2 pi (d/lambda) cos}:
-    one complex exponential per (instant, point) instead of M (the same vectors to ~M ulp;
-    thousands of quadrature nodes per evaluation)."""
-    z = np.exp(1j * 2.0 * np.pi * spacing * np.asarray(cos_theta))
-    a = np.empty(z.shape + (antennas,), dtype=complex)
-    a[..., 0] = 1.0
-    if antennas > 1:
-        a[..., 1] = z
-    for m in range(2, antennas):
-        np.multiply(a[..., m - 1], z, out=a[..., m])
-    return a
-
-
 def evaluate(sol, index: np.ndarray, positions_m: np.ndarray,
              altitude_m: np.ndarray | float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Weighted sum rate (T,) and worst sensing margin [dB] (T,) of the beams ``index`` (T,) at
@@ -109,8 +95,8 @@ def evaluate(sol, index: np.ndarray, positions_m: np.ndarray,
         p, i, h_alt = pos[sl], idx[sl], H[sl][:, None]
         w, R = sol.w[i], sol.Rs[i]
         d_u = channel.distances(p, sol.users, h_alt)                    # (T, K), eq. 3
-        h = (np.sqrt(sol.ref_gain) / d_u)[..., None] * _steering(h_alt / d_u, sol.antennas,
-                                                                 sol.spacing_wavelengths)
+        h = (np.sqrt(sol.ref_gain) / d_u)[..., None] * channel.steering_by_powers(
+            h_alt / d_u, sol.antennas, sol.spacing_wavelengths)
         # eqs 7-9 as batched matrix products (channel's einsum forms, summed in another
         # order: the same values to round-off, ~10x faster on thousands of instants)
         hc = h.conj()
@@ -119,8 +105,8 @@ def evaluate(sol, index: np.ndarray, positions_m: np.ndarray,
         interference = powers.sum(axis=-1) - signal + np.sum((hc @ R) * h, axis=-1).real
         rate[sl] = np.log2(1.0 + signal / (interference + sol.noise_w)) @ sol.alpha
         if sol.gamma > 0:
-            a = _steering(channel.cos_aod(p, sol.targets, h_alt), sol.antennas,
-                          sol.spacing_wavelengths)
+            a = channel.steering_by_powers(channel.cos_aod(p, sol.targets, h_alt),
+                                           sol.antennas, sol.spacing_wavelengths)
             G = np.swapaxes(w, -1, -2) @ w.conj() + R                    # sum_k w_k w_k^H + R_s
             g = np.sum((a.conj() @ G) * a, axis=-1).real
             thr = channel.sensing_thresholds(p, sol.targets, h_alt, sol.gamma)

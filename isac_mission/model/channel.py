@@ -46,6 +46,20 @@ def steering_from_cos(cos_theta: np.ndarray, antennas: int, spacing: float) -> n
     return np.exp(1j * 2.0 * np.pi * spacing * np.asarray(cos_theta)[..., None] * m)
 
 
+def steering_by_powers(cos_theta: np.ndarray, antennas: int, spacing: float) -> np.ndarray:
+    """:func:`steering_from_cos` (eq. 4) as the powers 1, z, ..., z^(M-1) of
+    z = e^{j 2 pi (d/lambda) cos}, ``(..., M)``: one complex exponential per angle instead of M
+    (the same vectors to ~M ulp), for the thousands of instants of a continuous-time evaluation."""
+    z = np.exp(1j * 2.0 * np.pi * spacing * np.asarray(cos_theta))
+    a = np.empty(z.shape + (antennas,), dtype=complex)
+    a[..., 0] = 1.0
+    if antennas > 1:
+        a[..., 1] = z
+    for m in range(2, antennas):
+        np.multiply(a[..., m - 1], z, out=a[..., m])
+    return a
+
+
 def steering(q: np.ndarray, points: np.ndarray, antennas: int, spacing: float,
              altitude_m: float) -> np.ndarray:
     """Steering vectors a(q, p) toward each point, ``(..., P, M)`` complex (eqs 4-5)."""
