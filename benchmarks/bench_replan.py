@@ -103,10 +103,12 @@ def main(argv=None) -> int:
                     help="plan slots per step of the rest, comma-separated (e.g. 1,2)")
     ap.add_argument("--no-prepare", action="store_true",
                     help="skip the flight-start preparation (the problems compile in the first call)")
+    ap.add_argument("--no-anchors", action="store_true",
+                    help="start from the flown beams in force, not from plan_beams (as before)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_replan.json"))
     args = ap.parse_args(argv)
     from common import load, provenance
-    from isac_mission.planning.replan import FlownPlan, prepare, replan_rest
+    from isac_mission.planning.replan import FlownPlan, plan_beams, prepare, replan_rest
     from isac_mission.solution import Solution
 
     plans = Path(args.plans)
@@ -126,7 +128,12 @@ def main(argv=None) -> int:
         flown = FlownPlan.of(sol)
         t_half = 0.5 * flown.end_s - flown.offset_s          # the middle, on the flown clock
         prep_s = prepare(sol, workers=args.workers) if not args.no_prepare else 0.0
-        print(f"{row}: flight-start preparation {prep_s:.2f} s, load {load()}", flush=True)
+        t0 = time.perf_counter()
+        anchors = None if args.no_anchors else plan_beams(sol, workers=args.workers)
+        anchors_s = time.perf_counter() - t0
+        print(f"{row}: flight-start preparation {prep_s:.2f} s + plan beams {anchors_s:.2f} s"
+              f"{'' if anchors is None else f' ({len(anchors.times_s)} points)'}, load {load()}",
+              flush=True)
         runs = []
         calls = [(f"{label}, step {k}" if len(steps) > 1 else label, behind, k) for k in steps
                  for label, behind in (("cold" if k == steps[0] else "first", args.behind),
@@ -135,18 +142,25 @@ def main(argv=None) -> int:
             p, v, lag = perturbed_state(flown, t_half, behind)
             t0 = time.perf_counter()
             r = replan_rest(sol, t_half, p, v, budget_s=budget, workers=args.workers,
-                            step_slots=k)
+                            step_slots=k, anchors=anchors)
             wall = time.perf_counter() - t0
             conv = converged_rates(r, args.workers) if r.solution is not None else {}
+            rp_diag = (r.solution.diagnostics.get("replan", {}) if r.solution is not None
+                       else {})
             runs.append({"call": label, "step_slots": k, "behind_m": behind, "lag_s": lag,
                          "wall_s": wall,
                          "load": load(), **r.as_dict(), **conv,
+                         "start_solved": rp_diag.get("start_solved"),
+                         "start_reused": rp_diag.get("start_reused"),
                          "rest_steps": None if r.solution is None else r.solution.N - 1})
             print(f"{row} {label}: {behind:g} m behind (lag {lag:.2f} s), {r.status} in {wall:.2f} s, "
                   f"{r.rounds} rounds{' (budget)' if r.budget_hit else ''}; rest "
                   f"{r.predicted_rate:.4f} vs continue {r.continue_rate:.4f} vs plan "
-                  f"{r.plan_rate:.4f} bps/Hz; {r.reason}", flush=True)
-        rec["rows"].append({"row": row, "scenario": ROWS[row], "prepare_s": prep_s, "runs": runs})
+                  f"{r.plan_rate:.4f} bps/Hz; start solved {rp_diag.get('start_solved')}, "
+                  f"reused {rp_diag.get('start_reused')} slots; {r.reason}", flush=True)
+        rec["rows"].append({"row": row, "scenario": ROWS[row], "prepare_s": prep_s,
+                            "plan_beams_s": anchors_s, "anchors": anchors is not None,
+                            "runs": runs})
     if args.baseline_twice:
         ref.append(reference_job())
         print(f"reference job again: {ref[-1]:.1f} s, load {load()}")

@@ -212,3 +212,103 @@ def test_rest_steps_of_two_slots_end_with_the_plan_and_fall_back_to_one_near_the
     assert r.solution is not None, r.reason
     assert r.solution.diagnostics["replan"]["step_slots"] == 2
     assert r.solution.slot_s == pytest.approx(rp.rest_instants(f, 0.5 * f.end_s, 2)[1])
+
+
+def _meets_limits_and_sensing(plan, p, v, s):
+    """The rest ``s`` from (p, v): q[0] = p, ends at q^F, speed, acceleration from v to rest,
+    sensing (eq. 14a) at every future slot and power, recomputed with numpy and channel.py."""
+    sc, q, dt = s.scenario, s.q, s.slot_s
+    assert_allclose(q[0], p, atol=1e-9)
+    assert_allclose(q[-1], plan.scenario.end_m, atol=1e-9)
+    vel = np.vstack([v, np.diff(q, axis=0) / dt, [0.0, 0.0]])
+    assert np.linalg.norm(vel[1:-1], axis=1).max() <= plan.scenario.max_speed_mps * (1 + RTOL)
+    acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / dt
+    assert acc.max() <= plan.scenario.max_accel_mps2 * (1 + RTOL)
+    a = channel.steering(q[1:], sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
+    G = np.einsum("nkm,nkl->nml", s.w[1:], s.w[1:].conj()) + s.Rs[1:]
+    gain = np.einsum("njm,nml,njl->nj", a.conj(), G, a).real
+    d2 = sc.altitude_m**2 + np.sum((q[1:, None, :] - sc.targets_m[None]) ** 2, axis=-1)
+    assert np.all(gain >= plan.gamma * d2 * (1 - RTOL))
+    power = np.einsum("nkm,nkm->n", s.w, s.w.conj()).real + np.trace(s.Rs, axis1=1, axis2=2).real
+    assert power.max() <= sc.max_power_w * (1 + RTOL)
+
+
+def _rate_at(s, q, w, R):
+    """Weighted sum rate (eq. 8) per point from the channels and the beams, by channel.py."""
+    h = channel.channels(q, s.users, s.antennas, s.spacing_wavelengths, s.altitude_m, s.ref_gain)
+    return channel.rates(h, w, R, s.noise_w) @ s.alpha
+
+
+@pytest.fixture(scope="module")
+def anchors(straight_px4):
+    return rp.plan_beams(straight_px4, workers=1)
+
+
+def test_plan_beams_are_feasible_and_no_worse_than_the_flown_beams_at_the_plans_points(
+        straight_px4, anchors):
+    plan, A = straight_px4, anchors
+    f = FlownPlan.of(plan)
+    # the plan's instants and the midpoints between them, on its path
+    assert_allclose(A.times_s, np.arange(2 * f.q.shape[0] - 1) * f.dt / 2)
+    assert_allclose(A.q, f.position(A.times_s), atol=1e-12)
+    assert A.ok.all()
+    sc = plan.scenario
+    a = channel.steering(A.q, sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
+    G = np.einsum("nkm,nkl->nml", A.w, A.w.conj()) + A.R
+    gain = np.einsum("njm,nml,njl->nj", a.conj(), G, a).real
+    d2 = sc.altitude_m**2 + np.sum((A.q[:, None, :] - sc.targets_m[None]) ** 2, axis=-1)
+    assert np.all(gain >= plan.gamma * d2 * (1 - RTOL))
+    power = np.einsum("nkm,nkm->n", A.w, A.w.conj()).real + np.trace(A.R, axis1=1, axis2=2).real
+    assert power.max() <= sc.max_power_w * (1 + RTOL)
+    # SCA warm-started from the flown beams in force never ends below them (monotone)
+    idx = f.beams_index(A.times_s)
+    flown_rate = _rate_at(plan, A.q, plan.w[idx], plan.Rs[idx])
+    assert np.all(_rate_at(plan, A.q, A.w, A.R) >= flown_rate * (1 - 1e-9))
+    # a plan's full-power sensing covariance has trace P_max
+    assert_allclose(np.trace(A.full, axis1=1, axis2=2).real, sc.max_power_w, rtol=1e-6)
+
+
+def test_anchored_start_keeps_the_plan_beams_where_the_rest_is_on_the_plan(straight_px4,
+                                                                           anchors):
+    """At a plan instant (the rest's steps on the plan's instants), 8 m behind: the rest points
+    where the rejoin trajectory has met the plan keep the plan beams unsolved; the moved ones
+    are solved. The start is "continue" either way: the same rate to the solver tolerance."""
+    plan = straight_px4
+    f = FlownPlan.of(plan)
+    t = 2 * f.dt
+    p, v = _behind(plan, t, 8.0)
+    r = replan_rest(plan, t, p, v, budget_s=120.0, workers=1, max_rounds=3, anchors=anchors)
+    plain = replan_rest(plan, t, p, v, budget_s=120.0, workers=1, max_rounds=3)
+    assert r.solution is not None and plain.solution is not None, (r.reason, plain.reason)
+    d = r.solution.diagnostics["replan"]
+    m = r.solution.N - 1
+    assert d["start_reused"] >= 1 and d["start_reused"] + d["start_solved"] <= m
+    assert plain.solution.diagnostics["replan"]["start_reused"] == 0
+    cont = r.continued
+    on_plan = np.flatnonzero(np.linalg.norm(cont.q - f.position(t + np.arange(m + 1) *
+                                                                cont.slot_s), axis=1) < 1e-6)
+    on_plan = on_plan[(on_plan > 0) & (on_plan < m)]
+    assert on_plan.size >= d["start_reused"]
+    # the reused slots carry the plan beams of the point they sit on, exactly
+    for n in on_plan:
+        k = int(np.argmin(np.linalg.norm(anchors.q - cont.q[n], axis=1)))
+        assert np.linalg.norm(anchors.q[k] - cont.q[n]) <= rp.ANCHOR_SNAP_M
+        assert_allclose(cont.w[n], anchors.w[k], rtol=0, atol=0)
+    for s in (r.solution, r.continued):
+        _meets_limits_and_sensing(plan, p, v, s)
+    assert r.predicted_rate >= r.continue_rate
+    assert_allclose(float(_rate_at(cont, cont.q, cont.w, cont.Rs)[1:].mean()), r.continue_rate,
+                    rtol=1e-9)
+    assert r.continue_rate == pytest.approx(plain.continue_rate, rel=2e-3)
+
+
+def test_plan_beams_of_another_plan_are_ignored(straight_px4, anchors):
+    from isac_mission.solution import Solution
+    other = Solution.build(straight_px4.scenario, straight_px4.q, straight_px4.w, straight_px4.Rs,
+                           design=straight_px4.design, mode="mobile", gamma=straight_px4.gamma)
+    f = FlownPlan.of(other)
+    t = 2 * f.dt
+    r = replan_rest(other, t, *_behind(other, t, 8.0), budget_s=120.0, workers=1, max_rounds=1,
+                    anchors=anchors)
+    assert r.solution is not None, r.reason
+    assert r.solution.diagnostics["replan"]["start_reused"] == 0

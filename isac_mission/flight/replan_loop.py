@@ -139,6 +139,16 @@ class ReplanLoop:
         # workers, forked now, before the flight's threads exist (fork-safe); a re-plan in
         # flight then only sets Parameters and re-solves (rp.prepare)
         self.prepare_s = rp.prepare(sol, workers=workers, flight_mode=self.flight_mode)
+        # ... and the plan's beams converged at its own path (the start of a re-plan of the
+        # plan warm-starts from them: rp.plan_beams); a failure only costs speed
+        t = time.perf_counter()
+        self.anchors = None
+        if getattr(sol, "mode", None) == "mobile":
+            try:
+                self.anchors = rp.plan_beams(sol, workers=workers)
+            except Exception as exc:
+                log.warning("plan beams for re-planning not built: %s", exc)
+        self.prepare_s += time.perf_counter() - t
 
     #: How the rest is flown (its acceleration limit): :func:`rp.rest_accel_for`.
     flight_mode = "offboard"
@@ -276,7 +286,8 @@ class ReplanLoop:
         self._last_tau = tau
         fut = self._pool.submit(self.replan_fn, a.solution, tau - a.offset_s, p, v,
                                 budget_s=self.budget_s, workers=self.workers,
-                                flight_mode=self.flight_mode)
+                                flight_mode=self.flight_mode,
+                                anchors=self.anchors if a.solution is self.sol else None)
         t_wall = time.perf_counter()
         try:
             res = fut.result(timeout=self.timeout_s)

@@ -62,7 +62,7 @@ from .trajectory import gradients
 from .trajectory.gradients import (sensing_multiplier_grad, slot_objective_and_grad,
                                    slot_objectives, slot_sensing_ok)
 from ..beams import min_sensing_power, optimize_beams
-from ..parallel import pmap
+from ..parallel import default_workers, pmap
 from .trajectory.slots import BEAM_RTOL, BeamRound, FullPowerSensing, _key, assemble_round
 from .trajectory.subproblems import p8_trial
 from .trajectory.trust_region import reoptimising_loop
@@ -86,6 +86,14 @@ STEP_SLOTS = 2
 TR_INIT_FRAC = 0.125
 #: ... and for the start (the rejoin trajectory: "continue"), to the planner's tolerance.
 START_BEAM_ITERS = 50
+#: Points per plan slot of the plan beams (:func:`plan_beams`): the plan's instants and the
+#: midpoints between them, so that a rest instant that falls between plan instants (a re-plan
+#: in flight starts at any time) is at most a quarter slot from the nearest one.
+ANCHOR_POINTS_PER_SLOT = 2
+#: A rest point this close to a plan-beams point [m] is moved onto it and keeps its converged
+#: beams without a solve (the rejoin trajectory meets the plan to solver round-off, ~1e-10 m,
+#: wherever it has rejoined it; REJOIN_MARGIN leaves room for the move in the limits).
+ANCHOR_SNAP_M = 1e-6
 #: Fewest steps a re-plan is made for (a shorter rest is flown as planned).
 MIN_STEPS = 3
 #: At most this many plan slots late when the end cannot be reached on time from the state.
@@ -305,6 +313,33 @@ def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: i
             m, dt2 = m + 1, flown.dt if late_step_s is None else float(late_step_s)
 
 
+def _anchored_start(anchors: PlanBeams, sub: RestScenario, times: np.ndarray, q0: np.ndarray,
+                    warm: tuple, full: FullPowerSensing | None):
+    """(rejoin points, warm beams (w, R, sensing_dual), reuse mask) of the start from the plan
+    beams: each rest point takes the converged beams of the nearest plan-beams point within a
+    plan slot of its time; a point within ANCHOR_SNAP_M of it is moved onto it (so that its
+    beams are exactly P3's there, sensing included) and keeps them without a solve, with the
+    full-power sensing covariance seeding ``full``. The move is undone if it would break a
+    vehicle limit (it cannot within REJOIN_MARGIN; checked)."""
+    idx, dist = anchors.nearest(times, q0, window_s=anchors.plan_slot_s)
+    have = idx >= 0
+    have[0] = False             # now: outside the reported rates, as in every candidate
+    w, R = np.array(warm[0], dtype=complex), np.array(warm[1], dtype=complex)
+    lam = np.zeros((len(q0), anchors.sensing_dual.shape[1]))
+    w[have], R[have], lam[have] = (anchors.w[idx[have]], anchors.R[idx[have]],
+                                   anchors.sensing_dual[idx[have]])
+    snap = have & (dist <= ANCHOR_SNAP_M)
+    snap[-1] = False            # the end point q^F is exact
+    q = q0.copy()
+    q[snap] = anchors.q[idx[snap]]
+    if any(lim.violations(q, vehicle.CHECK_RTOL) for lim in sub.vehicle_limits):
+        q, snap = q0, np.zeros(len(q0), bool)
+    if full is not None and anchors.full is not None:
+        for n in np.flatnonzero(snap):
+            full.cache[_key(q[n], None)] = anchors.full[idx[n]]
+    return q, (w, R, lam), snap
+
+
 def continue_prediction(plan: Solution, time_s: float, position_m, velocity_mps,
                         flight_mode: str = "offboard") -> tuple[float, float]:
     """(rate of continuing the plan from this state, the plan's own rate) over the rest
@@ -378,6 +413,95 @@ def capped_beam_round(sc: Scenario, q: np.ndarray, design: str, warm: tuple, *,
 
 
 # ---------------------------------------------------------------------------------------------
+# The plan's beams converged at its own positions (the start's warm start, built before flight)
+# ---------------------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class PlanBeams:
+    """P3 beams converged (START_BEAM_ITERS, the planner's tolerance) at points of the sparse
+    plan's path: ``times_s`` (P,) sparse plan times, ``q`` (P, 2) the plan's positions there,
+    ``w``, ``R``, ``sensing_dual`` the beams and sensing multipliers, ``full`` (P, M, M) the
+    full-power sensing covariances (P9) or None without sensing, ``ok`` (P,) the solve
+    succeeded; ``iter_s`` the mean wall time of one SCA iteration of a slot here [s].
+
+    Why: a flown plan is a beam schedule (segment beams along the predicted PX4 flight, a
+    different problem at positions 0.4-2.7 m off the plan's on paper_px4), so warm-started from
+    it, the start's P3 took 3-10 SCA iterations per slot even where the rejoin trajectory is
+    the plan; from these, a slot on the plan needs no solve and a moved one starts from the
+    converged beams of the nearest plan point."""
+
+    plan: Solution
+    plan_slot_s: float
+    times_s: np.ndarray
+    q: np.ndarray
+    w: np.ndarray
+    R: np.ndarray
+    sensing_dual: np.ndarray
+    full: np.ndarray | None
+    ok: np.ndarray
+    gamma: float
+    iter_s: float
+
+    def nearest(self, times_s: np.ndarray, q: np.ndarray, window_s: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """(index of the plan-beams point nearest to each ``q`` among those within
+        ``window_s`` of its time, -1 when none; the distance [m], inf for -1)."""
+        t = np.asarray(times_s, dtype=float)
+        q = np.asarray(q, dtype=float).reshape(-1, 2)
+        d = np.linalg.norm(q[:, None, :] - self.q[None, :, :], axis=-1)
+        d[(np.abs(t[:, None] - self.times_s[None, :]) > window_s) | ~self.ok[None, :]] = np.inf
+        idx = np.argmin(d, axis=1)
+        dist = d[np.arange(len(q)), idx]
+        idx[~np.isfinite(dist)] = -1
+        return idx, dist
+
+
+def plan_beams(plan: Solution, *, workers: int | None = None, method: str = "fast",
+               points_per_slot: int = ANCHOR_POINTS_PER_SLOT) -> PlanBeams:
+    """:class:`PlanBeams` of ``plan`` at ``points_per_slot`` points per sparse slot (its instants
+    and the points between them on its path), each P3 warm-started from the flown beams in
+    force there, as the start does, across ``workers`` processes (before the flight)."""
+    t0 = time.perf_counter()
+    flown = FlownPlan.of(plan)
+    P = max(int(points_per_slot), 1)
+    times = np.arange((flown.q.shape[0] - 1) * P + 1) * (flown.dt / P)
+    q = flown.position(times)
+    idx = flown.beams_index(times)
+    idx[-1] = plan.N - 1
+    gamma = plan.gamma if plan.design != "comm-only" else 0.0
+    design = "comm-only" if gamma <= 0 else "isac"
+    sc = plan.scenario if gamma == plan.scenario.gamma else plan.scenario.replace(gamma=gamma)
+    fn = functools.partial(_slot_beams_capped, sc=sc, method=method, design=design,
+                           max_iter=START_BEAM_ITERS)
+    res = pmap(fn, [(q[n], (plan.w[i], plan.Rs[i])) for n, i in enumerate(idx)],
+               workers=workers, description="plan beams")
+    n = len(times)
+    w = np.array(plan.w[idx], dtype=complex)
+    R = np.array(plan.Rs[idx], dtype=complex)
+    lam = np.zeros((n, sc.J))
+    full = np.zeros((n, sc.M, sc.M), complex) if gamma > 0 else None
+    ok = np.zeros(n, bool)
+    its = 0
+    for k, r in enumerate(res):
+        if r[0] is None:
+            continue
+        w[k], R[k], its = r[0], r[1], its + int(r[2])
+        if r[4] is not None:
+            lam[k] = r[4]
+        if full is not None:
+            if r[5] is None:
+                continue
+            full[k] = r[5]
+        ok[k] = True
+    # ... and only where the beams meet sensing exactly (a reused slot is not re-checked by P3)
+    if gamma > 0:
+        ok &= slot_sensing_ok(sc, q, w, R, gamma)
+    nw = default_workers() if workers is None else max(1, int(workers))
+    iter_s = (time.perf_counter() - t0) * min(nw, n) / max(its, 1)
+    return PlanBeams(plan, flown.dt, times, q, w, R, lam, full, ok, gamma, iter_s)
+
+
+# ---------------------------------------------------------------------------------------------
 # Built before the flight
 # ---------------------------------------------------------------------------------------------
 
@@ -405,8 +529,6 @@ def prepare(plan: Solution, *, workers: int | None = None, method: str = "fast",
     sensing problem and the beam problems (P3, fast method, each active-set size met) by one
     converged warm solve at plan points. The pool stays up for the flight
     (:mod:`~isac_mission.parallel`)."""
-    from ..parallel import default_workers
-
     t0 = time.perf_counter()
     if plan.mode != "mobile":
         return 0.0
@@ -518,7 +640,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                 budget_s: float = BUDGET_S, method: str = "fast", workers: int | None = None,
                 max_rounds: int = 30, min_gain: float = 0.0,
                 beam_iters: int = BEAM_ITERS, flight_mode: str = "offboard",
-                step_slots: int = STEP_SLOTS, radius_m: float | None = None) -> ReplanResult:
+                step_slots: int = STEP_SLOTS, radius_m: float | None = None,
+                anchors: PlanBeams | None = None) -> ReplanResult:
     """Re-plan the rest of ``plan`` from the state now (module docstring). Never raises for a
     problem of the re-plan itself: failures come back as a status.
 
@@ -534,6 +657,10 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         the plan's 0.85 A / sqrt 2, as PX4's mission mode flies it): :func:`rest_accel_for`
     step_slots : plan slots per step of the rest (:func:`rest_instants`, :data:`STEP_SLOTS`)
     radius_m : initial trust-region radius [m] (default :data:`TR_INIT_FRAC` x V dt')
+    anchors : :func:`plan_beams` of ``plan`` (made before the flight): the start's beams warm
+        from the converged beams of the nearest plan point instead of the flown beams in force,
+        and a rest point on a plan point (within :data:`ANCHOR_SNAP_M`) keeps them unsolved;
+        ignored when made for another plan
     """
     t0 = time.perf_counter()
     deadline = t0 + float(budget_s)
@@ -577,6 +704,11 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         design = "comm-only" if gamma <= 0 else "isac"
         subd = sub if gamma == sub.gamma else sub.replace(gamma=gamma)
         full = FullPowerSensing(subd, method) if gamma > 0 else None
+        if anchors is not None and (anchors.plan is not plan or anchors.gamma != gamma):
+            anchors = None
+        reuse = np.zeros(m + 1, bool)
+        if anchors is not None:
+            q0, warm, reuse = _anchored_start(anchors, sub, times, q0, warm, full)
         # the start's beams to the planner's tolerance: a trial's few warm steps are then judged
         # against converged values (else a capped trial "gains" the start's missing iterations)
         # Slots 0 (now) and m (the end) never move: their values are the same constant in
@@ -588,7 +720,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         # missed the threshold by 0.01-0.04 dB, which made every re-plan "infeasible"
         if gamma > 0 and not slot_sensing_ok(subd, q0[m:], warm[0][m:], warm[1][m:], gamma)[0]:
             inner[m] = True
-        b = capped_beam_round(subd, q0, design, warm, only=inner, method=method,
+        reuse[[0, m]] = False
+        b = capped_beam_round(subd, q0, design, warm, only=inner & ~reuse, method=method,
                               workers=workers, max_iter=START_BEAM_ITERS, full=full)
         if not np.all(b.feasible[1:m]):
             bad = np.flatnonzero(~b.feasible[1:m]) + 1
@@ -607,7 +740,14 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
         # from the start's round by the iteration count
         its0 = b.iterations[b.iterations > 0]
         frac = min(1.0, beam_iters / max(float(its0.mean()) if its0.size else 1.0, 1.0))
-        state = {"round_s": b.seconds * frac, "budget_hit": False, "rounds": 0}
+        round_s = b.seconds * frac
+        if anchors is not None:
+            # a start that solved few slots (or none) says little of a round that moves all
+            # the inner slots: at least beam_iters iterations per slot, spread over the workers
+            nw = default_workers() if workers is None else max(1, int(workers))
+            round_s = max(round_s, anchors.iter_s * beam_iters * math.ceil((m - 1) / nw))
+        state = {"round_s": round_s, "budget_hit": False, "rounds": 0,
+                 "start_solved": int(b.solved), "start_reused": int(reuse.sum())}
 
         def solve_trial(ql, st, psi):
             now = time.perf_counter()
@@ -653,6 +793,8 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
                                                  "slot_s": dt2, "stopped": stopped,
                                                  "late_steps": late,
                                                  "step_slots": int(step_slots),
+                                                 "start_solved": state["start_solved"],
+                                                 "start_reused": state["start_reused"],
                                                  "velocity_mps": v.tolist()}})
     gain = rate - cont_rate
     status = "improved" if gain > float(min_gain) else "no gain"
