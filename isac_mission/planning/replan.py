@@ -27,8 +27,11 @@ plan slots (as a mission would arrive late).
 Start (warm start): the *rejoin* trajectory -- the feasible trajectory closest to the plan
 (min sum_k ||q'[k] - q_plan(t + k dt')||, one small SOCP): the first steps rejoin the plan within
 the acceleration limit from the current state, then it follows the plan. Its beams are P3 per
-inner slot warm-started from the plan's beams in force at that time, to the planner's tolerance
-(slot 0 and the end never move and keep the plan's beams). "Continuing the current plan" is
+inner slot to the planner's tolerance, warm-started from the plan's beams in force at that time
+or, with the :func:`plan_beams` made before the flight, from the beams converged at the nearest
+point of the plan's path: a rest point on such a point (the rejoined part of the rest when its
+instants fall on the plan's) keeps them without a solve, so the start costs only the slots the
+rejoin moves (slot 0 and the end never move and keep the plan's beams). "Continuing the current plan" is
 this trajectory with these beams; the re-plan improves on it with Algorithm 1's trust-region
 steps (P8.l, re-optimised acceptance, :func:`trust_region.reoptimising_loop`; the trial beams
 capped at BEAM_ITERS warm SCA iterations per slot), so the re-planned rest is never worse than
@@ -313,15 +316,15 @@ def _rejoin(flown: "FlownPlan", sc: Scenario, p: np.ndarray, v: np.ndarray, m: i
             m, dt2 = m + 1, flown.dt if late_step_s is None else float(late_step_s)
 
 
-def _anchored_start(anchors: PlanBeams, sub: RestScenario, times: np.ndarray, q0: np.ndarray,
-                    warm: tuple, full: FullPowerSensing | None):
+def _anchored_start(anchors: PlanBeams, sub: RestScenario, q0: np.ndarray, warm: tuple,
+                    full: FullPowerSensing | None):
     """(rejoin points, warm beams (w, R, sensing_dual), reuse mask) of the start from the plan
-    beams: each rest point takes the converged beams of the nearest plan-beams point within a
-    plan slot of its time; a point within ANCHOR_SNAP_M of it is moved onto it (so that its
-    beams are exactly P3's there, sensing included) and keeps them without a solve, with the
+    beams: each rest point takes the converged beams of the nearest plan-beams point; a point
+    within ANCHOR_SNAP_M of it is moved onto it (so that its beams are exactly P3's there,
+    sensing included) and keeps them without a solve, with the
     full-power sensing covariance seeding ``full``. The move is undone if it would break a
     vehicle limit (it cannot within REJOIN_MARGIN; checked)."""
-    idx, dist = anchors.nearest(times, q0, window_s=anchors.plan_slot_s)
+    idx, dist = anchors.nearest(q0)
     have = idx >= 0
     have[0] = False             # now: outside the reported rates, as in every candidate
     w, R = np.array(warm[0], dtype=complex), np.array(warm[1], dtype=complex)
@@ -442,14 +445,13 @@ class PlanBeams:
     gamma: float
     iter_s: float
 
-    def nearest(self, times_s: np.ndarray, q: np.ndarray, window_s: float
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """(index of the plan-beams point nearest to each ``q`` among those within
-        ``window_s`` of its time, -1 when none; the distance [m], inf for -1)."""
-        t = np.asarray(times_s, dtype=float)
+    def nearest(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(index of the plan-beams point nearest to each of ``q`` (n, 2), -1 when none is
+        usable; the distance [m], inf for -1). Nearest in space, at any plan time: P3 depends
+        on the position only (a vehicle behind the plan is nearest to where the plan was)."""
         q = np.asarray(q, dtype=float).reshape(-1, 2)
         d = np.linalg.norm(q[:, None, :] - self.q[None, :, :], axis=-1)
-        d[(np.abs(t[:, None] - self.times_s[None, :]) > window_s) | ~self.ok[None, :]] = np.inf
+        d[:, ~self.ok] = np.inf
         idx = np.argmin(d, axis=1)
         dist = d[np.arange(len(q)), idx]
         idx[~np.isfinite(dist)] = -1
@@ -708,7 +710,7 @@ def replan_rest(plan: Solution, time_s: float, position_m, velocity_mps, *,
             anchors = None
         reuse = np.zeros(m + 1, bool)
         if anchors is not None:
-            q0, warm, reuse = _anchored_start(anchors, sub, times, q0, warm, full)
+            q0, warm, reuse = _anchored_start(anchors, sub, q0, warm, full)
         # the start's beams to the planner's tolerance: a trial's few warm steps are then judged
         # against converged values (else a capped trial "gains" the start's missing iterations)
         # Slots 0 (now) and m (the end) never move: their values are the same constant in
