@@ -79,16 +79,24 @@ def start_speed(start, target, nxt, exit_speed: float, cruise: float, radius: fl
                 p: Px4Params) -> float:
     """``computeStartXYSpeedFromWaypoints``: the speed allowed at ``start`` on start->target when
     ``target`` may be passed at min(corner law, ``exit_speed``, cruise)."""
+    return _start_speed(start[0], start[1], target, nxt, exit_speed, cruise, radius,
+                        p.MPC_ACC_HOR, p.MPC_JERK_AUTO, p.MPC_XY_TRAJ_P)
+
+
+def _start_speed(sx: float, sy: float, target, nxt, exit_speed: float, cruise: float,
+                 radius: float, acc: float, jerk: float, traj_p: float) -> float:
+    """:func:`start_speed` from (``sx``, ``sy``) with the parameters as numbers: the one
+    implementation, which the flight's every step calls twice (:func:`look_ahead_speed` over
+    (vehicle, target, next)) without building a point list."""
     d_next = math.hypot(target[0] - nxt[0], target[1] - nxt[1])
     at_target = 0.0
     if d_next > 0.001 and not d_next < radius:       # "waypoint_overlap": a stop at target
-        ux, uy = _unit(target[0] - start[0], target[1] - start[1])
+        ux, uy = _unit(target[0] - sx, target[1] - sy)
         vx, vy = _unit(target[0] - nxt[0], target[1] - nxt[1])
         alpha = math.acos(max(-1.0, min(1.0, ux * vx + uy * vy)))
-        at_target = min(corner_speed(radius, alpha, p.MPC_ACC_HOR, p.MPC_XY_TRAJ_P),
-                        exit_speed, cruise)
-    d = math.hypot(start[0] - target[0], start[1] - target[1])
-    return min(cruise, braking_speed(d, at_target, p.MPC_ACC_HOR, p.MPC_JERK_AUTO))
+        at_target = min(corner_speed(radius, alpha, acc, traj_p), exit_speed, cruise)
+    d = math.hypot(sx - target[0], sy - target[1])
+    return min(cruise, braking_speed(d, at_target, acc, jerk))
 
 
 def look_ahead_speed(points, cruise: float, radius: float, p: Px4Params) -> float:
@@ -101,40 +109,17 @@ def look_ahead_speed(points, cruise: float, radius: float, p: Px4Params) -> floa
     return speed
 
 
-def _look_ahead3(pe: float, pn: float, tgt, nxt, cruise: float, radius: float, acc: float,
-                 jerk: float, traj_p: float, b: float) -> float:
-    """:func:`look_ahead_speed` over (vehicle, ``tgt``, ``nxt``), the flight's every step,
-    written out: the same operations in the same order (min/max as Python's, first of equals),
-    ``b`` = 4 acc^2 / jerk of :func:`braking_speed`."""
-    hypot, sqrt = math.hypot, math.sqrt
-    # tgt -> nxt (a stop at nxt): start_speed(tgt, nxt, nxt, 0) = min(cruise, braking to 0)
-    d = hypot(tgt[0] - nxt[0], tgt[1] - nxt[1])
-    c = 2.0 * acc * (0.0 if 0.0 > d else d) + 0.0 * 0.0
-    v = 0.5 * (-b + sqrt(b * b + 4.0 * c))
-    exit_speed = v if v < cruise else cruise
-    # vehicle -> tgt, passing tgt at min(corner law, exit_speed, cruise)
-    at_target = 0.0
-    if d > 0.001 and not d < radius:
-        ux, uy = _unit(tgt[0] - pe, tgt[1] - pn)
-        vx, vy = _unit(tgt[0] - nxt[0], tgt[1] - nxt[1])
-        dot = ux * vx + uy * vy
-        dot = dot if dot < 1.0 else 1.0
-        alpha = math.acos(dot if dot > -1.0 else -1.0)
-        alpha = 0.0 if 0.0 > alpha else alpha
-        alpha = math.pi - EPS if math.pi - EPS < alpha else alpha
-        corner = traj_p * acc * radius * math.tan(alpha / 2.0)
-        at_target = sqrt(0.0 if 0.0 > corner else corner)
-        if exit_speed < at_target:
-            at_target = exit_speed
-        if cruise < at_target:
-            at_target = cruise
-    d = hypot(pe - tgt[0], pn - tgt[1])
-    c = 2.0 * acc * (0.0 if 0.0 > d else d) + at_target * at_target
-    v = 0.5 * (-b + sqrt(b * b + 4.0 * c))
-    return v if v < cruise else cruise
-
-
 # --------------------------------------------------------------------------- VelocitySmoothing
+def _sat_t1(a0: float, jm: float, t1: float, acc_max: float) -> float:
+    """``saturateT1ForAccel``: T1 shortened so that a0 + jm T1 stays within +-``acc_max``."""
+    acc = a0 + jm * t1
+    if acc > acc_max:
+        return (acc_max - a0) / jm
+    if acc < -acc_max:
+        return (-acc_max - a0) / jm
+    return t1
+
+
 class _Axis:
     """One axis of ``VelocitySmoothing``: plan (T1, T2, T3) to a velocity set-point, integrate."""
 
@@ -154,14 +139,6 @@ class _Axis:
     @property
     def total(self) -> float:
         return self.T1 + self.T2 + self.T3
-
-    def _sat_t1(self, jm: float, t1: float) -> float:
-        acc = self.a + jm * t1
-        if acc > self.acc:
-            return (self.acc - self.a) / jm
-        if acc < -self.acc:
-            return (-self.acc - self.a) / jm
-        return t1
 
     def plan(self, vel_sp: float) -> None:
         """``updateDurations`` (``updateDurationsMinimizeTotalTime``). Runs twice per model
@@ -194,12 +171,7 @@ class _Axis:
                 t1 = t1p
             elif t1m >= 0.0 and a0 / jm + t1m >= 0.0:
                 t1 = t1m
-        lim = self.acc
-        acc = a0 + jm * t1                          # _sat_t1
-        if acc > lim:
-            t1 = (lim - a0) / jm
-        elif acc < -lim:
-            t1 = (-lim - a0) / jm
+        t1 = _sat_t1(a0, jm, t1, self.acc)
         self.T1 = T1 = 0.0 if 0.0 > t1 else t1
         T3 = a0 / jm + T1                           # computeT3
         self.T3 = T3 = 0.0 if 0.0 > T3 else T3
@@ -229,7 +201,7 @@ class _Axis:
                 t1 = t1p
             elif t1m + a0 / jm + t1m <= T and a0 / jm + t1m >= 0.0:
                 t1 = t1m
-        self.T1 = T1 = self._sat_t1(jm, t1)
+        self.T1 = T1 = _sat_t1(a0, jm, t1, self.acc)
         T3 = a0 / jm + T1
         self.T3 = T3 = 0.0 if 0.0 > T3 else T3
         T2 = T - T1 - T3
@@ -318,7 +290,7 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
     ax = _Axis(P[0][0], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
     ay = _Axis(P[0][1], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
     cruise_cmd = -1.0                              # <= 0: MPC_XY_CRUISE
-    b_brake = 4.0 * p.MPC_ACC_HOR * p.MPC_ACC_HOR / p.MPC_JERK_AUTO   # braking_speed's b
+    acc, jerk, traj_p = p.MPC_ACC_HOR, p.MPC_JERK_AUTO, p.MPC_XY_TRAJ_P
 
     def nxt_of(k: int):
         if k + 1 < n and wps[k].hold_s <= 0.0:
@@ -422,8 +394,10 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
                 l1 = max(R, 5.0)
                 at = math.sqrt(l1 * l1 - cross * cross) if l1 > cross else 0.0
                 cp = (cx + at * ux, cy + at * uy)
-        speed = _look_ahead3(pe, pn, w_tgt, w_next, cruise, R, p.MPC_ACC_HOR, p.MPC_JERK_AUTO,
-                             p.MPC_XY_TRAJ_P, b_brake)
+        # look_ahead_speed over (vehicle, target, next): a stop at next
+        speed = _start_speed(w_tgt[0], w_tgt[1], w_next, w_next, 0.0, cruise, R, acc, jerk,
+                             traj_p)
+        speed = _start_speed(pe, pn, w_tgt, w_next, speed, cruise, R, acc, jerk, traj_p)
         if turning:
             speed = min(max_prev, speed)
         else:
