@@ -6,7 +6,10 @@ where the plan was a moment ago, with the plan's velocity of then: a tracking la
 :func:`isac_mission.planning.replan.replan_rest` from it with ``--budget`` seconds and
 ``--workers`` processes: wall time (first call after the flight-start preparation
 :func:`~isac_mission.planning.replan.prepare` = cold, then warm; the preparation is timed apart,
-as ``fly --replan`` runs it before take-off), its stages (rejoin SOCP, the start's beams,
+as ``fly --replan`` runs it before take-off, and the plan beams
+:func:`~isac_mission.planning.replan.plan_beams` the start warm-starts from, ``--no-anchors``: not),
+the same ``--between`` seconds later (the rest's instants between the plan's, as a re-plan in
+flight mostly is: no rest point keeps its plan beams unsolved), its stages (rejoin SOCP, the start's beams,
 the trust-region rounds), trust-region rounds, predicted rate of the re-planned rest vs continuing the plan from that state (the
 rejoin trajectory with re-optimised beams) and vs the plan's own rest. The reference job is
 ``benchmarks/baseline_sca.py`` at one location of paper.toml (480, 520), timed in the same run
@@ -103,6 +106,9 @@ def main(argv=None) -> int:
                     help="plan slots per step of the rest, comma-separated (e.g. 1,2)")
     ap.add_argument("--no-prepare", action="store_true",
                     help="skip the flight-start preparation (the problems compile in the first call)")
+    ap.add_argument("--between", type=float, default=0.37,
+                    help="also re-plan this many seconds after the middle (rest instants between "
+                         "the plan's, as in flight; 0: not)")
     ap.add_argument("--no-anchors", action="store_true",
                     help="start from the flown beams in force, not from plan_beams (as before)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bench_replan.json"))
@@ -135,19 +141,23 @@ def main(argv=None) -> int:
               f"{'' if anchors is None else f' ({len(anchors.times_s)} points)'}, load {load()}",
               flush=True)
         runs = []
-        calls = [(f"{label}, step {k}" if len(steps) > 1 else label, behind, k) for k in steps
-                 for label, behind in (("cold" if k == steps[0] else "first", args.behind),
-                                       ("warm", args.behind + 2.0))]
-        for label, behind, k in calls:
-            p, v, lag = perturbed_state(flown, t_half, behind)
+        kinds = [("cold", args.behind, 0.0), ("warm", args.behind + 2.0, 0.0)]
+        if args.between:
+            kinds.append((f"+{args.between:g} s", args.behind, float(args.between)))
+        calls = [(f"{label}, step {k}" if len(steps) > 1 else label, behind, k, dt)
+                 for k in steps for label, behind, dt in
+                 [("first" if (k != steps[0] and lb == "cold") else lb, b, d) for lb, b, d in kinds]]
+        for label, behind, k, dt in calls:
+            p, v, lag = perturbed_state(flown, t_half + dt, behind)
             t0 = time.perf_counter()
-            r = replan_rest(sol, t_half, p, v, budget_s=budget, workers=args.workers,
+            r = replan_rest(sol, t_half + dt, p, v, budget_s=budget, workers=args.workers,
                             step_slots=k, anchors=anchors)
             wall = time.perf_counter() - t0
             conv = converged_rates(r, args.workers) if r.solution is not None else {}
             rp_diag = (r.solution.diagnostics.get("replan", {}) if r.solution is not None
                        else {})
             runs.append({"call": label, "step_slots": k, "behind_m": behind, "lag_s": lag,
+                         "time_after_middle_s": dt,
                          "wall_s": wall,
                          "load": load(), **r.as_dict(), **conv,
                          "start_solved": rp_diag.get("start_solved"),
@@ -173,14 +183,14 @@ def main(argv=None) -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(rec, indent=2, default=float))
     print("\n| row | call | behind [m] | status | wall [s] | / reference | rejoin / start / rounds [s] "
-          "| rounds | rest [bps/Hz] "
+          "| start solved / reused | rounds | rest [bps/Hz] "
           "| continue | continue, plan's beams | plan's rest | gain vs continue | gain, converged beams |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in rec["rows"]:
         for run in row["runs"]:
             print(f"| {row['row']} | {run['call']} | {run['behind_m']:g} | {run['status']} | "
                   f"{run['wall_s']:.2f} | {run['ratio_to_reference']:.3f} | {stages(run)}"
-                  f" | {run['rounds']}"
+                  f" | {run.get('start_solved')} / {run.get('start_reused')} | {run['rounds']}"
                   f"{' (budget)' if run['budget_hit'] else ''} | {run['predicted_rate']:.4f} | "
                   f"{run['continue_rate']:.4f} | {run['continue_plan_beams_rate']:.4f} | "
                   f"{run['plan_rate']:.4f} | {run['predicted_gain']:+.4f} | "
