@@ -16,7 +16,8 @@ dynamics-aware quick_px4 and paper_px4 plans (``--rows`` from quick_dyn, paper_p
 0.5 m GPS noise, seeded; climb and landing are made faster (outside the plan window) to save
 time. Modes: ``mission`` (fly = upload --start), ``mission_online`` (the same with --beams online), ``offboard`` (fly --offboard, the schedule's
 beams), ``online`` (fly --offboard --beams online), ``robust`` (the same with --robust-m
-``--robust-m``), ``replan`` (fly --offboard --replan --beams online) and ``mission_replan``
+``--robust-m``), ``replan`` (fly --offboard --replan --beams online), ``replan_cadence`` (the
+same with ``--replan-cadence`` 4 s, env ``BENCH_REPLAN_CADENCE_S``) and ``mission_replan``
 (fly --replan in mission mode: the rest uploaded in flight; env ``BENCH_REPLAN_OPTS``, default
 ``--replan-budget 2``). Delivered and
 margin are evaluated at the *true* position (TRUE_NED); for online rows also the schedule's beams
@@ -154,11 +155,14 @@ WIND_GPS_NOISE_M = 0.5
 FAST_CLIMB = ["MPC_Z_VEL_MAX_UP=8", "MPC_Z_V_AUTO_UP=8", "MPC_Z_VEL_MAX_DN=4", "MPC_Z_V_AUTO_DN=4",
               "MPC_LAND_SPEED=3"]
 MODES = ("mission", "mission_online", "mission_nearest", "mission_replan", "offboard", "nearest",
-         "online", "robust", "replan")
+         "online", "robust", "replan", "replan_cadence")
 
 
 #: ``mission_replan``: fly --replan in mission mode (env BENCH_REPLAN_OPTS overrides these).
 REPLAN_OPTS = os.environ.get("BENCH_REPLAN_OPTS", "--replan-budget 2").split()
+#: ``replan_cadence``: ``replan`` that also re-plans every this many seconds of plan time (the
+#: default trigger, 2 % below the plan, rarely fires offboard; env BENCH_REPLAN_CADENCE_S).
+REPLAN_CADENCE_S = float(os.environ.get("BENCH_REPLAN_CADENCE_S", "4"))
 
 
 def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
@@ -179,8 +183,10 @@ def fly_wind(d: Path, mode: str, wind_mps: float, seed: int, speedup: float, *,
         mock_cmd += ["--param", p]
     cmd = [str(BIN / "isac-mission"), "fly", str(d), "--connect", f"udpout:127.0.0.1:{port}",
            "--record", str(rrd)]
-    if mode == "replan":
+    if mode in ("replan", "replan_cadence"):
         cmd += ["--offboard", "--replan", "--beams", "online", "--beams-rate-hz", str(beams_rate_hz)]
+        if mode == "replan_cadence":
+            cmd += ["--replan-cadence", f"{REPLAN_CADENCE_S:g}"]
     elif mode == "mission_replan":
         cmd += ["--replan", *REPLAN_OPTS]
     elif not mode.startswith("mission"):

@@ -415,9 +415,21 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
         if recorder is not None:  # a simulator's ground truth, if the vehicle sent any
             recorder.log_truth_from_tlog(record.with_suffix(".tlog"))
     if loop is not None:
-        err.print(f"re-plans: {len(loop.events)}, applied {sum(ev['applied'] for ev in loop.events)}",
-                  highlight=False)
+        err.print(_replan_summary(loop.events), highlight=False)
     return res
+
+
+def _replan_summary(events: list[dict]) -> str:
+    """One line: how many re-plans, how many applied, and per re-plan its plan time, status,
+    predicted gain [bps/Hz], trust-region rounds and solve time."""
+    n_applied = sum(ev["applied"] for ev in events)
+    per = "; ".join(
+        f"t {ev.get('plan_clock_s', ev['time_s']):.1f} s {ev.get('status')}"
+        + (f" {ev['predicted_gain']:+.4f} bps/Hz" if math.isfinite(ev.get("predicted_gain", math.nan))
+           else "")
+        + f", {ev.get('rounds', 0)} rounds, {ev.get('solve_s', math.nan):.2f} s"
+        + (", applied" if ev["applied"] else "") for ev in events)
+    return f"re-plans: {len(events)}, applied {n_applied}" + (f" ({per})" if per else "")
 
 
 def _mission_replan_loop(plan_path: Path, recorder, opts: dict, say):
@@ -610,8 +622,7 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
     err.print(f"offboard flight completed in {res.flight_time_s or 0:.1f} s (autopilot time), "
               f"{res.samples} telemetry samples", highlight=False)
     if loop is not None:
-        n_applied = sum(ev["applied"] for ev in loop.events)
-        err.print(f"re-plans: {len(loop.events)}, applied {n_applied}", highlight=False)
+        err.print(_replan_summary(loop.events), highlight=False)
     if record is not None:
         err.print(f"flight recorded to {record} (raw MAVLink: {record.with_suffix('.tlog')})",
                   markup=False, highlight=False)
