@@ -188,11 +188,26 @@ def test_compiled_rest_starts_at_the_state_ends_landing_at_the_end_on_the_rest_c
     assert sum(it.command == WAYPOINT for it in mission.items) == len(wps)
     assert all(it.param2 <= mp["MPC_XY_VEL_MAX"] + 1e-9 for it in mission.items if it.command == SPEED)
     # the modelled PX4 flight enters every waypoint's radius in order and reaches the end about
-    # when the rest does (the model flies from rest at the first point, the vehicle is moving:
-    # the first legs' timing is approximate, README)
+    # when the rest does; it leaves at the vehicle's velocity (PX4 keeps its smoothing state
+    # through a mission update)
     entry = np.asarray(flight.entry_s[:len(wps)])
     assert np.all(np.isfinite(entry)) and np.all(np.diff(entry) > 0)
     assert abs(entry[-1] - wps[-1].plan_time_s) <= 0.2 * wps[-1].plan_time_s
+    assert_allclose(flight.velocities_mps[0], rest.scenario.initial_velocity_mps, rtol=0, atol=0)
+    assert flight.speeds_mps[0] == pytest.approx(np.linalg.norm(v))
+    # ... and so follows the rest's path closer and is at rest at the end sooner than the same
+    # items flown from rest at the first point (the model before: ~2.5-3.4 s late)
+    _, wps0, from_rest = compiler.compile_path(rest, t, pos, sol.diagnostics["mission_tolerance_m"],
+                                               end="land", jerk=mp["MPC_JERK_AUTO"],
+                                               vel_max=mp["MPC_XY_VEL_MAX"],
+                                               acc_hor=mp["MPC_ACC_HOR"])
+    assert np.all(from_rest.velocities_mps[0] == 0.0)
+    gap = [float(np.linalg.norm(f.at(t) - pos, axis=1).mean()) for f in (flight, from_rest)]
+    assert gap[0] < 0.5 * gap[1], gap
+    end = sol.scenario.end_m
+    at_rest = [f.rest_s(end, compiler.END_TOL_M, compiler.END_SPEED_MPS) for f in (flight, from_rest)]
+    T = (rest.N - 1) * rest.slot_s
+    assert at_rest[0] < at_rest[1] and abs(at_rest[0] - T) < abs(at_rest[1] - T), (at_rest, T)
     # the same rest planned at the vehicle's full A (as offboard) is flown later by PX4 at
     # MPC_ACC_HOR = A / sqrt 2: why mission mode plans it at the plan's acceleration
     fast = rp.replan_rest(sol, tau, sol.q[i] + [1.0, -1.0], v, budget_s=1.0, workers=1,

@@ -313,12 +313,15 @@ def _hold_param(w: Waypoint) -> float:
 
 def simulate(wps: list[Waypoint], *, accel: float, jerk: float = PX4_JERK_AUTO,
              traj_p: float = PX4_XY_TRAJ_P, vel_max: float = 20.0,
-             until_s: float | None = None) -> px4_model.ModelFlight:
+             until_s: float | None = None,
+             initial_velocity_mps=None) -> px4_model.ModelFlight:
     """Fly the items of ``wps`` in :mod:`px4_model` (time 0 = the first waypoint reached: the
-    recorder's plan clock, the MISSION_ITEM_REACHED of the waypoint at q[0])."""
+    recorder's plan clock, the MISSION_ITEM_REACHED of the waypoint at q[0]; at rest there, or
+    moving at ``initial_velocity_mps`` for a rest uploaded in flight)."""
     params = px4_model.Px4Params(MPC_ACC_HOR=accel, MPC_JERK_AUTO=jerk, MPC_XY_TRAJ_P=traj_p,
                                  MPC_XY_VEL_MAX=vel_max)
-    return px4_model.fly(model_waypoints(wps), params, until_s=until_s)
+    return px4_model.fly(model_waypoints(wps), params, until_s=until_s,
+                         initial_velocity_mps=initial_velocity_mps)
 
 
 def _speed_items(wps: list[Waypoint]) -> list[bool]:
@@ -334,7 +337,8 @@ def _speed_items(wps: list[Waypoint]) -> list[bool]:
 
 def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
                jerk: float = PX4_JERK_AUTO, iterations: int = FIT_ITERATIONS,
-               until_s: float | None = None) -> px4_model.ModelFlight:
+               until_s: float | None = None,
+               initial_velocity_mps=None) -> px4_model.ModelFlight:
     """Cruise speeds and holds so that the predicted passes match the plan (in place): each
     leg's cruise is scaled by (flown / planned leg time)^0.8, both counted from the plan's
     departure of the waypoint before (so a lag is made up where the cruise allows), each stop's
@@ -345,7 +349,8 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
     last = len(wps) - 1
     end = (wps[-1].east_m, wps[-1].north_m)
     for _ in range(iterations):
-        flight = simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
+        flight = simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s,
+                          initial_velocity_mps=initial_velocity_mps)
         worst = 0.0
         for k in range(1, len(wps)):
             w, p = wps[k], wps[k - 1]
@@ -375,7 +380,8 @@ def fit_timing(wps: list[Waypoint], *, accel: float, vel_max: float,
                 w.hold_s = float(max(w.depart_s, rest) - flight.entry_s[k])
         if worst <= FIT_RTOL:
             break
-    return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s)
+    return simulate(wps, accel=accel, jerk=jerk, vel_max=vel_max, until_s=until_s,
+                    initial_velocity_mps=initial_velocity_mps)
 
 
 # --------------------------------------------------------------------------- parameters
@@ -493,17 +499,21 @@ def compile_mission(sol: Any, *, end: str = "land",
 
 def compile_path(sol: Any, t: np.ndarray, q: np.ndarray, tol_m: float, *, end: str = "land",
                  jerk: float = PX4_JERK_AUTO, vel_max: float | None = None,
-                 acc_hor: float | None = None) -> tuple[Mission, list[Waypoint], px4_model.ModelFlight]:
+                 acc_hor: float | None = None,
+                 initial_velocity_mps=None) -> tuple[Mission, list[Waypoint], px4_model.ModelFlight]:
     """(mission, waypoints, modelled PX4 flight) of the flyable path (``t`` [s], ``q`` (L, 2)
     [m]) of ``sol`` (steps 2-5): the plan's path (:func:`compile_with`) or a re-planned rest's
     from the vehicle's state (flight.replan_mission). ``acc_hor``: PX4's MPC_ACC_HOR (default
     max_accel_mps2 / sqrt 2, as :func:`required_params` sets it); ``vel_max``: MPC_XY_VEL_MAX
-    (default the plan's speed limit within PX4's range)."""
+    (default the plan's speed limit within PX4's range); ``initial_velocity_mps``: the
+    vehicle's (east, north) velocity at the path's start (a rest uploaded in flight; None: at
+    rest, as a plan from its take-off point)."""
     A = vehicle.px4_acc_hor_mps2(sol.max_accel_mps2) if acc_hor is None else float(acc_hor)
     wps = waypoints_from_path(t, q, A, tol_m=tol_m)
     if vel_max is None:
         vel_max = min(PX4_RANGES["MPC_XY_VEL_MAX"][1], max(float(sol.max_speed_mps), 1.0))
-    flight = fit_timing(wps, accel=A, vel_max=float(vel_max), jerk=jerk)
+    flight = fit_timing(wps, accel=A, vel_max=float(vel_max), jerk=jerk,
+                        initial_velocity_mps=initial_velocity_mps)
     return _items(sol, wps, end), wps, flight
 
 

@@ -126,11 +126,12 @@ class _Axis:
     __slots__ = ("a", "v", "x", "a0", "v0", "x0", "T1", "T2", "T3", "t", "dir", "vel_sp",
                  "jerk", "acc", "vmax")
 
-    def __init__(self, x: float, jerk: float, acc: float, vmax: float):
+    def __init__(self, x: float, jerk: float, acc: float, vmax: float, v: float = 0.0):
         self.jerk, self.acc, self.vmax = jerk, acc, vmax
-        self.a = self.v = 0.0
+        self.a = 0.0
+        self.v = v
         self.x = x
-        self.a0 = self.v0 = 0.0
+        self.a0, self.v0 = 0.0, v
         self.x0 = x
         self.T1 = self.T2 = self.T3 = self.t = 0.0
         self.dir = 0
@@ -280,15 +281,25 @@ class ModelFlight:
 
 
 def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None = None,
-        land_after: bool = True, step_s: float = STEP_S) -> ModelFlight:
-    """Fly the waypoints from the moment the first is reached (at rest on it) until the last is
-    reached and the vehicle stops there (or ``until_s``). ``land_after``: NAV_LAND at the last
-    waypoint's position follows (the last waypoint is a stop)."""
+        land_after: bool = True, step_s: float = STEP_S,
+        initial_velocity_mps: tuple[float, float] | None = None) -> ModelFlight:
+    """Fly the waypoints from the moment the first is reached (at rest on it, or moving at
+    ``initial_velocity_mps`` (east, north)) until the last is reached and the vehicle stops
+    there (or ``until_s``). ``land_after``: NAV_LAND at the last waypoint's position follows
+    (the last waypoint is a stop).
+
+    Moving at the start: a mission uploaded in flight (a re-planned rest). PX4 keeps flying
+    the same FlightTaskAuto through a mission update: only ``activate`` (a mode switch) resets
+    its PositionSmoothing, to the last set-point's velocity; a new triplet does not, so the
+    smoothing goes on from the vehicle's velocity (acceleration unknown here: 0), and the
+    speed frozen while turning is the speed it had."""
     p = params
     n = len(wps)
     P = [(w.east_m, w.north_m) for w in wps]
-    ax = _Axis(P[0][0], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
-    ay = _Axis(P[0][1], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX)
+    v0e, v0n = (0.0, 0.0) if initial_velocity_mps is None else (
+        float(initial_velocity_mps[0]), float(initial_velocity_mps[1]))
+    ax = _Axis(P[0][0], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX, v0e)
+    ay = _Axis(P[0][1], p.MPC_JERK_AUTO, p.MPC_ACC_HOR, p.MPC_XY_VEL_MAX, v0n)
     cruise_cmd = -1.0                              # <= 0: MPC_XY_CRUISE
     acc, jerk, traj_p = p.MPC_ACC_HOR, p.MPC_JERK_AUTO, p.MPC_XY_TRAJ_P
 
@@ -311,8 +322,8 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
     done = n == 1
     t_in = None if k > 0 else 0.0
     ft_key, ft_state, ft_wps = None, None, None
-    max_prev = 0.0
-    ts, xs, ys, vs, vel = [0.0], [ax.x], [ay.x], [0.0], [(0.0, 0.0)]
+    max_prev = math.hypot(v0e, v0n)
+    ts, xs, ys, vs, vel = [0.0], [ax.x], [ay.x], [math.hypot(v0e, v0n)], [(v0e, v0n)]
     t = 0.0
     nav_t = NAV_CYCLE_S
     limit = until_s if until_s is not None else 600.0

@@ -18,8 +18,9 @@ trigger, cadence, budget, timeout and events) fed by the mission monitor's telem
   runs merged with the plan's own tolerance, acceptance radii from PX4's corner law, each leg's
   DO_CHANGE_SPEED and each stop's hold fitted in :mod:`px4_model` with the MPC_JERK_AUTO and
   MPC_XY_VEL_MAX the vehicle was set to for the plan (``mission.params``; parameters are not
-  changed in flight). The model flies the rest from rest at its first point, so the first leg's
-  timing is approximate (the vehicle is moving there).
+  changed in flight). The model flies the rest from its first point at the vehicle's velocity
+  (PX4's FlightTaskAuto keeps its smoothing state through a mission update:
+  :func:`px4_model.fly`).
 * **Upload (flight thread).** At the next telemetry tick the *target* is the first waypoint of
   the rest that the rest's clock has not passed ``lead`` seconds from now (``lead`` = the upload
   time at the measured simulation rate); the list goes up with the DO_CHANGE_SPEED of the
@@ -78,9 +79,10 @@ def compile_rest(rest, *, tolerance_m: float, jerk: float, vel_max: float,
     (default max_accel_mps2 / sqrt 2), MPC_JERK_AUTO and MPC_XY_VEL_MAX the vehicle flies."""
     steps = max(int(math.ceil(float(rest.slot_s) / compiler.PATH_STEP_S)), 1)
     t, pos = rp.flight_positions(rest, steps)
+    v0 = getattr(rest.scenario, "initial_velocity_mps", None)
     mission, wps, flight = compiler.compile_path(rest, t, pos, float(tolerance_m), end="land",
                                                  jerk=float(jerk), vel_max=float(vel_max),
-                                                 acc_hor=acc_hor)
+                                                 acc_hor=acc_hor, initial_velocity_mps=v0)
     return mission, wps, flight, (t, pos)
 
 
