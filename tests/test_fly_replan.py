@@ -84,6 +84,8 @@ def test_replan_loop_timeout_is_logged_and_the_stream_stays_on_the_plan(straight
     plan = OffboardPlan.from_solution(sol, home)
     loop = ReplanLoop(sol, threshold=None, cadence_s=1.0, min_gap_s=1.0, timeout_s=0.001,
                       check_period_s=0.02, workers=1)
+    # built before the flight: the plan's beams at its own path, which the re-plans start from
+    assert loop.anchors is not None and loop.anchors.plan is sol and loop.anchors.ok.all()
     loop.start(plan, home, 0.0)
     try:
         deadline = time.monotonic() + 60.0
