@@ -262,11 +262,15 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
         from .planning.trajectory import plan_mobile
         require_reachable(sc)     # an end out of reach: the shortest feasible duration first
         check_scenario(sc)        # a limit PX4 cannot be set to: exit 2 now, not after planning
+        # dynamics-aware: the beam schedule is solved along the predicted PX4 flight only
+        # (compiler.prepare), not first along the optimiser's own path
+        later = sc.max_accel_mps2 is not None and design.value != "sensing-only"
         sol = plan_mobile(sc, design.value, method=_resolved(method, sc), workers=workers,
-                          acceptance=acceptance.value, sub_slots=sub_slots)
+                          acceptance=acceptance.value, sub_slots=0 if later else sub_slots)
     # dynamics-aware: the saved plan is its predicted flight in PX4's mission mode
     from .flight import compiler
-    sol, compiled = compiler.prepare(sol, workers=workers, method=_resolved(method, sc))
+    sol, compiled = compiler.prepare(sol, workers=workers, method=_resolved(method, sc),
+                                     sub_slots=sub_slots)
     if robust_m > 0:
         if "sub_slots" not in sol.diagnostics:
             raise ScenarioError("--robust-m: needs a beam schedule (uav.max_accel_mps2 or --sub-slots)")
@@ -738,7 +742,9 @@ def demo(scenario: Path = typer.Option(Path("missions/quick_px4.toml"),
         gamma_map = gamma_max_map(sc, workers=workers)
     else:
         from .planning.trajectory import plan_mobile
-        sol = plan_mobile(sc, "isac", workers=workers)
+        # dynamics-aware: its beam schedule solved along the predicted flight (compiler.prepare)
+        sol = plan_mobile(sc, "isac", workers=workers,
+                          sub_slots=0 if sc.max_accel_mps2 is not None else None)
     from .flight import compiler
     sol, compiled = compiler.prepare(sol, workers=workers)
     flight_report: list[str] = []

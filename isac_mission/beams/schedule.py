@@ -240,12 +240,8 @@ def with_schedule(plan: Solution, sub_slots: int | None = None, *, method: str =
     ``avg_weighted_sum_rate`` of the result is the schedule's own sample average.
     """
     t0 = time.perf_counter()
-    S = auto_sub_slots(plan) if sub_slots is None else int(sub_slots)
-    L = int(rate_points)
-    if (plan.design not in ("isac", "comm-only", "straight", "fly-hover-fly")
-            or resolve_method(method, plan.scenario.M) != "fast"):
-        L = 1        # the segment problem is the fast method's (M x M Gram cones)
-    seg = 0 if plan.gamma <= 0 or L > 1 else int(segment_points)
+    S, L, seg = schedule_shape(plan, sub_slots, method=method, rate_points=rate_points,
+                               segment_points=segment_points)
     sched = dense_schedule(plan.scenario, plan, S, segment_points=seg, rate_points=L,
                            method=method, workers=workers, rtol=rtol)
     diag = dict(sched.diagnostics)
@@ -253,6 +249,46 @@ def with_schedule(plan: Solution, sub_slots: int | None = None, *, method: str =
                 schedule_s=time.perf_counter() - t0)
     return dataclasses.replace(sched, diagnostics=diag,
                                solve_s=plan.solve_s + time.perf_counter() - t0)
+
+
+def schedule_shape(plan: Solution, sub_slots: int | None = None, *, method: str = "fast",
+                   rate_points: int = RATE_POINTS,
+                   segment_points: int = SEGMENT_POINTS) -> tuple[int, int, int]:
+    """(S, L, segment points) of :func:`with_schedule`'s schedule of ``plan``: S beam sets per
+    slot (default :func:`auto_sub_slots`), L rate points per set (1 where the segment problem
+    does not apply: other designs, methods other than fast), sensing rows per interval."""
+    S = auto_sub_slots(plan) if sub_slots is None else int(sub_slots)
+    L = int(rate_points)
+    if (plan.design not in ("isac", "comm-only", "straight", "fly-hover-fly")
+            or resolve_method(method, plan.scenario.M) != "fast"):
+        L = 1        # the segment problem is the fast method's (M x M Gram cones)
+    seg = 0 if plan.gamma <= 0 or L > 1 else int(segment_points)
+    return S, L, seg
+
+
+def schedule_frame(plan: Solution, sub_slots: int | None = None, *, method: str = "fast",
+                   rate_points: int = RATE_POINTS,
+                   segment_points: int = SEGMENT_POINTS) -> Solution:
+    """The points, clock and diagnostics of :func:`with_schedule`'s schedule of ``plan`` without
+    solving its beams: each point holds the beams of the plan slot it falls in. For what needs
+    the schedule's grid but not its beams (flight/compiler: a mission compiled from
+    ``plan_q`` and the beams solved along the predicted flight instead,
+    :func:`flight.compiler.prepare`); its rate is the slot beams' along the path, not a
+    schedule's."""
+    S, L, seg = schedule_shape(plan, sub_slots, method=method, rate_points=rate_points,
+                               segment_points=segment_points)
+    dt, SL = plan.slot_s, S * L
+    q = dense_positions(plan, SL, "smooth")
+    tp = -0.5 * dt + np.arange(q.shape[0]) * (dt / SL)
+    slot = np.clip(np.floor(tp / dt + 0.5).astype(int), 0, plan.N - 1)
+    extra = dict(plan.diagnostics)
+    extra.update(plan_time_offset_s=-0.5 * dt, sub_slots=SL, beam_sub_slots=S, rate_points=L,
+                 plan_slot_s=dt, schedule_path="smooth", segment_points=seg,
+                 plan_q=plan.q.tolist(), plan_avg_weighted_sum_rate=plan.avg_weighted_sum_rate)
+    return Solution.build(plan.scenario, q, plan.w[slot], plan.Rs[slot], design=plan.design,
+                          mode=plan.mode, gamma=plan.gamma, slot_s=dt / SL,
+                          iterations=plan.iterations, history=plan.history,
+                          solve_s=plan.solve_s, feasible=plan.feasible, diagnostics=extra)
 
 
 def mission_solution(sol: Solution) -> Solution:

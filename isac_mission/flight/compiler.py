@@ -169,11 +169,19 @@ class Prediction:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Compiled:
+    """A compiled mission. ``prediction`` is None only inside :func:`prepare` (a candidate
+    chosen by its flight alone, predicted once its beams are solved along ``flight``)."""
+
     mission: Mission
     params: dict
     waypoints: list
-    prediction: Prediction
+    prediction: Prediction | None
     tolerance_m: float
+    flight: px4_model.ModelFlight | None = None
+
+    def __post_init__(self) -> None:
+        if self.flight is None and self.prediction is not None:
+            object.__setattr__(self, "flight", self.prediction.flight)
 
 
 # --------------------------------------------------------------------------- PX4 laws
@@ -445,7 +453,7 @@ def _fit_candidate(choice: tuple, sol: Any, end: str) -> tuple:
 
 def compile_mission(sol: Any, *, end: str = "land",
                     tolerances_m: tuple = STRAIGHT_TOLS_M, jerks: tuple = JERKS,
-                    workers: int | None = 1) -> Compiled:
+                    workers: int | None = 1, judge=None) -> Compiled:
     """The mission, its parameters and the predicted flight of a dynamics-aware plan: the best
     tolerance of ``tolerances_m`` and jerk of ``jerks`` (module docstring, step 3), the
     candidates compiled across ``workers`` processes (None: all cores; the same result). A
@@ -456,7 +464,11 @@ def compile_mission(sol: Any, *, end: str = "land",
     (both from the flight alone), the margin goal, then the delivered rate (the default jerk
     unless another is clearly better). The beams are evaluated along a candidate's flight
     (:func:`predict`, most of a candidate's cost) only where the flight alone does not already
-    rank it below another: the choice is the one of judging every candidate."""
+    rank it below another: the choice is the one of judging every candidate.
+
+    ``judge``: a callable returning the Solution whose beams judge the candidates (default
+    ``sol``'s own), called only when more than one candidate is left after the flight's own
+    rank; when one is left, its ``prediction`` is None (the caller predicts it, :func:`prepare`)."""
     from ..parallel import pmap
 
     if not is_dynamics_aware(sol):
@@ -476,7 +488,11 @@ def compile_mission(sol: Any, *, end: str = "land",
              for _, _, _, flight, _ in fits]
     top = max(rests)
     judged = [i for i, r in enumerate(rests) if r == top]
-    preds = pmap(functools.partial(predict, sol), [fits[i][3] for i in judged],
+    if judge is not None and len(judged) == 1:
+        wps, params, mission, flight, tol = fits[judged[0]]
+        return Compiled(mission, params, wps, None, tol, flight=flight)
+    preds = pmap(functools.partial(predict, sol if judge is None else judge()),
+                 [fits[i][3] for i in judged],
                  workers=workers, description="PX4 mission candidates' beams")
     best = None
     for i, p in zip(judged, preds):
@@ -577,9 +593,12 @@ def report_lines(compiled: Compiled, sol: Any = None) -> list[str]:
     if d.get("flown_as") == FLOWN_AS:
         opt = float(d["optimiser_avg_weighted_sum_rate"])
         kept = p.planned / opt
+        # the optimiser's own average over its slots, or its beam schedule's along its path
+        of = (f"{len(d['plan_q'])}-slot average" if d.get("optimiser_rate_of") == "slots"
+              else "schedule")
         lines.append(f"PX4 mission mode (px4_model): the plan is its predicted flight with beams "
                      f"re-optimised along it: {p.planned:.3f} bps/Hz = {100 * kept:.1f} % of the "
-                     f"optimiser's schedule {opt:.3f}; in continuous time along the flight "
+                     f"optimiser's {of} {opt:.3f}; in continuous time along the flight "
                      f"{p.delivered:.3f} ({100 * p.ratio:.1f} %), worst sensing margin "
                      f"{p.worst_margin_db:+.2f} dB")
         lines.append(_end_line(p))
@@ -611,20 +630,49 @@ def _end_line(p: Prediction) -> str:
             f"(from t = {p.end_rest_s:.2f} s): the saved plan does not end at rest")
 
 
-def prepare(sol: Any, *, workers: int | None = None, method: str = "fast") -> tuple[Any, Compiled | None]:
+def prepare(sol: Any, *, workers: int | None = None, method: str = "fast",
+            sub_slots: int | None = None) -> tuple[Any, Compiled | None]:
     """Before saving a plan: a dynamics-aware one is compiled and replaced by its predicted PX4
-    flight (:func:`fly_as_planned`); others are returned as they are (no compiled mission)."""
+    flight (:func:`fly_as_planned`); others are returned as they are (no compiled mission).
+
+    ``sol`` is the optimiser's plan or its beam schedule (:func:`beams.schedule.with_schedule`).
+    Given the plan, the schedule's beam sets (``sub_slots`` per slot, None = automatic, as
+    with_schedule's) are solved along the predicted flight only, from the plan's beams at its
+    slots (``plan=`` of :func:`fly_as_planned`): the mission is compiled from the plan's path,
+    and the schedule along the plan's own path is solved only if candidates tied on their
+    flight need its beams to be ranked. ``sub_slots`` = 0: the plan's own slots, per point."""
     if not is_dynamics_aware(sol) or sol.diagnostics.get("flown_as") == FLOWN_AS:
         return sol, None
     import time
 
+    from ..beams import schedule
+
+    timing: dict[str, float] = {}
     t0 = time.perf_counter()
-    c = compile_mission(sol, workers=workers)
-    t1 = time.perf_counter()
-    flown = fly_as_planned(sol, c, workers=workers, method=method)
-    flown.diagnostics["plan_timing"] = {"compile_s": t1 - t0, "retime_s": time.perf_counter() - t1}
+    if "plan_q" in sol.diagnostics or sub_slots == 0 or sol.design == "sensing-only":
+        c = compile_mission(sol, workers=workers)
+        t1 = time.perf_counter()
+        flown = fly_as_planned(sol, c, workers=workers, method=method)
+    else:
+        frame = schedule.schedule_frame(sol, sub_slots, method=method)
+
+        def judge():
+            t = time.perf_counter()
+            ranked = schedule.with_schedule(sol, int(frame.diagnostics["beam_sub_slots"]),
+                                            method=method, workers=workers)
+            timing["ranking_schedule_s"] = time.perf_counter() - t
+            return ranked
+
+        c = compile_mission(frame, workers=workers, judge=judge)
+        t1 = time.perf_counter()
+        flown = fly_as_planned(frame, c, workers=workers, method=method, plan=sol)
+    timing.update(compile_s=t1 - t0 - timing.get("ranking_schedule_s", 0.0),
+                  retime_s=time.perf_counter() - t1)
+    flown.diagnostics["plan_timing"] = timing
+    if "ranking_schedule_s" in timing:
+        flown.diagnostics["schedule_s"] = timing["ranking_schedule_s"]
     # compiling ``flown`` gives the same items (its plan_q and choice): only the prediction changes
-    return flown, dataclasses.replace(c, prediction=predict(flown, c.prediction.flight))
+    return flown, dataclasses.replace(c, prediction=predict(flown, c.flight))
 
 
 def write_mission(sol: Any, directory: str | Path, *, end: str = "land",
@@ -668,6 +716,11 @@ RETIME_SEGMENT_POINTS = 3
 #: A schedule of beam sets (``rate_points`` L > 1, the segment problem over L points) keeps its
 #: beam sets within RETIME_SET_SPACING_M instead (the schedule's own spacing, 3.5 m).
 RETIME_SPACING_M = 1.25
+#: Beams solved along the flight from the optimiser's slots (:func:`_beams_from_slots`): a set
+#: is solved again from a neighbour's beams when they beat its own by this much (relative; the
+#: SCA's own tolerance), in at most this many passes.
+RETIME_IMPROVE_GAIN = 1e-3
+RETIME_IMPROVE_PASSES = 8
 RETIME_SET_SPACING_M = 3.5
 RETIME_MAX_FACTOR = 4
 
@@ -721,10 +774,147 @@ def _retime_chunk(item, sc, design: str, method: str, max_iter: int, rtol: float
     return out
 
 
+def _retime_slot(item, sc, design: str, method: str, max_iter: int, rtol: float):
+    """The beam sets along the flight that fall in one optimiser slot: from the set nearest the
+    slot's instant outward, the first from the plan's beams there, each next from the last (the
+    plan's beams again if the last ones fail); the beams in force before as a last resort (the
+    margin says so)."""
+    index, points, segments, rates, order, warm0 = item
+    out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for branch in order:
+        warm = warm0
+        for k in branch:
+            rk = None if rates is None else rates[k]
+            best = _solve_at(points[k], segments[k], warm, sc, design, method, max_iter, rtol, rk)
+            if best is None and warm is not warm0:
+                best = _solve_at(points[k], segments[k], warm0, sc, design, method, max_iter,
+                                 rtol, rk)
+            out[int(index[k])] = (best.w, best.R) if best is not None else warm
+            warm = out[int(index[k])]
+    return out
+
+
+def _set_rows(sc, design: str, point, segment, rates):
+    """What a beam set is judged on: the scaled user channels at its rate positions (the set's
+    points, or its point) and the steering vectors and thresholds of its sensing rows (its
+    segment's positions, or its point; None without sensing)."""
+    from ..beams.location import location_data
+    from ..beams.schedule import segment_scenario
+    from ..beams.segment import segment_channels
+
+    pts = np.asarray(point, dtype=float).reshape(1, 2) if rates is None else rates
+    g = segment_channels(sc, pts)
+    if design == "comm-only" or sc.gamma <= 0:
+        return g, None
+    seg = np.asarray(point, dtype=float).reshape(1, 2) if segment is None else segment
+    ld = location_data(segment_scenario(sc, point, seg), point)
+    return g, (ld.a, ld.t)
+
+
+def _set_score(rows, sc, beams) -> tuple[float, float]:
+    """(average weighted sum rate over the set's rate positions [bps/Hz], smallest ratio of a
+    sensing row's gain to its threshold (inf without sensing)) of physical ``beams`` (w, R)."""
+    from ..beams.segment import segment_objective
+    from ..model import channel
+
+    g, sens = rows
+    P = sc.max_power_w
+    w, R = beams[0] / math.sqrt(P), beams[1] / P
+    value = segment_objective(g, sc.alpha, w, R)
+    if sens is None:
+        return value, math.inf
+    return value, float(np.min(channel.beampattern_gains(sens[0], w, R) / sens[1]))
+
+
+def _improve_walk(item, sc, design: str, method: str, max_iter: int, rtol: float,
+                  gain: float):
+    """Beam sets solved again along one direction from a neighbour's beams while that gains:
+    each set's solve starts from the last improved set's beams and is kept only if its rate
+    beats the set's own by ``gain`` (relative) with its sensing rows still met."""
+    seq, warm = item
+    out = []
+    for b, point, segment, rates, own in seq:
+        rows = _set_rows(sc, design, point, segment, rates)
+        if _set_score(rows, sc, warm)[0] <= own[0] * (1.0 + gain):
+            break
+        r = _solve_at(point, segment, warm, sc, design, method, max_iter, rtol, rates)
+        if r is None:
+            break
+        score = _set_score(rows, sc, (r.w, r.R))
+        if score[0] <= own[0] * (1.0 + gain) or score[1] < min(own[1], 1.0) - 1e-9:
+            break
+        out.append((b, (r.w, r.R), score))
+        warm = (r.w, r.R)
+    return out
+
+
+def _beams_from_slots(plan: Any, points: np.ndarray, plan_times_s: np.ndarray, segments: list,
+                      rates: list | None, *, design: str, method: str, max_iter: int,
+                      rtol: float, workers: int | None) -> list:
+    """Beams of the sets at ``points`` (plan clock ``plan_times_s``) along the flight, from the
+    optimiser's beams at its slots (:func:`_retime_slot`, slots in parallel), then improved: the
+    segment problem is not convex, and a chain that starts in a worse local optimum stays in it,
+    so a set at which a neighbour's beams beat its own by :data:`RETIME_IMPROVE_GAIN` is solved
+    again from them, and so on along that direction while it gains (:func:`_improve_walk`), for
+    at most :data:`RETIME_IMPROVE_PASSES` passes. Every set keeps the best beams found for it."""
+    from ..parallel import pmap
+
+    sc = plan.scenario
+    dt = float(plan.slot_s)
+    n_sets = len(points)
+    slot_of = np.clip(np.floor(plan_times_s / dt + 0.5).astype(int), 0, plan.N - 1)
+    items = []
+    for n in range(plan.N):
+        idx = np.flatnonzero(slot_of == n)
+        if idx.size == 0:
+            continue
+        c = int(np.argmin(np.abs(plan_times_s[idx] - n * dt)))
+        items.append((idx, points[idx], [segments[i] for i in idx],
+                      None if rates is None else [rates[i] for i in idx],
+                      [list(range(c, idx.size)), list(range(c - 1, -1, -1))],
+                      (plan.w[n], plan.Rs[n])))
+    parts = pmap(functools.partial(_retime_slot, sc=sc, design=design, method=method,
+                                   max_iter=max_iter, rtol=rtol), items,
+                 workers=workers, description="beams along the PX4 flight")
+    found = {i: wr for part in parts for i, wr in part.items()}
+    beams = [found[i] for i in range(n_sets)]
+
+    def spec(b):
+        return (b, points[b], segments[b], None if rates is None else rates[b])
+
+    rows = [_set_rows(sc, design, *spec(b)[1:]) for b in range(n_sets)]
+    score = [_set_score(rows[b], sc, beams[b]) for b in range(n_sets)]
+    for _ in range(RETIME_IMPROVE_PASSES):
+        seeds = []
+        for b in range(n_sets):
+            for d in (-1, 1):
+                if 0 <= b + d < n_sets and (_set_score(rows[b], sc, beams[b + d])[0]
+                                            > score[b][0] * (1.0 + RETIME_IMPROVE_GAIN)):
+                    seeds.append((b, d))
+        # a walk from (b, d) passes b - d: a seed there in the same direction waits a pass
+        seeded = set(seeds)
+        starts = [(b, d) for b, d in seeds if (b + d, d) not in seeded]
+        if not starts:
+            break
+        walks = [([(*spec(c), score[c]) for c in range(b, -1 if d > 0 else n_sets, -d)],
+                  beams[b + d]) for b, d in starts]
+        parts = pmap(functools.partial(_improve_walk, sc=sc, design=design, method=method,
+                                       max_iter=max_iter, rtol=rtol, gain=RETIME_IMPROVE_GAIN),
+                     walks, workers=workers, description="beams along the PX4 flight, improved")
+        changed = False
+        for part in parts:
+            for b, wr, sc_b in part:
+                if sc_b[0] > score[b][0]:
+                    beams[b], score[b], changed = wr, sc_b, True
+        if not changed:
+            break
+    return beams
+
+
 def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
                    method: str = "fast", max_iter: int = RETIME_MAX_ITER,
                    segment_points: int = RETIME_SEGMENT_POINTS, rtol: float = RETIME_RTOL,
-                   set_spacing_m: float = RETIME_SET_SPACING_M) -> Any:
+                   set_spacing_m: float = RETIME_SET_SPACING_M, plan: Any = None) -> Any:
     """The plan as PX4's mission mode flies it: ``sol``'s schedule re-timed to the compiled
     mission's predicted flight (:mod:`px4_model`).
 
@@ -742,13 +932,18 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
     per beam set). The mission (``plan_q``, the optimiser's sparse
     trajectory, from which the compiler places the waypoints) is unchanged, so compiling the
     result gives the same items. ``diagnostics`` keep what the optimiser's schedule promised
-    (``optimiser_avg_weighted_sum_rate``) and the predicted flight's end (``flight_end_s``)."""
+    (``optimiser_avg_weighted_sum_rate``) and the predicted flight's end (``flight_end_s``).
+
+    ``plan``: the optimiser's plan behind ``sol`` when ``sol`` is only the schedule's frame
+    (:func:`beams.schedule.schedule_frame`, its beams not solved): the beam sets are then solved
+    from the plan's beams (:func:`_beams_from_slots`), and ``optimiser_avg_weighted_sum_rate`` is
+    the plan's own average over its slots (``optimiser_rate_of`` = "slots")."""
     from ..beams.location import resolve_method
     from ..beams.schedule import beam_set_rows, interval_positions
     from ..parallel import default_workers, pmap
     from ..solution import Solution
 
-    f = compiled.prediction.flight
+    f = compiled.flight
     design = sol.design if sol.design in ("isac", "comm-only", "sensing-only") else "isac"
     L = int(sol.diagnostics.get("rate_points", 1) or 1)
     if L < 2 or design not in ("isac", "comm-only") or resolve_method(method, sol.scenario.M) != "fast":
@@ -780,22 +975,30 @@ def fly_as_planned(sol: Any, compiled: Compiled, *, workers: int | None = None,
         segments = [None] * n_pts
         if sol.gamma > 0 and segment_points > 0:
             segments = list(interval_positions(t, at, dt, segment_points))
-    near = near_pt[centre]
-    warms = [(sol.w[i], sol.Rs[i]) for i in near]
-    n_sets = len(centre)
-    n_chunks = max(1, min(n_sets, 4 * (default_workers() if workers is None else max(1, workers))))
-    bounds = np.linspace(0, n_sets, n_chunks + 1).astype(int)
-    items = [(q[centre[a:b]], segments[a:b], warms[a:b], sol.q[near[a:b]],
-              None if rates is None else rates[a:b])
-             for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-    parts = pmap(functools.partial(_retime_chunk, sc=sol.scenario, design=design, method=method,
-                                   max_iter=int(max_iter), rtol=float(rtol)), items,
-                 workers=workers, description="beams along the PX4 flight")
-    beams = [wr for part in parts for wr in part]
     extra = dict(sol.diagnostics)
+    if plan is not None:
+        offset = float(extra.get("plan_time_offset_s", -0.5 * plan.slot_s))
+        beams = _beams_from_slots(plan, q[centre], t[centre] + offset, segments, rates,
+                                  design=design, method=method, max_iter=int(max_iter),
+                                  rtol=float(rtol), workers=workers)
+        extra.update(optimiser_avg_weighted_sum_rate=float(plan.avg_weighted_sum_rate),
+                     optimiser_rate_of="slots")
+    else:
+        near = near_pt[centre]
+        warms = [(sol.w[i], sol.Rs[i]) for i in near]
+        n_sets = len(centre)
+        n_chunks = max(1, min(n_sets, 4 * (default_workers() if workers is None
+                                           else max(1, workers))))
+        bounds = np.linspace(0, n_sets, n_chunks + 1).astype(int)
+        items = [(q[centre[a:b]], segments[a:b], warms[a:b], sol.q[near[a:b]],
+                  None if rates is None else rates[a:b])
+                 for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        parts = pmap(functools.partial(_retime_chunk, sc=sol.scenario, design=design,
+                                       method=method, max_iter=int(max_iter), rtol=float(rtol)),
+                     items, workers=workers, description="beams along the PX4 flight")
+        beams = [wr for part in parts for wr in part]
+        extra.setdefault("optimiser_avg_weighted_sum_rate", float(sol.avg_weighted_sum_rate))
     extra.update(flown_as=FLOWN_AS,
-                 optimiser_avg_weighted_sum_rate=float(extra.get("optimiser_avg_weighted_sum_rate",
-                                                                 sol.avg_weighted_sum_rate)),
                  flight_end_s=float(f.times_s[-1]), mission_tolerance_m=compiled.tolerance_m,
                  mission_params=dict(compiled.params), retime_factor=m, retime_rtol=float(rtol))
     if "sub_slots" in extra:           # the schedule's points per optimiser slot
