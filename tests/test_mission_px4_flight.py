@@ -97,7 +97,7 @@ def test_plan_writes_the_parameters_and_predicts_the_px4_flight(px4_flight):
     # PX4 limits each axis to MPC_ACC_HOR: A / sqrt(2) keeps the norm within max_accel_mps2 = 3
     assert_allclose(rows["MPC_ACC_HOR"], 3.0 / np.sqrt(2.0), rtol=1e-8)
     assert 12.0 < rows["MPC_XY_VEL_MAX"] <= 20.0
-    assert "the plan is its predicted flight" in r.stderr and "of the optimiser's schedule" in r.stderr
+    assert "the plan is its predicted flight" in r.stderr and "of the optimiser's 8-slot average" in r.stderr
     assert "set and verified the parameters" in up.stderr
 
 

@@ -42,8 +42,10 @@ This module turns the plan into a mission PX4 flies on the plan's clock:
 
 The prediction (:class:`Prediction`) is the plan's beams along the predicted flight
 (:func:`analysis.delivered.along_path`). ``isac-mission plan`` then saves the plan *as PX4 flies
-it* (:func:`prepare`, :func:`fly_as_planned`): the beam schedule re-timed to the predicted flight
-with its beams re-optimised there, and reports what that keeps of the optimiser's schedule.
+it* (:func:`prepare`, :func:`fly_as_planned`): the beam schedule solved along the predicted
+flight (from the optimiser's slot beams; the schedule along the optimiser's own path only if
+tied candidates need it for their ranking), and reports what that keeps of the optimiser's
+slot average.
 Kinematic plans (no ``max_accel_mps2``) and hover plans keep the one-waypoint-per-slot mapping
 of :mod:`mission`.
 """
@@ -583,7 +585,8 @@ def _items(sol: Any, wps: list[Waypoint], end: str) -> Mission:
 
 def report_lines(compiled: Compiled, sol: Any = None) -> list[str]:
     """What ``plan`` prints about flying the mission in PX4's mission mode; ``sol`` = the plan
-    as saved (for one that is its predicted flight, the loss against the optimiser's schedule)."""
+    as saved (for one that is its predicted flight, the loss against the optimiser's slot
+    average, or its schedule's when the flight was re-timed from a schedule)."""
     p = compiled.prediction
     n_wp = len(compiled.waypoints)
     lines = [f"mission: {n_wp} waypoints (straight runs merged within {compiled.tolerance_m:g} m), "
