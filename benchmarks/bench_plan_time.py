@@ -3,8 +3,9 @@
 Each row runs the ``plan`` command in a subprocess (``--workers`` processes) on one scenario and
 reports its wall time, its CPU time (the command and its pool workers), the stages it records
 in ``summary.json`` (``extra.timing``: Gamma_max map, P1 hover point, beam rounds, trajectory
-steps; ``schedule_s``; ``plan_timing``: the PX4 mission compile and the beams re-optimised along
-the predicted flight) and the lines it prints (rate, beam schedule, PX4 prediction). The
+steps; ``schedule_s``: the beam schedule along the optimiser's path, which a PX4 plan solves
+only when tied mission candidates need it for their ranking; ``plan_timing``: the PX4 mission
+compile and the beams solved along the predicted flight) and the lines it prints (rate, beam schedule, PX4 prediction). The
 reference job (``benchmarks/baseline_sca.py`` at one paper.toml location, as in
 ``bench_dynamics.py``) is timed at the start and at the end of the run; plan time is reported as
 its ratio to their mean, with the load average.
