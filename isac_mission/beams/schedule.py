@@ -106,6 +106,19 @@ def interval_positions(times_s: np.ndarray, at, point_dt_s: float, points: int) 
     return at(times_s[:, None] + frac[None, :] * point_dt_s)
 
 
+def slot_chains(times_s: np.ndarray, slot_s: float, slots: int):
+    """The beam sets of each plan slot, for chains warm-started from that slot's beams: yields
+    (n, idx, c) per slot n that holds a set, ``idx`` the indices of its sets (ascending) among
+    ``times_s`` (plan clock [s]) and ``c`` the position in ``idx`` of the set nearest the slot
+    instant n * slot_s, where a chain starts (forward from c, backward from c - 1)."""
+    t = np.asarray(times_s, dtype=float)
+    slot_of = np.clip(np.floor(t / slot_s + 0.5).astype(int), 0, slots - 1)
+    for n in range(slots):
+        idx = np.flatnonzero(slot_of == n)
+        if idx.size:
+            yield n, idx, int(np.argmin(np.abs(t[idx] - n * slot_s)))
+
+
 def _chain(item, sc: Scenario, method: str, design: str, max_iter: int, rtol: float = SCA_RTOL):
     """Beams along one slot's points, from the plan instant outward, each warm from the last.
 
@@ -170,15 +183,10 @@ def dense_schedule(sc: Scenario, plan: Solution, sub_slots: int, *, path: str = 
         _, rates, segments = beam_set_rows(tp, q_all, at, L, dt / SL, plan.gamma > 0)
     elif segment_points > 0:
         segments = interval_positions(t, at, dt / S, segment_points)
-    slot_of = np.clip(np.floor(t / dt + 0.5).astype(int), 0, plan.N - 1)
     items = []
-    for n in range(plan.N):
-        idx = np.flatnonzero(slot_of == n)
-        if idx.size == 0:
-            continue
-        c = int(idx[np.argmin(np.abs(t[idx] - n * dt))])
-        fwd = [int(i) for i in idx if i >= c]
-        back = [int(i) for i in idx[::-1] if i < c]
+    for n, idx, c in slot_chains(t, dt, plan.N):
+        fwd = [int(i) for i in idx[c:]]
+        back = [int(i) for i in idx[:c][::-1]]
         items.append((q, [fwd, back], (plan.w[n], plan.Rs[n]), segments, rates))
     design = plan.design if plan.design in ("isac", "comm-only", "sensing-only") else "isac"
     if rates is not None and design not in ("isac", "comm-only"):

@@ -870,18 +870,14 @@ def _beams_from_slots(plan: Any, points: np.ndarray, plan_times_s: np.ndarray, s
     so a set at which a neighbour's beams beat its own by :data:`RETIME_IMPROVE_GAIN` is solved
     again from them, and so on along that direction while it gains (:func:`_improve_walk`), for
     at most :data:`RETIME_IMPROVE_PASSES` passes. Every set keeps the best beams found for it."""
+    from ..beams.schedule import slot_chains
     from ..parallel import pmap
 
     sc = plan.scenario
     dt = float(plan.slot_s)
     n_sets = len(points)
-    slot_of = np.clip(np.floor(plan_times_s / dt + 0.5).astype(int), 0, plan.N - 1)
     items = []
-    for n in range(plan.N):
-        idx = np.flatnonzero(slot_of == n)
-        if idx.size == 0:
-            continue
-        c = int(np.argmin(np.abs(plan_times_s[idx] - n * dt)))
+    for n, idx, c in slot_chains(plan_times_s, dt, plan.N):
         items.append((idx, points[idx], [segments[i] for i in idx],
                       None if rates is None else [rates[i] for i in idx],
                       [list(range(c, idx.size)), list(range(c - 1, -1, -1))],
