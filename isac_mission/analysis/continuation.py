@@ -62,7 +62,7 @@ def order(kind: str, values: list) -> list:
 def _with_mirror_images(sc: Scenario, start, design: str, gamma: float):
     """A hover start with its mirror images as further optima (symmetric layouts): each image
     is evaluated, its rates recomputed at the mirror point from the optimum's beams with the
-    mirrored users swapped (:func:`placement.mirror_candidates`), and kept when it meets every
+    mirrored users swapped (:func:`placement.mirror_images`), and kept when it meets every
     constraint with the same rate (to :data:`placement.OPTIMA_RTOL`)."""
     from ..planning import placement as pl
     from ..solution import HoverOptima, Solution
@@ -70,16 +70,16 @@ def _with_mirror_images(sc: Scenario, start, design: str, gamma: float):
     axes = pl.mirror_axes(sc)
     if not axes:
         return start
-    ev = pl.Evaluation(q=start.q[0].astype(float), objective=start.avg_weighted_sum_rate,
-                       gamma_max=math.inf, beams=_Beams(start.w[0], start.Rs[0], design))
-    pts, objs = [tuple(ev.q.tolist())], [ev.objective]
-    for p, warm in pl.mirror_candidates(sc, [ev], axes):
+    q = start.q[0].astype(float)
+    objective = start.avg_weighted_sum_rate
+    pts, objs = [tuple(q.tolist())], [objective]
+    for p, warm in pl.mirror_images(sc, q, start.w[0], start.Rs[0], design, axes):
         if warm is None:
             continue
         img = Solution.build(sc, p[None], warm[0][None], warm[1][None], design=design,
                              mode="hover", gamma=gamma)
-        if (not img.violations() and abs(img.avg_weighted_sum_rate - ev.objective)
-                <= pl.OPTIMA_RTOL * abs(ev.objective)
+        if (not img.violations() and abs(img.avg_weighted_sum_rate - objective)
+                <= pl.OPTIMA_RTOL * abs(objective)
                 and all(np.linalg.norm(p - np.asarray(o)) > 1e-6 for o in pts)):
             pts.append(tuple(p.tolist()))
             objs.append(img.avg_weighted_sum_rate)
@@ -87,15 +87,6 @@ def _with_mirror_images(sc: Scenario, start, design: str, gamma: float):
         return start
     return dataclasses.replace(start, hover_optima=HoverOptima(points_m=tuple(pts),
                                                                objectives=tuple(objs)))
-
-
-@dataclasses.dataclass(frozen=True)
-class _Beams:
-    """The beams of a solution as :func:`placement.mirror_candidates` reads them."""
-
-    w: np.ndarray
-    R: np.ndarray
-    design: str
 
 
 def continued_solution(sc: Scenario, prev: dict, mode: str, design: str, method: str,

@@ -855,11 +855,15 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
     from . import continuation as cont
 
     seq = cont.order(kind, list(values))
+    timing = []     # where the pass's time goes (a note of the sweep): (step, re-plans, s)
     for design in designs:
         if design == "comm-only" and "isac" in designs:
+            t_step = time.perf_counter()
             _comm_only_from_isac(sc, kind, seq, mode, method, pdir, existing, workers, notes)
+            timing.append(("comm-only from isac", None, time.perf_counter() - t_step))
         if design not in cont.CONTINUED[mode] or (kind == "gamma" and design in GAMMA_FREE):
             continue
+        t_step, replans = time.perf_counter(), 0
         prev = prev_value = prev_rate = None
         for v in seq:
             name = point_name(kind, v, mode, design)
@@ -881,6 +885,7 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
                 extra = {"comm-only": comm["q"]} if comm is not None else None
                 start, sol = cont.continued_solution(psc, prev, mode, design, method, workers,
                                                      extra_starts=extra)
+                replans += 1
                 best, best_rate = None, (row["avg_weighted_sum_rate"] if row["feasible"]
                                          else -math.inf)
                 if not math.isfinite(best_rate):
@@ -916,12 +921,17 @@ def _continue_sweep(sc: Scenario, kind: str, values: list, mode: str, method: st
                 prev, prev_value, prev_rate = arrays, v, float(row["avg_weighted_sum_rate"])
             else:
                 prev = None
+        timing.append((f"{design} along the sweep", replans, time.perf_counter() - t_step))
         won = [r for r in (existing[point_name(kind, v, mode, design)]["row"] for v in seq
                            if point_name(kind, v, mode, design) in existing)
                if r.get("start", "cold") != "cold"]
         if won:
             notes.append(f"{design}: {len(won)} point(s) improved by continuation along the "
                          f"sweep ({', '.join(value_token(kind, r['value']) for r in won)})")
+    if timing:
+        notes.append("continuation pass: " + "; ".join(
+            f"{step} {t:.1f} s" + ("" if n is None else f" ({n} re-plan(s))")
+            for step, n, t in timing))
 
 
 def _sensing_box(sc: Scenario):

@@ -523,24 +523,37 @@ def _user_permutation(sc: Scenario, axis: int, c: float, atol_m: float) -> np.nd
 
 def mirror_candidates(sc: Scenario, optima: list[Evaluation],
                       axes: list[tuple[str, float]]) -> list[tuple[np.ndarray, tuple | None]]:
-    """Mirror images of every optimum: (point, warm beams) with the beams of the mirrored users
-    swapped (with a vertical ULA the channel depends on the distance only, so these beams give
-    the mirror point exactly the optimum's rates), for every axis and both axes together."""
+    """Mirror images of every optimum (:func:`mirror_images` of its point and beams)."""
     out = []
     for ev in optima:
-        for sel in ([0], [1], [0, 1]) if len(axes) == 2 else ([0],):
-            p, perm = ev.q.copy(), np.arange(sc.K)
-            for j in sel:
-                name, c = axes[j]
-                i = 0 if name == "x" else 1
-                p = _reflect(p, i, c)
-                perm = _user_permutation(sc, i, c, 1e-6)[perm]
-            if np.linalg.norm(p - ev.q) <= 1e-6:
-                continue
-            warm = None
-            if ev.beams is not None and ev.beams.design != "sensing-only":
-                warm = (ev.beams.w[np.argsort(perm)], ev.beams.R)
-            out.append((p, warm))
+        b = ev.beams
+        out += mirror_images(sc, ev.q, None if b is None else b.w, None if b is None else b.R,
+                             None if b is None else b.design, axes)
+    return out
+
+
+def mirror_images(sc: Scenario, q: np.ndarray, w: np.ndarray | None, R: np.ndarray | None,
+                  design: str | None, axes: list[tuple[str, float]]
+                  ) -> list[tuple[np.ndarray, tuple | None]]:
+    """Mirror images of the hover point ``q`` with beams ``w`` (K, M), ``R`` (M, M) of
+    ``design``: (point, warm beams) with the beams of the mirrored users swapped (with a
+    vertical ULA the channel depends on the distance only, so these beams give the mirror point
+    exactly the same rates), for every axis and both axes together. Warm beams are None without
+    beams or for sensing-only (no user beams to swap)."""
+    out = []
+    for sel in ([0], [1], [0, 1]) if len(axes) == 2 else ([0],):
+        p, perm = q.copy(), np.arange(sc.K)
+        for j in sel:
+            name, c = axes[j]
+            i = 0 if name == "x" else 1
+            p = _reflect(p, i, c)
+            perm = _user_permutation(sc, i, c, 1e-6)[perm]
+        if np.linalg.norm(p - q) <= 1e-6:
+            continue
+        warm = None
+        if w is not None and design != "sensing-only":
+            warm = (w[np.argsort(perm)], R)
+        out.append((p, warm))
     return out
 
 
