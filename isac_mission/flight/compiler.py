@@ -763,6 +763,16 @@ def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: f
     return None
 
 
+def _solve_from(q, seg, start, fallback, sc, design: str, method: str, max_iter: int,
+                rtol: float, rates=None):
+    """:func:`_solve_at` warm from ``start``, again from ``fallback`` if that fails and it is
+    another start; None when both fail."""
+    best = _solve_at(q, seg, start, sc, design, method, max_iter, rtol, rates)
+    if best is None and start is not fallback:
+        best = _solve_at(q, seg, fallback, sc, design, method, max_iter, rtol, rates)
+    return best
+
+
 def _retime_chunk(item, sc, design: str, method: str, max_iter: int, rtol: float = RETIME_RTOL):
     """Beams at a run of predicted positions (or beam sets: ``rates`` = each set's positions),
     each warm from the optimiser's schedule at the same instant (solved at ``sources``) or from
@@ -776,11 +786,8 @@ def _retime_chunk(item, sc, design: str, method: str, max_iter: int, rtol: float
         start = warm
         if prev is not None and np.linalg.norm(prev_q - q) < np.linalg.norm(sources[i] - q):
             start = prev
-        best = _solve_at(q, seg, start, sc, design, method, max_iter, rtol,
-                         None if rates is None else rates[i])
-        if best is None and start is not warm:
-            best = _solve_at(q, seg, warm, sc, design, method, max_iter, rtol,
-                             None if rates is None else rates[i])
+        best = _solve_from(q, seg, start, warm, sc, design, method, max_iter, rtol,
+                           None if rates is None else rates[i])
         wr = (best.w, best.R) if best is not None else warm
         out.append(wr)
         prev, prev_q = wr, q
@@ -797,11 +804,8 @@ def _retime_slot(item, sc, design: str, method: str, max_iter: int, rtol: float)
     for branch in order:
         warm = warm0
         for k in branch:
-            rk = None if rates is None else rates[k]
-            best = _solve_at(points[k], segments[k], warm, sc, design, method, max_iter, rtol, rk)
-            if best is None and warm is not warm0:
-                best = _solve_at(points[k], segments[k], warm0, sc, design, method, max_iter,
-                                 rtol, rk)
+            best = _solve_from(points[k], segments[k], warm, warm0, sc, design, method,
+                               max_iter, rtol, None if rates is None else rates[k])
             out[int(index[k])] = (best.w, best.R) if best is not None else warm
             warm = out[int(index[k])]
     return out
