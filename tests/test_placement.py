@@ -164,3 +164,20 @@ def test_screened_search_finds_the_full_search_optimum_and_both_mirrors(quick, h
     for p in mirrored:
         assert np.min(np.linalg.norm(optima - p, axis=1)) < 1e-6, optima
     assert scr.extra["locations_evaluated"] < hover_isac.extra["locations_evaluated"]
+
+
+def test_mirror_optima_a_few_metres_apart_are_both_reported(quick):
+    """quick.toml at M = 4, comm-only: the optimum lies 6.9 m off the axis x = 500 m, its image
+    13.9 m away (closer than the 1.5-step distinct-optimum distance). The rate dips on the
+    axis between them, so both are optima and both are reported, the plan's point first."""
+    from isac_mission.planning.placement import evaluate_location
+    sc = quick.replace(antennas=4)
+    sol = plan_hover(sc, "comm-only", workers=2)
+    pts = np.array(sol.hover_optima.points_m)
+    assert len(pts) == 2, pts
+    assert_allclose(pts[0], sol.q[0])
+    assert_allclose(pts[1], [1000.0 - pts[0][0], pts[0][1]], atol=1e-6)
+    assert 5.0 < abs(pts[0][0] - 500.0) < 0.75 * sc.search_step_m
+    axis = evaluate_location(sc, [500.0, pts[0][1]], "comm-only", "fast")    # cold start
+    assert axis.objective < min(sol.hover_optima.objectives) * (1 - 1e-4)
+    assert_allclose(sol.hover_optima.objectives, sol.avg_weighted_sum_rate, rtol=1e-6)

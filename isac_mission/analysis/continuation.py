@@ -124,8 +124,7 @@ def continued_solution(sc: Scenario, prev: dict, mode: str, design: str, method:
             if axes:       # the mirror images too, as P1 reports them
                 mirrors = [pl._evaluate_mirror(c, sc, design, method)
                            for c in pl.mirror_candidates(sc, [ev], axes)]
-                optima = pl._distinct_optima(optima + [m for m in mirrors if m is not None],
-                                             1.5 * sc.search_step_m)
+                optima = pl.with_mirror_optima(optima, mirrors, sc, design, method)
             ev = optima[0]
             r = ev.beams
             sol = Solution.build(sc, ev.q[None], r.w[None], r.R[None], design=design,

@@ -64,6 +64,11 @@ OPTIMA_RTOL = 2e-3
 POLISH_TOL_M = 0.1
 #: ... and a move must gain more than this (relative) to count as an improvement.
 POLISH_RTOL = 1e-6
+#: A mirror pair of optima nearer than the distinct-optimum distance is two optima when the
+#: objective half-way is lower than both by more than this (relative to the best) ...
+SADDLE_RTOL = 1e-4
+#: ... and an image within this distance [m] of its original is the same optimum.
+IMAGE_MIN_M = 1.0
 #: P1 plans every design the per-location beams know.
 HOVER_DESIGNS = BEAM_DESIGNS
 #: From this many antennas on, the coarse stage screens (see the module docstring) ...
@@ -581,6 +586,49 @@ def _distinct_optima(evals: list[Evaluation], min_dist_m: float) -> list[Evaluat
     return out
 
 
+def with_mirror_optima(optima: list[Evaluation], images: list[Evaluation | None],
+                       sc: Scenario, design: Design, method: Method,
+                       within=None) -> list[Evaluation]:
+    """The distinct optima among ``optima`` and their evaluated mirror ``images`` (best first).
+
+    Optima closer than 1.5 search steps count as one (:func:`_distinct_optima`), except a
+    mirror image near its original: an optimum a few metres off the axis and its image are
+    two optima when the objective dips between them. The point half-way (on the axis) is
+    evaluated (warm from the kept optimum's beams): if it is lower than both by more than
+    :data:`SADDLE_RTOL`, the image is reported too, after the others (the best stays first, so
+    the plan's point does not change). Images within :data:`IMAGE_MIN_M` are the same optimum.
+    """
+    images = [e for e in images if e is not None]
+    kept = _distinct_optima(optima + images, 1.5 * sc.search_step_m)
+    if not kept:
+        return kept
+    best = kept[0].objective
+    extra: list[Evaluation] = []
+    for e in sorted(optima + images, key=lambda e: -e.objective):
+        if best - e.objective > OPTIMA_RTOL * abs(best) or any(e is k for k in kept):
+            continue
+        near = min(kept, key=lambda k: float(np.linalg.norm(k.q - e.q)))
+        if min(np.linalg.norm(o.q - e.q) for o in kept + extra) <= IMAGE_MIN_M:
+            continue
+        if not _is_mirror_pair(sc, near.q, e.q):
+            continue
+        mid = 0.5 * (near.q + e.q)
+        if within is not None and not within(mid[None, :])[0]:
+            continue
+        b = near.beams
+        warm = None if b is None or design == "sensing-only" else (b.w, b.R)
+        m = evaluate_location(sc, mid, design, method, warm)
+        if m.objective < min(near.objective, e.objective) - SADDLE_RTOL * abs(best):
+            extra.append(e)
+    return kept + extra
+
+
+def _is_mirror_pair(sc: Scenario, a: np.ndarray, b: np.ndarray) -> bool:
+    return any(np.linalg.norm(p - b) <= 1e-6
+               for p, _ in mirror_images(sc, np.asarray(a, float), None, None, None,
+                                         mirror_axes(sc)))
+
+
 def _centred_grid(sc: Scenario, step: float) -> np.ndarray:
     """The ``step`` grid over the search area, its leftover margin split equally on both
     sides of each axis (the grid is mirror-symmetric when the area is)."""
@@ -767,8 +815,7 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
                                      within=within),
                    mirrors, workers=workers, description="P1 mirror images")
         n_mirror = len(mev)
-        optima = _distinct_optima(optima + [e for e in mev if e is not None],
-                                  1.5 * sc.search_step_m)
+        optima = with_mirror_optima(optima, mev, sc, design, method, within)
     best = optima[0]
     b = best.beams
     return Solution.build(
