@@ -76,6 +76,41 @@ def test_segment_beams_meet_sensing_and_power_at_every_position(quick):
     assert np.linalg.eigvalsh(seg.R).min() >= -1e-12 * quick.max_power_w
 
 
+def test_a_cached_sensing_covariance_serves_the_next_set_when_it_meets_its_rows(quick):
+    """SensingCache: P9's full-power covariance of one beam set, carried to the next (1.5 m
+    on), replaces that set's sensing SDP only where it meets the set's rows (by the channel
+    model); the beams then still meet sensing and power everywhere, and the set's objective is
+    that of the solve without the cache (same warm start) to the SCA's tolerance."""
+    from isac_mission.beams.location import location_data
+    from isac_mission.beams.segment import SensingCache
+
+    first, second = SEGMENT[:3], SEGMENT[1:4]
+    cache = SensingCache()
+    a = optimize_segment_beams(quick, first[1], first, rtol=1e-3, sensing_cache=cache)
+    assert np.isfinite(a.gamma_max) and cache.R_full is not None     # solved, kept
+    R_first = cache.R_full
+    ld = location_data(bs.segment_scenario(quick, second[1], second), second[1])
+    # meets(): every row a^H R a >= t by hand (scaled units: R_full has unit power)
+    by_hand = channel.quadratic_forms(ld.a, R_first) >= ld.t * (1 + 1e-7)
+    assert cache.meets(ld) == bool(by_hand.all())
+    assert by_hand.all()          # quick.toml: Gamma_max far above Gamma a few metres on
+    plain = optimize_segment_beams(quick, second[1], second, warm=(a.w, a.R), rtol=1e-3)
+    b = optimize_segment_beams(quick, second[1], second, warm=(a.w, a.R), rtol=1e-3,
+                               sensing_cache=cache)
+    assert np.isnan(b.gamma_max) and cache.R_full is R_first        # not solved again
+    assert gains_over_thresholds(quick, second, b.w, b.R).min() >= 1.0 - 1e-9
+    assert channel.transmit_power(b.w, b.R) <= quick.max_power_w * (1 + 1e-9)
+    assert_allclose(rates_by_hand(quick, second, b.w, b.R).mean(), b.objective, rtol=1e-9)
+    assert_allclose(b.objective, plain.objective, rtol=3e-3)
+    # a covariance that misses a row (no sensing power at all) is not used: P9 solved, kept
+    cache.R_full = 1e-6 * R_first
+    assert not cache.meets(ld)
+    c = optimize_segment_beams(quick, second[1], second, warm=(a.w, a.R), rtol=1e-3,
+                               sensing_cache=cache)
+    assert np.isfinite(c.gamma_max) and cache.meets(ld)
+    assert_allclose(c.objective, plain.objective, rtol=1e-9)
+
+
 @pytest.fixture(scope="module")
 def small_plan():
     sc = im.load_scenario(ROOT / "missions" / "quick.toml").replace(

@@ -30,7 +30,7 @@ from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
 from .fast import FastMethod, GramProgram, _factor
-from .location import BeamResult, _initial_point, _repair, location_data
+from .location import THRESHOLD_MARGIN, BeamResult, _initial_point, _repair, location_data
 from .sca import SCA_MAX_ITER, SCA_RTOL, _sca, optimize_beams
 from .sensing import infeasible_here, min_sensing_power
 
@@ -94,10 +94,29 @@ class SegmentFastMethod(FastMethod):
         return (*fixed, val)
 
 
+class SensingCache:
+    """The last full-power sensing covariance (P9 at P_max, scaled units) solved along a chain
+    of nearby beam sets (:func:`optimize_segment_beams`). The sets' rows are the same targets
+    seen from positions metres apart; where Gamma_max is above Gamma there, P9 of one set
+    meets the next set's rows too, and any full-power covariance that meets them serves the
+    repairs (eq. 10a holds for the mixture, :func:`location._repair`)."""
+
+    def __init__(self) -> None:
+        self.R_full: np.ndarray | None = None
+
+    def meets(self, ld) -> bool:
+        """Whether the covariance meets every sensing row of ``ld`` with the solver's margin."""
+        if self.R_full is None or not ld.sensing:
+            return False
+        gains = channel.quadratic_forms(ld.a, self.R_full)
+        return bool(np.all(gains >= ld.t * (1.0 + THRESHOLD_MARGIN)))
+
+
 def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str = "isac",
                            warm: tuple[np.ndarray, np.ndarray] | None = None,
                            sensing_positions_m=None, rtol: float = SCA_RTOL,
-                           max_iter: int = SCA_MAX_ITER) -> BeamResult:
+                           max_iter: int = SCA_MAX_ITER,
+                           sensing_cache: SensingCache | None = None) -> BeamResult:
     """One beam set for a segment: the average weighted sum rate over ``positions_m`` (L, 2)
     [m] maximised subject to the sensing constraint at ``sensing_positions_m`` (default the same
     positions) and the power budget (module docstring).
@@ -106,6 +125,12 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
     physical units, used when it is at least as good as the cold start. The result's
     ``objective`` is the segment average [bps/Hz]; ``q`` is ``center_m``. If the segment
     problem fails numerically, P3 at ``center_m`` is solved instead (``method`` says which).
+
+    ``sensing_cache`` (:class:`SensingCache`, carried along a chain of nearby beam sets): with a
+    ``warm`` start, its full-power sensing covariance, if it meets this set's sensing rows, is
+    the one the starts and iterates are repaired with, in place of P9 on this set's rows (a
+    conic solve) and the cold start built from it; the result's ``gamma_max`` is then NaN (not
+    solved). Otherwise P9 is solved as without and the cache keeps its covariance.
     """
     from .schedule import segment_scenario
 
@@ -121,7 +146,12 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
     ssc = segment_scenario(sc, q, spos) if gamma > 0 else sc
     R_min = R_full = None
     gamma_max = math.inf
-    if gamma > 0:
+    ld = location_data(ssc, q, gamma)
+    reused = (gamma > 0 and warm is not None and sensing_cache is not None
+              and sensing_cache.meets(ld))
+    if reused:
+        R_full, gamma_max = sensing_cache.R_full, math.nan
+    elif gamma > 0:
         # its rows nearly repeat (the same points from nearby positions): the solver's
         # first settings rarely reach optimal there (conic.RETRY_FIRST_ATTEMPTS)
         sensing = min_sensing_power(ssc, q, "fast", attempts=RETRY_FIRST_ATTEMPTS)
@@ -130,19 +160,26 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
             raise infeasible_here(ssc, sensing, gamma)
         R_min = gamma * sensing.R_unit / P
         R_full = sensing.full_power()
-    ld = location_data(ssc, q, gamma)
+        if sensing_cache is not None:
+            sensing_cache.R_full = R_full
     g = segment_channels(sc, pts)
-    fixed = _repair(ld, *_initial_point(ld, R_min), R_full)
-    if fixed is None:
-        raise SolverFailed(f"could not build a feasible starting point at q={q}")
-    w, R = fixed
-    best = segment_objective(g, ld.alpha, w, R)
+    best = -math.inf
+    if not reused:
+        fixed = _repair(ld, *_initial_point(ld, R_min), R_full)
+        if fixed is None:
+            raise SolverFailed(f"could not build a feasible starting point at q={q}")
+        w, R = fixed
+        best = segment_objective(g, ld.alpha, w, R)
     if warm is not None:
         f2 = _repair(ld, np.asarray(warm[0]) / math.sqrt(P), np.asarray(warm[1]) / P, R_full)
         if f2 is not None:
             v2 = segment_objective(g, ld.alpha, *f2)
             if v2 >= best:
                 (w, R), best = f2, v2
+        elif reused:            # cannot happen (R_full meets every row): solved as without
+            return optimize_segment_beams(sc, center_m, positions_m, design=design, warm=warm,
+                                          sensing_positions_m=sensing_positions_m, rtol=rtol,
+                                          max_iter=max_iter)
     meth = SegmentFastMethod(sc if gamma <= 0 else ssc, ld, pts, R_full)
     try:
         w, R, best, history, status, converged, it = _sca(meth, w, R, rtol, max_iter, q)

@@ -739,10 +739,11 @@ RETIME_MAX_FACTOR = 4
 
 
 def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: float,
-              rates=None):
+              rates=None, cache=None):
     """Beams at ``q`` warm from ``warm``: the segment problem over the positions ``rates`` (with
-    sensing at ``seg``) when given, else P3 with the sensing constraint on the positions
-    ``seg`` when feasible there, at ``q`` otherwise; None when Gamma is infeasible at q."""
+    sensing at ``seg``; ``cache`` a :class:`beams.segment.SensingCache` carried along the
+    chain) when given, else P3 with the sensing constraint on the positions ``seg`` when
+    feasible there, at ``q`` otherwise; None when Gamma is infeasible at q."""
     from ..beams.schedule import segment_scenario
     from ..beams.sca import optimize_beams
     from ..beams.segment import optimize_segment_beams
@@ -751,7 +752,8 @@ def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: f
     if rates is not None:
         try:
             return optimize_segment_beams(sc, q, rates, design=design, warm=warm,
-                                          sensing_positions_m=seg, max_iter=max_iter, rtol=rtol)
+                                          sensing_positions_m=seg, max_iter=max_iter, rtol=rtol,
+                                          sensing_cache=cache)
         except InfeasibleProblem:
             seg = None
     for s in ((segment_scenario(sc, q, seg),) if seg is not None else ()) + (sc,):
@@ -764,12 +766,12 @@ def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: f
 
 
 def _solve_from(q, seg, start, fallback, sc, design: str, method: str, max_iter: int,
-                rtol: float, rates=None):
+                rtol: float, rates=None, cache=None):
     """:func:`_solve_at` warm from ``start``, again from ``fallback`` if that fails and it is
     another start; None when both fail."""
-    best = _solve_at(q, seg, start, sc, design, method, max_iter, rtol, rates)
+    best = _solve_at(q, seg, start, sc, design, method, max_iter, rtol, rates, cache)
     if best is None and start is not fallback:
-        best = _solve_at(q, seg, fallback, sc, design, method, max_iter, rtol, rates)
+        best = _solve_at(q, seg, fallback, sc, design, method, max_iter, rtol, rates, cache)
     return best
 
 
@@ -779,7 +781,10 @@ def _retime_chunk(item, sc, design: str, method: str, max_iter: int, rtol: float
     the previous one, whichever was solved nearer: the sensing constraint on the point's (the
     set's) segment when feasible, at the point otherwise, the optimiser's beams as a last resort
     (the margin says so)."""
+    from ..beams.segment import SensingCache
+
     points, segments, warms, sources, rates = item
+    cache = SensingCache()
     out = []
     prev = prev_q = None
     for i, (q, seg, warm) in enumerate(zip(points, segments, warms)):
@@ -787,7 +792,7 @@ def _retime_chunk(item, sc, design: str, method: str, max_iter: int, rtol: float
         if prev is not None and np.linalg.norm(prev_q - q) < np.linalg.norm(sources[i] - q):
             start = prev
         best = _solve_from(q, seg, start, warm, sc, design, method, max_iter, rtol,
-                           None if rates is None else rates[i])
+                           None if rates is None else rates[i], cache)
         wr = (best.w, best.R) if best is not None else warm
         out.append(wr)
         prev, prev_q = wr, q
@@ -799,13 +804,16 @@ def _retime_slot(item, sc, design: str, method: str, max_iter: int, rtol: float)
     slot's instant outward, the first from the plan's beams there, each next from the last (the
     plan's beams again if the last ones fail); the beams in force before as a last resort (the
     margin says so)."""
+    from ..beams.segment import SensingCache
+
     index, points, segments, rates, order, warm0 = item
+    cache = SensingCache()
     out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for branch in order:
         warm = warm0
         for k in branch:
             best = _solve_from(points[k], segments[k], warm, warm0, sc, design, method,
-                               max_iter, rtol, None if rates is None else rates[k])
+                               max_iter, rtol, None if rates is None else rates[k], cache)
             out[int(index[k])] = (best.w, best.R) if best is not None else warm
             warm = out[int(index[k])]
     return out
@@ -848,13 +856,16 @@ def _improve_walk(item, sc, design: str, method: str, max_iter: int, rtol: float
     """Beam sets solved again along one direction from a neighbour's beams while that gains:
     each set's solve starts from the last improved set's beams and is kept only if its rate
     beats the set's own by ``gain`` (relative) with its sensing rows still met."""
+    from ..beams.segment import SensingCache
+
     seq, warm = item
+    cache = SensingCache()
     out = []
     for b, point, segment, rates, own in seq:
         rows = _set_rows(sc, design, point, segment, rates)
         if _set_score(rows, sc, warm)[0] <= own[0] * (1.0 + gain):
             break
-        r = _solve_at(point, segment, warm, sc, design, method, max_iter, rtol, rates)
+        r = _solve_at(point, segment, warm, sc, design, method, max_iter, rtol, rates, cache)
         if r is None:
             break
         score = _set_score(rows, sc, (r.w, r.R))
