@@ -41,6 +41,41 @@ def _behind(plan, time_s: float, behind_m: float):
     return f.position([t - lag])[0], v
 
 
+def _assert_sensing(sc, gamma, q, w, R):
+    """Sensing (eq. 14a) at every point q (N, 2) with beams w (N, K, M), R (N, M, M), from the
+    steering vectors by channel.py and numpy."""
+    a = channel.steering(q, sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
+    G = np.einsum("nkm,nkl->nml", w, w.conj()) + R
+    gain = np.einsum("njm,nml,njl->nj", a.conj(), G, a).real
+    d2 = sc.altitude_m**2 + np.sum((q[:, None, :] - sc.targets_m[None]) ** 2, axis=-1)
+    assert np.all(gain >= gamma * d2 * (1 - RTOL))
+
+
+def _assert_power(sc, w, R):
+    power = np.einsum("nkm,nkm->n", w, w.conj()).real + np.trace(R, axis1=1, axis2=2).real
+    assert power.max() <= sc.max_power_w * (1 + RTOL)
+
+
+def _meets_limits_and_sensing(plan, p, v, s):
+    """The rest ``s`` from (p, v): q[0] = p, ends at q^F, speed, acceleration from v to rest,
+    sensing (eq. 14a) at every future slot and power, recomputed with numpy and channel.py."""
+    sc, q, dt = s.scenario, s.q, s.slot_s
+    assert_allclose(q[0], p, atol=1e-9)
+    assert_allclose(q[-1], plan.scenario.end_m, atol=1e-9)
+    vel = np.vstack([v, np.diff(q, axis=0) / dt, [0.0, 0.0]])      # v[-1] = now, rest at the end
+    assert np.linalg.norm(vel[1:-1], axis=1).max() <= plan.scenario.max_speed_mps * (1 + RTOL)
+    acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / dt
+    assert acc.max() <= plan.scenario.max_accel_mps2 * (1 + RTOL)
+    _assert_sensing(sc, plan.gamma, q[1:], s.w[1:], s.Rs[1:])
+    _assert_power(sc, s.w, s.Rs)
+
+
+def _rate_at(s, q, w, R):
+    """Weighted sum rate (eq. 8) per point from the channels and the beams, by channel.py."""
+    h = channel.channels(q, s.users, s.antennas, s.spacing_wavelengths, s.altitude_m, s.ref_gain)
+    return channel.rates(h, w, R, s.noise_w) @ s.alpha
+
+
 @pytest.fixture(scope="module")
 def replanned(straight_px4):
     t = 0.5 * FlownPlan.of(straight_px4).end_s
@@ -63,26 +98,11 @@ def test_acceleration_from_state_uses_the_current_velocity_and_the_rest_at_the_e
 def test_replanned_rest_meets_speed_acceleration_rest_and_sensing(replanned):
     plan, t, p, v, r = replanned
     assert r.status in ("improved", "no gain"), r.reason
-    sol, sc = r.solution, r.solution.scenario
-    q, dt = sol.q, sol.slot_s
+    sol = r.solution
     f = FlownPlan.of(plan)
     # on the plan's clock: from now to the plan's end
-    assert_allclose((sol.N - 1) * dt, f.end_s - t, rtol=1e-12)
-    assert_allclose(q[0], p, atol=1e-9)
-    assert_allclose(q[-1], plan.scenario.end_m, atol=1e-9)
-    vel = np.vstack([v, np.diff(q, axis=0) / dt, [0.0, 0.0]])      # v[-1] = now, rest at the end
-    speed = np.linalg.norm(vel[1:-1], axis=1)
-    acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / dt
-    assert speed.max() <= plan.scenario.max_speed_mps * (1 + RTOL)
-    assert acc.max() <= plan.scenario.max_accel_mps2 * (1 + RTOL)
-    # sensing (eq. 14a) at every future slot, from the steering vectors and the beams
-    a = channel.steering(q[1:], sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
-    G = np.einsum("nkm,nkl->nml", sol.w[1:], sol.w[1:].conj()) + sol.Rs[1:]
-    gain = np.einsum("njm,nml,njl->nj", a.conj(), G, a).real
-    d2 = sc.altitude_m**2 + np.sum((q[1:, None, :] - sc.targets_m[None]) ** 2, axis=-1)
-    assert np.all(gain >= plan.gamma * d2 * (1 - RTOL))
-    power = np.einsum("nkm,nkm->n", sol.w, sol.w.conj()).real + np.trace(sol.Rs, axis1=1, axis2=2).real
-    assert power.max() <= sc.max_power_w * (1 + RTOL)
+    assert_allclose((sol.N - 1) * sol.slot_s, f.end_s - t, rtol=1e-12)
+    _meets_limits_and_sensing(plan, p, v, sol)
 
 
 def test_replanned_rest_is_never_worse_than_continuing_the_plan(replanned):
@@ -90,8 +110,7 @@ def test_replanned_rest_is_never_worse_than_continuing_the_plan(replanned):
     cont, sol = r.continued, r.solution
     # the two rates recomputed from positions and beams (eq. 8), future slots only
     def rate(s):
-        h = channel.channels(s.q, s.users, s.antennas, s.spacing_wavelengths, s.altitude_m, s.ref_gain)
-        return float((channel.rates(h, s.w, s.Rs, s.noise_w) @ s.alpha)[1:].mean())
+        return float(_rate_at(s, s.q, s.w, s.Rs)[1:].mean())
     assert_allclose(rate(cont), r.continue_rate, rtol=1e-9)
     assert_allclose(rate(sol), r.predicted_rate, rtol=1e-9)
     assert r.predicted_rate >= r.continue_rate
@@ -214,31 +233,6 @@ def test_rest_steps_of_two_slots_end_with_the_plan_and_fall_back_to_one_near_the
     assert r.solution.slot_s == pytest.approx(rp.rest_instants(f, 0.5 * f.end_s, 2)[1])
 
 
-def _meets_limits_and_sensing(plan, p, v, s):
-    """The rest ``s`` from (p, v): q[0] = p, ends at q^F, speed, acceleration from v to rest,
-    sensing (eq. 14a) at every future slot and power, recomputed with numpy and channel.py."""
-    sc, q, dt = s.scenario, s.q, s.slot_s
-    assert_allclose(q[0], p, atol=1e-9)
-    assert_allclose(q[-1], plan.scenario.end_m, atol=1e-9)
-    vel = np.vstack([v, np.diff(q, axis=0) / dt, [0.0, 0.0]])
-    assert np.linalg.norm(vel[1:-1], axis=1).max() <= plan.scenario.max_speed_mps * (1 + RTOL)
-    acc = np.linalg.norm(np.diff(vel, axis=0), axis=1) / dt
-    assert acc.max() <= plan.scenario.max_accel_mps2 * (1 + RTOL)
-    a = channel.steering(q[1:], sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
-    G = np.einsum("nkm,nkl->nml", s.w[1:], s.w[1:].conj()) + s.Rs[1:]
-    gain = np.einsum("njm,nml,njl->nj", a.conj(), G, a).real
-    d2 = sc.altitude_m**2 + np.sum((q[1:, None, :] - sc.targets_m[None]) ** 2, axis=-1)
-    assert np.all(gain >= plan.gamma * d2 * (1 - RTOL))
-    power = np.einsum("nkm,nkm->n", s.w, s.w.conj()).real + np.trace(s.Rs, axis1=1, axis2=2).real
-    assert power.max() <= sc.max_power_w * (1 + RTOL)
-
-
-def _rate_at(s, q, w, R):
-    """Weighted sum rate (eq. 8) per point from the channels and the beams, by channel.py."""
-    h = channel.channels(q, s.users, s.antennas, s.spacing_wavelengths, s.altitude_m, s.ref_gain)
-    return channel.rates(h, w, R, s.noise_w) @ s.alpha
-
-
 @pytest.fixture(scope="module")
 def anchors(straight_px4):
     return rp.plan_beams(straight_px4, workers=1)
@@ -253,13 +247,8 @@ def test_plan_beams_are_feasible_and_no_worse_than_the_flown_beams_at_the_plans_
     assert_allclose(A.q, f.position(A.times_s), atol=1e-12)
     assert A.ok.all()
     sc = plan.scenario
-    a = channel.steering(A.q, sc.targets_m, sc.M, sc.spacing_wavelengths, sc.altitude_m)
-    G = np.einsum("nkm,nkl->nml", A.w, A.w.conj()) + A.R
-    gain = np.einsum("njm,nml,njl->nj", a.conj(), G, a).real
-    d2 = sc.altitude_m**2 + np.sum((A.q[:, None, :] - sc.targets_m[None]) ** 2, axis=-1)
-    assert np.all(gain >= plan.gamma * d2 * (1 - RTOL))
-    power = np.einsum("nkm,nkm->n", A.w, A.w.conj()).real + np.trace(A.R, axis1=1, axis2=2).real
-    assert power.max() <= sc.max_power_w * (1 + RTOL)
+    _assert_sensing(sc, plan.gamma, A.q, A.w, A.R)
+    _assert_power(sc, A.w, A.R)
     # SCA warm-started from the flown beams in force never ends below them (monotone)
     idx = f.beams_index(A.times_s)
     flown_rate = _rate_at(plan, A.q, plan.w[idx], plan.Rs[idx])
