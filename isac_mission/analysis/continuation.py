@@ -124,7 +124,7 @@ def continued_solution(sc: Scenario, prev: dict, mode: str, design: str, method:
             if axes:       # the mirror images too, as P1 reports them
                 mirrors = [pl._evaluate_mirror(c, sc, design, method)
                            for c in pl.mirror_candidates(sc, [ev], axes)]
-                optima = pl.with_mirror_optima(optima, mirrors, sc, design, method)
+                optima = pl.with_mirror_optima(optima, mirrors, sc, design, method, axes)
             ev = optima[0]
             r = ev.beams
             sol = Solution.build(sc, ev.q[None], r.w[None], r.R[None], design=design,

@@ -588,8 +588,9 @@ def _distinct_optima(evals: list[Evaluation], min_dist_m: float) -> list[Evaluat
 
 def with_mirror_optima(optima: list[Evaluation], images: list[Evaluation | None],
                        sc: Scenario, design: Design, method: Method,
-                       within=None) -> list[Evaluation]:
-    """The distinct optima among ``optima`` and their evaluated mirror ``images`` (best first).
+                       axes: list[tuple[str, float]], within=None) -> list[Evaluation]:
+    """The distinct optima among ``optima`` and their evaluated mirror ``images`` (best first;
+    ``axes`` the layout's :func:`mirror_axes`).
 
     Optima closer than 1.5 search steps count as one (:func:`_distinct_optima`), except a
     mirror image near its original: an optimum a few metres off the axis and its image are
@@ -605,12 +606,14 @@ def with_mirror_optima(optima: list[Evaluation], images: list[Evaluation | None]
     best = kept[0].objective
     extra: list[Evaluation] = []
     for e in sorted(optima + images, key=lambda e: -e.objective):
-        if best - e.objective > OPTIMA_RTOL * abs(best) or any(e is k for k in kept):
+        if best - e.objective > OPTIMA_RTOL * abs(best):
+            break
+        if any(e is k for k in kept):
             continue
         near = min(kept, key=lambda k: float(np.linalg.norm(k.q - e.q)))
         if min(np.linalg.norm(o.q - e.q) for o in kept + extra) <= IMAGE_MIN_M:
             continue
-        if not _is_mirror_pair(sc, near.q, e.q):
+        if not _is_mirror_pair(sc, near.q, e.q, axes):
             continue
         mid = 0.5 * (near.q + e.q)
         if within is not None and not within(mid[None, :])[0]:
@@ -623,10 +626,10 @@ def with_mirror_optima(optima: list[Evaluation], images: list[Evaluation | None]
     return kept + extra
 
 
-def _is_mirror_pair(sc: Scenario, a: np.ndarray, b: np.ndarray) -> bool:
+def _is_mirror_pair(sc: Scenario, a: np.ndarray, b: np.ndarray,
+                    axes: list[tuple[str, float]]) -> bool:
     return any(np.linalg.norm(p - b) <= 1e-6
-               for p, _ in mirror_images(sc, np.asarray(a, float), None, None, None,
-                                         mirror_axes(sc)))
+               for p, _ in mirror_images(sc, np.asarray(a, float), None, None, None, axes))
 
 
 def _centred_grid(sc: Scenario, step: float) -> np.ndarray:
@@ -815,7 +818,7 @@ def plan_hover(sc: Scenario, design: Design = "isac", *, method: Method = "fast"
                                      within=within),
                    mirrors, workers=workers, description="P1 mirror images")
         n_mirror = len(mev)
-        optima = with_mirror_optima(optima, mev, sc, design, method, within)
+        optima = with_mirror_optima(optima, mev, sc, design, method, axes, within)
     best = optima[0]
     b = best.beams
     return Solution.build(
