@@ -126,20 +126,30 @@ def _chain(item, sc: Scenario, method: str, design: str, max_iter: int, rtol: fl
     else the segment problem (:mod:`segment`) on the rate positions ``rates[i]`` (L, 2).
     """
     points, order, warm0, segments, rates = item
+
+    def solve(i, warm):
+        if rates is not None:
+            r = optimize_segment_beams(sc, points[i], rates[i], design=design, warm=warm,
+                                       sensing_positions_m=None if segments is None
+                                       else segments[i], max_iter=max_iter, rtol=rtol)
+        else:
+            s = sc if segments is None else segment_scenario(sc, points[i], segments[i])
+            r = optimize_beams(s, points[i], method=method, design=design, warm=warm,
+                               max_iter=max_iter, rtol=rtol)
+        return r.w, r.R
+
+    return walk_chains(order, warm0, solve)
+
+
+def walk_chains(order, warm0, solve) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Beams along chains of beam sets (:func:`slot_chains`): each branch of ``order`` (lists of
+    set indices) starts from ``warm0`` (w, R) and every next set from the last set's beams;
+    ``solve(i, warm)`` -> set i's (w, R). Returns {i: (w, R)} in the order solved."""
     out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for branch in order:
         warm = warm0
         for i in branch:
-            if rates is not None:
-                r = optimize_segment_beams(sc, points[i], rates[i], design=design, warm=warm,
-                                           sensing_positions_m=None if segments is None
-                                           else segments[i], max_iter=max_iter, rtol=rtol)
-            else:
-                s = sc if segments is None else segment_scenario(sc, points[i], segments[i])
-                r = optimize_beams(s, points[i], method=method, design=design, warm=warm,
-                                   max_iter=max_iter, rtol=rtol)
-            out[i] = (r.w, r.R)
-            warm = out[i]
+            out[i] = warm = solve(i, warm)
     return out
 
 

@@ -804,19 +804,18 @@ def _retime_slot(item, sc, design: str, method: str, max_iter: int, rtol: float)
     slot's instant outward, the first from the plan's beams there, each next from the last (the
     plan's beams again if the last ones fail); the beams in force before as a last resort (the
     margin says so)."""
+    from ..beams.schedule import walk_chains
     from ..beams.segment import SensingCache
 
     index, points, segments, rates, order, warm0 = item
     cache = SensingCache()
-    out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for branch in order:
-        warm = warm0
-        for k in branch:
-            best = _solve_from(points[k], segments[k], warm, warm0, sc, design, method,
-                               max_iter, rtol, None if rates is None else rates[k], cache)
-            out[int(index[k])] = (best.w, best.R) if best is not None else warm
-            warm = out[int(index[k])]
-    return out
+
+    def solve(k, warm):
+        best = _solve_from(points[k], segments[k], warm, warm0, sc, design, method,
+                           max_iter, rtol, None if rates is None else rates[k], cache)
+        return (best.w, best.R) if best is not None else warm
+
+    return {int(index[k]): b for k, b in walk_chains(order, warm0, solve).items()}
 
 
 def _set_rows(sc, design: str, point, segment, rates):
