@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -82,7 +83,15 @@ def check(path: Path) -> list[str]:
 
 
 def main(argv: list[str]) -> int:
-    paths = [Path(a) for a in argv] or sorted((ROOT / "benchmarks" / "figures").glob("*_sweep.csv"))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("csv", nargs="*", type=Path,
+                    help="sweep CSVs (default: benchmarks/figures/*_sweep.csv)")
+    args = ap.parse_args(argv)
+    paths = args.csv or sorted((ROOT / "benchmarks" / "figures").glob("*_sweep.csv"))
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        print(f"check_sweeps: no such file: {', '.join(missing)}", file=sys.stderr)
+        return 2
     for p in paths:
         for line in check(p):
             print(line)

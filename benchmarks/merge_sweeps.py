@@ -9,7 +9,11 @@ the reproducibility check of the recomputed point. Files of different sweeps (ki
 the fixed field: Gamma for an antennas sweep, M for a gamma sweep) are refused: rows of
 different problems on one curve would make the monotonicity check meaningless.
 
-    .venv/bin/python benchmarks/merge_sweeps.py A_sweep.csv B_sweep.csv --out merged_sweep.csv
+    .venv/bin/python benchmarks/merge_sweeps.py A_sweep.csv B_sweep.csv --out merged_sweep.csv \
+        [--png merged_sweep_antennas.png]
+
+``--png`` draws the merged curve as the sweep itself draws it (:func:`plots.plot_sweep`, the
+designs the sweep plots), so a figure made of parts looks like one made in one run.
 
 Exit codes: 0 merged, 2 the files do not belong to one sweep (nothing written).
 """
@@ -69,6 +73,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("csv", nargs="+", type=Path, help="sweep CSVs, earliest run first")
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--png", type=Path, default=None, help="also draw the merged sweep here")
     args = ap.parse_args(argv)
     try:
         rows, notes = merge(args.csv)
@@ -79,6 +84,15 @@ def main(argv=None) -> int:
         print(f"overlap: {n}")
     sw.write_csv(rows, args.out)
     print(f"wrote {args.out}: {len(rows)} rows from {len(args.csv)} file(s)")
+    if args.png is not None:
+        from isac_mission.analysis import plots
+
+        kind = rows[0]["kind"]
+        x = "gamma_db" if kind == "gamma" else "antennas"
+        xlabel = "sensing threshold Γ [dB]" if kind == "gamma" else "number of antennas M"
+        plotted = [r for r in rows if r["design"] not in sw.NOT_PLOTTED] or rows
+        plots.plot_sweep(plotted, args.png, x=x, xlabel=xlabel)
+        print(f"wrote {args.png}")
     return 0
 
 

@@ -49,3 +49,16 @@ def test_rows_of_another_sweep_are_refused(tmp_path, capsys):
                     str(FIG / "quick_antennas_mobile_sweep.csv"), "--out", str(out)])
     assert code == 2 and not out.exists()
     assert "is of sweep" in capsys.readouterr().err
+
+
+def test_merged_sweep_is_drawn_when_asked(tmp_path):
+    ms = _merge_module()
+    rows = sw.read_csv(FIG / "quick_antennas_hover_sweep.csv")
+    sw.write_csv([r for r in rows if r["value"] <= 8], tmp_path / "a.csv")
+    sw.write_csv([r for r in rows if r["value"] >= 8], tmp_path / "b.csv")
+    png = tmp_path / "merged_antennas.png"
+    code = ms.main([str(tmp_path / "a.csv"), str(tmp_path / "b.csv"),
+                    "--out", str(tmp_path / "m.csv"), "--png", str(png)])
+    assert code == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(sw.read_csv(tmp_path / "m.csv")) == len(rows)
