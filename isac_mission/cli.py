@@ -25,7 +25,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from .errors import InfeasibleProblem, LinkError, ScenarioError, SolverFailed
+from .errors import InfeasibleProblem, LinkError, PlanFileError, ScenarioError, SolverFailed
 
 # pretty_exceptions_enable=False: rich's traceback highlights pymavlink's generated source (~25 s
 # of CPU per traceback); a bug prints Python's plain traceback instead (see main()).
@@ -95,8 +95,31 @@ def _check_seconds(flag: str, value: float | None) -> None:
         _fail(2, f"{flag}: must be a number of seconds > 0 and <= {MAX_TIMEOUT_S:g}, got {value:g}")
 
 
+#: pymavlink's network connection strings, ``PREFIX:HOST:PORT``.
+_NETWORK_PREFIXES = ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin")
+
+
+def _check_connect(connect: str) -> None:
+    """A malformed ``--connect`` is bad input (exit 2), before any socket is opened: a network
+    string needs HOST:PORT with a port 1..65535 (pymavlink lets 99999 through to a sendto()
+    OverflowError), and a regular file is not a link (pymavlink would replay it as a log and
+    the heartbeat wait never returns)."""
+    if not connect.strip():
+        _fail(2, "--connect: empty; give e.g. udpout:127.0.0.1:14550 or a serial device")
+    prefix, _, rest = connect.partition(":")
+    if prefix in _NETWORK_PREFIXES:
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            _fail(2, f"--connect {connect}: expected {prefix}:HOST:PORT with a port 1..65535")
+    elif os.path.isfile(connect.split(",")[0]):
+        _fail(2, f"--connect {connect}: is a regular file, not a serial device or a "
+                 f"udp/tcp address (e.g. udpout:127.0.0.1:14550)")
+
+
 def _check_link_options(*, retries: int, source_system: int, source_component: int,
-                        **seconds: float | None) -> None:
+                        connect: str | None = None, **seconds: float | None) -> None:
+    if connect is not None:
+        _check_connect(connect)
     for name, value in seconds.items():
         _check_seconds("--" + name.replace("_", "-"), value)
     if not 0 <= retries <= 1000:
@@ -115,7 +138,7 @@ def user_errors(fn):
         from .flight.mission import MissionFileError
         try:
             return fn(*args, **kwargs)
-        except (ScenarioError, InfeasibleProblem, MissionFileError) as exc:
+        except (ScenarioError, PlanFileError, InfeasibleProblem, MissionFileError) as exc:
             _fail(2, str(exc))
         except LinkError as exc:
             _fail(3, f"link: {exc}")
@@ -220,7 +243,7 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
          mode: Mode = typer.Option(Mode.mobile, help="mobile (P2) or hover (P1)"),
          design: DesignChoice = typer.Option(DesignChoice.isac, help="proposed design or a benchmark"),
          method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (sdr = the paper's reference; auto = fast below 24 antennas, columns from 24)"),
-         workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
+         workers: Optional[int] = typer.Option(None, min=1, help="processes (default: all cores)"),
          exhaustive: bool = typer.Option(False, help="hover: evaluate every search.step_m grid point"),
          acceptance: Acceptance = typer.Option(
              Acceptance.reoptimised, help="mobile: judge trajectory steps with re-optimised beams, "
@@ -244,9 +267,11 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     from .outputs import prepare_out_dir, safe_component
     # the scenario name is one path component: no write outside out/ (README "Output folder")
     out_dir = prepare_out_dir(out_dir or Path("out") / safe_component(sc.name))
+    from .flight.compiler import check_scenario
     t0 = time.perf_counter()
     gamma_map = None
     if mode is Mode.hover:
+        check_scenario(sc)        # a limit PX4 cannot be set to: exit 2 now, not after planning
         from .planning.placement import HOVER_DESIGNS
         if design.value not in HOVER_DESIGNS:
             _fail(2, f"--design {design.value} is a mobile benchmark; hover designs are "
@@ -257,7 +282,6 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
                          workers=workers)
         gamma_map = gamma_max_map(sc, method=_resolved(method, sc), workers=workers)
     else:
-        from .flight.compiler import check_scenario
         from .planning.feasibility import require_reachable
         from .planning.trajectory import plan_mobile
         require_reachable(sc)     # an end out of reach: the shortest feasible duration first
@@ -306,18 +330,22 @@ def plan(scenario: Path = typer.Argument(..., help="scenario TOML file"),
 @user_errors
 def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
           method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (auto = fast below 24 antennas, columns from 24)"),
-          workers: Optional[int] = typer.Option(None, help="processes (default: all cores)"),
+          workers: Optional[int] = typer.Option(None, min=1, help="processes (default: all cores)"),
           plan_dir: Optional[Path] = typer.Option(
               None, "--plan", help="also report what this plan folder's solution delivers in "
                                    "continuous time along its own trajectory")) -> None:
     """Feasibility report: Gamma_max over the search area, start and end, reachability (FP2)."""
+    from .flight.compiler import check_scenario as check_px4_limits
     from .planning.feasibility import check_scenario
     sc = _load(scenario)
+    check_px4_limits(sc)          # what `plan` refuses for PX4 (uav.max_accel_mps2): exit 2 here too
     plan_sol = None
     if plan_dir is not None:
         if not (plan_dir / "solution.npz").is_file():
             raise ScenarioError(f"--plan {plan_dir}: no solution.npz there")
+        from .outputs import verify_set
         from .solution import Solution
+        verify_set(plan_dir)      # a plan folder's set must match its manifest
         plan_sol = Solution.load(plan_dir)
     report, _ = check_scenario(sc, method=_resolved(method, sc), workers=workers)
     for line in report.lines():
@@ -474,7 +502,7 @@ def upload(plan_file: Path = typer.Argument(..., help="mission.plan or mission.w
            verbose: bool = typer.Option(False, "--verbose", "-v", help="print each step (connect, "
                                                                         "upload, verify, arm, start)")) -> None:
     """Upload a mission, read it back and verify it item by item; optionally fly and record it."""
-    _check_link_options(retries=retries, source_system=source_system, source_component=source_component,
+    _check_link_options(connect=connect, retries=retries, source_system=source_system, source_component=source_component,
                         timeout=timeout, item_timeout=item_timeout, heartbeat_timeout=heartbeat_timeout)
     res = fly_mission(plan_file, connect, start=start, record=record, timeout_s=timeout,
                       retries=retries, item_timeout_s=item_timeout,
@@ -527,7 +555,7 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
                                                                   "after this long [s, wall] (default 2 x budget + 5)"),
         verbose: bool = typer.Option(False, "--verbose", "-v", help="print each step")) -> None:
     """Fly a plan: mission mode (upload, verify, start) or, with --offboard, PX4 OFFBOARD on the plan's clock."""
-    _check_link_options(retries=5, source_system=source_system, source_component=source_component,
+    _check_link_options(connect=connect, retries=5, source_system=source_system, source_component=source_component,
                         timeout=timeout, item_timeout=1.5, heartbeat_timeout=heartbeat_timeout)
     if offboard and not (math.isfinite(rate_hz) and 20.0 <= rate_hz <= 200.0):
         raise ScenarioError(f"--rate-hz: must be in [20, 200] Hz, got {rate_hz:g}")
@@ -570,6 +598,8 @@ def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, r
     from .solution import Solution
     if not (plan_dir / "solution.npz").exists():
         raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
+    from .outputs import verify_set
+    verify_set(plan_dir)
     with OnlineBeams(Solution.load(plan_dir), rate_hz=rate_hz, robust_m=robust_m,
                      solve=beams == "online") as ob:
         first = ob.start()
@@ -593,6 +623,8 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
     from .solution import Solution
     if not (plan_dir / "solution.npz").exists():
         raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
+    from .outputs import verify_set
+    verify_set(plan_dir)          # a stale or truncated file of a plan's set: exit 2, before the link
     sol = Solution.load(plan_dir)
     from .flight.params import params_path_for, read_params, set_and_verify
     pf = params_path_for(plan_dir / "mission.plan")
@@ -657,7 +689,7 @@ def clear(connect: str = typer.Option("udpout:127.0.0.1:14550", help="pymavlink 
           source_component: int = _SOURCE_COMPONENT) -> None:
     """Clear the vehicle's mission (MISSION_CLEAR_ALL) and check that it holds no items."""
     from .flight.link import clear_mission
-    _check_link_options(retries=retries, source_system=source_system, source_component=source_component,
+    _check_link_options(connect=connect, retries=retries, source_system=source_system, source_component=source_component,
                         item_timeout=item_timeout, heartbeat_timeout=heartbeat_timeout)
     clear_mission(connect, retries=retries, item_timeout_s=item_timeout,
                   heartbeat_timeout_s=heartbeat_timeout, source_system=source_system,
@@ -705,7 +737,7 @@ def sweep(kind: SweepKind = typer.Argument(..., help="gamma or antennas"),
           mode: Mode = typer.Option(Mode.mobile),
           out_dir: Optional[Path] = typer.Option(None, "--out", help="output folder"),
           method: MethodChoice = typer.Option(MethodChoice.auto, help="beamforming method (auto = fast below 24 antennas, columns from 24)"),
-          workers: Optional[int] = typer.Option(None, help="local processes (default: all cores)"),
+          workers: Optional[int] = typer.Option(None, min=1, help="local processes (default: all cores)"),
           dask: Optional[str] = typer.Option(None, help="run on this Dask scheduler (tcp://HOST:PORT)")) -> None:
     """Parameter sweeps of the paper's section VI (Figs 2, 3, 10, 11)."""
     from .analysis import sweep as sw
@@ -736,11 +768,13 @@ def demo(scenario: Path = typer.Option(Path("missions/quick_px4.toml"),
          accel: Optional[float] = typer.Option(
              None, help="sitl-mock MPC_ACC_HOR [m/s^2] (default: PX4's 3; a dynamics-aware "
                         "plan's mission.params sets it to the plan's limit on upload)"),
-         workers: Optional[int] = typer.Option(None)) -> None:
+         workers: Optional[int] = typer.Option(None, min=1, help="processes (default: all cores)")) -> None:
     """Plan a scenario, start sitl-mock, upload, verify, fly with a speed-up, record, stop the mock."""
     import pymap3d
 
     sc = _load(scenario)
+    from .flight.compiler import check_scenario
+    check_scenario(sc)            # a limit PX4 cannot be set to: exit 2 before planning
     from .outputs import prepare_out_dir
     prepare_out_dir(out_dir)
     t0 = time.perf_counter()

@@ -1,7 +1,7 @@
 """Typed failures. Each message says what was wrong and how to fix the input.
 
-The CLI maps them to exit codes (docs/design.md): ``ScenarioError`` and ``InfeasibleProblem`` -> 2,
-``LinkError`` -> 3. ``SolverFailed`` is a bug or numerical breakdown, not a user error.
+The CLI maps them to exit codes (docs/design.md): ``ScenarioError``, ``PlanFileError`` and
+``InfeasibleProblem`` -> 2, ``LinkError`` -> 3. ``SolverFailed`` is a bug or numerical breakdown, not a user error.
 """
 
 from __future__ import annotations
@@ -13,6 +13,11 @@ class IsacError(Exception):
 
 class ScenarioError(IsacError, ValueError):
     """The scenario file is invalid; the message names the field (``radio.antennas: ...``)."""
+
+
+class PlanFileError(IsacError, ValueError):
+    """A plan folder's ``solution.npz`` / ``summary.json`` is missing, truncated or inconsistent;
+    the message names the file and the array or key (``solution.npz: Rs: missing``)."""
 
 
 class InfeasibleProblem(IsacError, ValueError):

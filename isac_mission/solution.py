@@ -11,11 +11,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from . import outputs
+from .errors import PlanFileError
 from .model import channel, dynamics, vehicle
 from .model.scenario import Scenario, from_jsonable, parse_scenario, to_jsonable
 
@@ -275,13 +278,17 @@ class Solution:
 
         The scenario is re-validated from summary.json's ``scenario`` tables; the arrays and
         scalars of solution.npz (what the beams were computed for) take precedence over them.
+
+        Raises
+        ------
+        PlanFileError
+            a file missing, truncated or not what :meth:`save` writes (an array missing, of the
+            wrong shape or not finite; a summary key missing), naming the file and the array or key.
+        ScenarioError
+            summary.json's scenario tables are invalid (naming the field).
         """
         d = Path(directory)
-        summary = json.loads((d / "summary.json").read_text())
-        with np.load(d / "solution.npz") as z:
-            arr = {name: z[name] for name in _ARRAYS}
-            sca = {name: z[name].item() for name in _SCALARS}
-            acc = z["max_accel_mps2"].item() if "max_accel_mps2" in z.files else math.nan
+        summary, arr, sca, acc = _read_files(d)
         sc = dataclasses.replace(
             parse_scenario(from_jsonable(summary["scenario"]), where=f"{d / 'summary.json'}: scenario"),
             users_m=arr["users"], targets_m=arr["targets"], alpha=arr["alpha"],
@@ -293,12 +300,89 @@ class Solution:
         extra = dict(summary.get("extra", {}))
         optima = None
         if "optima_m" in extra:
-            optima = HoverOptima(
-                points_m=tuple(tuple(float(c) for c in p) for p in extra.pop("optima_m")),
-                objectives=tuple(float(v) for v in extra.pop("optima_objective", ())))
+            try:
+                optima = HoverOptima(
+                    points_m=tuple(tuple(float(c) for c in p) for p in extra.pop("optima_m")),
+                    objectives=tuple(float(v) for v in extra.pop("optima_objective", ())))
+            except (TypeError, ValueError):
+                raise PlanFileError(f"{d / 'summary.json'}: extra.optima_m: must be a list of "
+                                    f"[x, y] points; re-run `isac-mission plan` into {d}") from None
         return cls(q=arr["q"], w=arr["w"], Rs=arr["Rs"], rates=arr["rates"], gains=arr["gains"],
                    thresholds=arr["thresholds"], scenario=sc, gamma=sca["gamma"],
                    slot_s=sca["slot_s"], design=summary["design"], mode=summary["mode"],
                    iterations=int(summary["iterations"]), history=tuple(summary["history"]),
                    solve_s=float(summary["solve_s"]), feasible=bool(summary["feasible"]),
                    hover_optima=optima, diagnostics=extra)
+
+
+def _read_files(d: Path) -> tuple[dict, dict, dict, float]:
+    """summary.json and solution.npz of a plan folder, checked against what :meth:`Solution.save`
+    writes (:class:`PlanFileError` naming the file and the array or key otherwise), so that a
+    truncated or hand-edited file fails here in one line rather than as a traceback later."""
+    hint = f"re-run `isac-mission plan` into {d}"
+    sp, npz = d / "summary.json", d / "solution.npz"
+    try:
+        summary = json.loads(sp.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise PlanFileError(f"{sp}: cannot read ({exc.strerror or exc}); {hint}") from None
+    except ValueError as exc:       # JSONDecodeError, UnicodeDecodeError
+        raise PlanFileError(f"{sp}: not JSON ({exc}); {hint}") from None
+    if not isinstance(summary, dict):
+        raise PlanFileError(f"{sp}: must be a JSON object; {hint}")
+    for key, kind in (("scenario", dict), ("design", str), ("mode", str), ("iterations", int),
+                      ("history", list), ("solve_s", (int, float)), ("feasible", bool)):
+        if key not in summary:
+            raise PlanFileError(f"{sp}: {key}: missing; {hint}")
+        if not isinstance(summary[key], kind):
+            raise PlanFileError(f"{sp}: {key}: has the wrong type ({type(summary[key]).__name__}); {hint}")
+    if summary["mode"] not in ("hover", "mobile"):
+        raise PlanFileError(f"{sp}: mode: must be hover or mobile, got {str(summary['mode'])[:40]!r}")
+    if not isinstance(summary.get("extra", {}), dict):
+        raise PlanFileError(f"{sp}: extra: must be a JSON object; {hint}")
+    try:
+        with np.load(npz) as z:
+            missing = [name for name in _ARRAYS + _SCALARS if name not in z.files]
+            if missing:
+                raise PlanFileError(f"{npz}: {', '.join(missing)}: missing; {hint}")
+            arr = {name: z[name] for name in _ARRAYS}
+            raw = {name: z[name] for name in _SCALARS}
+            acc_raw = z["max_accel_mps2"] if "max_accel_mps2" in z.files else np.asarray(math.nan)
+    except PlanFileError:
+        raise
+    except OSError as exc:
+        raise PlanFileError(f"{npz}: cannot read ({exc.strerror or exc}); {hint}") from None
+    except (ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
+        # truncated (not a zip, a member cut short), object arrays (pickles are never loaded)
+        raise PlanFileError(f"{npz}: not a complete solution file ({type(exc).__name__}: "
+                            f"{str(exc)[:120]}); {hint}") from None
+    sca = {}
+    for name, v in raw.items():
+        if v.shape != () or v.dtype.kind not in "biuf" or not math.isfinite(float(v)):
+            raise PlanFileError(f"{npz}: {name}: must be a finite number; {hint}")
+        sca[name] = v.item()
+    if acc_raw.shape != () or acc_raw.dtype.kind not in "biuf":
+        raise PlanFileError(f"{npz}: max_accel_mps2: must be a number (NaN = none); {hint}")
+    acc = float(acc_raw)
+    if sca["antennas"] != int(sca["antennas"]) or sca["antennas"] < 1:
+        raise PlanFileError(f"{npz}: antennas: must be an integer >= 1; {hint}")
+    # sizes from q, users and targets; M from the antennas scalar
+    size = {"M": int(sca["antennas"]), 2: 2, 3: 3}
+    for sym, name in (("N", "q"), ("K", "users"), ("J", "targets")):
+        a = arr[name]
+        if a.ndim != 2 or a.shape[0] < 1:
+            raise PlanFileError(f"{npz}: {name}: has shape {a.shape}, expected ({sym}, 2) with "
+                                f"{sym} >= 1; {hint}")
+        size[sym] = a.shape[0]
+    shapes = {"q": ("N", 2), "w": ("N", "K", "M"), "Rs": ("N", "M", "M"), "rates": ("N", "K"),
+              "gains": ("N", "J"), "thresholds": ("N", "J"), "users": ("K", 2),
+              "targets": ("J", 2), "alpha": ("K",), "origin": (3,), "start_m": (2,), "end_m": (2,)}
+    for name, symbols in shapes.items():
+        a = arr[name]
+        if a.shape != tuple(size[x] for x in symbols):
+            want = ", ".join(str(x) for x in symbols)
+            got = ", ".join(str(x) for x in a.shape)
+            raise PlanFileError(f"{npz}: {name}: has shape ({got}), expected ({want}) with "
+                                f"N = {size['N']}, K = {size['K']}, J = {size['J']}, M = {size['M']}; {hint}")
+        if a.dtype.kind not in "biufc" or not np.all(np.isfinite(a)):
+            raise PlanFileError(f"{npz}: {name}: must hold finite numbers; {hint}")
+    return summary, arr, sca, acc

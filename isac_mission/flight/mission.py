@@ -734,8 +734,12 @@ def read_plan(path: str | Path) -> Mission:
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise MissionFileError(f'{p}: fileType must be "Plan"')
     mission = doc.get("mission")
-    if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
-        raise MissionFileError(f"{p}: mission.items is missing")
+    if not isinstance(mission, dict):
+        raise MissionFileError(f"{p}: mission: " + ("is missing" if mission is None else
+                                                     "must be an object with an items list"))
+    if not isinstance(mission.get("items"), list):
+        raise MissionFileError(f"{p}: mission.items: " + ("is missing" if "items" not in mission
+                                                           else "must be a list of items"))
     home_raw = mission.get("plannedHomePosition")
     if not (isinstance(home_raw, list) and len(home_raw) == 3):
         raise MissionFileError(f"{p}: mission.plannedHomePosition must be [lat, lon, alt]")

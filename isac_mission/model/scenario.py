@@ -493,7 +493,10 @@ def _limit_name(loc: tuple, kind: str) -> str | None:
     plain = ".".join(str(p) for p in loc if not isinstance(p, int))
     if plain.endswith(".weight") and kind == "less_than_equal":
         return "MAX_WEIGHT"
-    return _LIMIT_NAMES.get(plain)
+    name = _LIMIT_NAMES.get(plain)
+    if name is not None and name.startswith("MAX_") and kind == "greater_than_equal":
+        return None          # "radio.antennas: must be >= 1": the lower bound is no MAX_* limit
+    return name
 
 
 def _format_errors(err: ValidationError) -> str:

@@ -311,6 +311,12 @@ def speed_infeasible(sc: Scenario, what: str) -> InfeasibleProblem:
 
 def require_reachable(sc: Scenario, what: str = "no feasible trajectory") -> None:
     """Raise InfeasibleProblem when the end is farther from the start than N - 1 steps allow."""
+    if sc.slots == 1 and not np.array_equal(sc.start_m, sc.end_m):
+        # one slot is q[1] = q^I = q^F (eqs 11, 12): no step at all, whatever the duration
+        raise InfeasibleProblem(
+            f"{what}: uav.slots = 1 leaves no step from uav.start_m ({sc.start_m[0]:g}, "
+            f"{sc.start_m[1]:g}) to uav.end_m ({sc.end_m[0]:g}, {sc.end_m[1]:g}) m; use "
+            f"uav.slots >= 2, the same start and end, or --mode hover")
     if sc.slots > 1 and straight_steps(sc) > sc.slots - 1:
         raise speed_infeasible(sc, what)
 
