@@ -181,3 +181,37 @@ def test_mirror_optima_a_few_metres_apart_are_both_reported(quick):
     axis = evaluate_location(sc, [500.0, pts[0][1]], "comm-only", "fast")    # cold start
     assert axis.objective < min(sol.hover_optima.objectives) * (1 - 1e-4)
     assert_allclose(sol.hover_optima.objectives, sol.avg_weighted_sum_rate, rtol=1e-6)
+
+
+def test_polish_climbs_a_ridge_by_grid_restarts_until_the_grid_gains_nothing(quick, monkeypatch):
+    """On a ridge the gradient ascent cannot follow (here: no gradient at all), each 1 m grid
+    check moves one diagonal step; the polish keeps restarting until a check finds nothing
+    better, not for a fixed number of restarts (a cap of 3 stopped paper.toml's M = 28 hover
+    point 3 m short of its top). Synthetic value V(q): rises along (-1, 1) to a top 6 m away,
+    falls across it; the result is checked against every 1 m grid neighbour by brute force."""
+    from types import SimpleNamespace
+
+    from isac_mission.planning import placement as pl
+
+    q0 = np.array([500.0, 400.0])
+
+    def value(q):
+        d = np.asarray(q, float) - q0
+        u, v = (d[1] - d[0]) / math.sqrt(2), (d[0] + d[1]) / math.sqrt(2)
+        return 100.0 + 0.05 * min(u, 12.0 - u) - abs(v)
+
+    beams = SimpleNamespace(w=np.zeros((1, 1)), R=np.zeros((1, 1)))
+
+    def evaluate(sc, q, design, method, warm=None, rtol=None, max_iter=None):
+        q = np.asarray(q, float)
+        return pl.Evaluation(q=q, objective=value(q), gamma_max=math.inf, beams=beams)
+
+    monkeypatch.setattr(pl, "evaluate_location", evaluate)
+    monkeypatch.setattr(pl, "_value_gradient", lambda sc, ev, design: None)
+    best, n, _ = pl._polish(evaluate(quick, q0, "isac", "fast"), quick, "isac", "fast", 10.0)
+    # 4 diagonal steps of sqrt(2) m: u = 5.66 m (the 5th, to u = 7.07, is past the top)
+    assert_allclose(best.q, q0 + 4 * np.array([-1.0, 1.0]), atol=1e-12)
+    neighbours = [best.q + np.array([dx, dy], float) for dx in (-1, 0, 1) for dy in (-1, 0, 1)]
+    assert max(value(p) for p in neighbours) <= best.objective * (1 + pl.POLISH_RESTART_RTOL)
+    assert best.objective > value(q0 + 3 * np.array([-1.0, 1.0])) * (1 + pl.POLISH_RESTART_RTOL)
+    assert n > 0

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import logging
 import math
 import time
 from typing import Callable
@@ -55,6 +56,8 @@ from ..errors import InfeasibleProblem
 from ..parallel import default_workers, pmap
 from ..model.scenario import Scenario
 from ..solution import HoverOptima, Solution
+
+log = logging.getLogger(__name__)
 
 #: SCA tolerance of the coarse stage (ranking only; refinement uses the full tolerance).
 COARSE_RTOL = 1e-3
@@ -400,10 +403,15 @@ def _grid_check(best: Evaluation, sc: Scenario, design: Design, method: Method, 
     return best, n
 
 
-#: The polish's final multi-start grid (:func:`_grid_check`): spacing [m] and how many times
-#: the ascent may restart from a better grid point.
+#: The polish's final multi-start grid (:func:`_grid_check`): spacing [m] and a safety bound on
+#: how many times the ascent may restart from a better grid point. The polish ends at a grid
+#: check that finds nothing better, so the bound is not a tolerance: each restart gains more
+#: than POLISH_RESTART_RTOL. On a ridge that the ascent cannot follow (paper.toml hover,
+#: M = 28: V rises along a diagonal, falls along both axes) every restart moves about 1 m, and
+#: a bound of 3 stopped 3 m short of the top, 0.15 % below it (benchmarks/RESULTS.md, seventh
+#: session); 7 restarts reached it.
 POLISH_GRID_M = 1.0
-POLISH_RESTARTS = 3
+POLISH_RESTARTS = 20
 #: ... when the grid's best beats the ascent's end by more than this (relative; the SCA's
 #: tolerance is 1e-5, the goal of issue 16 is 5e-4).
 POLISH_RESTART_RTOL = 1e-4
@@ -418,8 +426,10 @@ def _polish(start: Evaluation, sc: Scenario, design: Design, method: Method, spa
     ``spacing_m`` down to ``tol_m`` (default :data:`POLISH_TOL_M`); then a multi-start
     :func:`_grid_check` of spacing :data:`POLISH_GRID_M` about the result (cold starts, the
     centre's beams at the grid points and the grid points' beams at the centre); if it finds
-    a better point (another local optimum of the beam problem), the ascent restarts there, at
-    most :data:`POLISH_RESTARTS` times. Sensing-only (no gradient): the compass search of
+    a better point (another local optimum of the beam problem, or a ridge the ascent could not
+    follow), the ascent restarts there, and the grid is checked again about its end, until a
+    check finds nothing better (at most :data:`POLISH_RESTARTS` restarts; reaching that bound
+    is logged as a warning). Sensing-only (no gradient): the compass search of
     :func:`_polish_compass`. Returns (best, evaluations, final step [m]).
 
     Infeasible points (Gamma_max < Gamma, outside the search area or ``within``) are skipped.
@@ -434,16 +444,24 @@ def _polish(start: Evaluation, sc: Scenario, design: Design, method: Method, spa
     best, n, h = _gradient_ascent(start, sc, design, method, float(spacing_m), tol_m, within,
                                   parallel, workers)
     final = h
-    for _ in range(POLISH_RESTARTS):
+    restarts = 0
+    while True:
         checked, k = _grid_check(best, sc, design, method, POLISH_GRID_M, within, parallel,
                                  workers)
         n += k
         if checked.objective <= best.objective * (1 + POLISH_RESTART_RTOL):
             best = checked      # within the SCA's own tolerance: no new basin to climb
             break
+        if restarts == POLISH_RESTARTS:
+            log.warning("P1 polish: the 1 m grid about q=%s still gains %.3g %% after %d "
+                        "restarts; stopping there", checked.q,
+                        100 * (checked.objective / best.objective - 1), restarts)
+            best = checked
+            break
         best, k, final = _gradient_ascent(checked, sc, design, method, POLISH_GRID_M, tol_m,
                                           within, parallel, workers)
         n += k
+        restarts += 1
     return best, n, final
 
 
