@@ -264,6 +264,67 @@ def test_two_workers_give_the_same_solution(quick, plans):
     assert_allclose(two.history, one.history, rtol=1e-12)
 
 
+def test_a_plans_shared_sensing_solve_is_the_fresh_solve(quick):
+    """Within sensing.shared_solves a position's SDP is solved once and reused; the reused
+    result has the same floats as a solve outside (the plan's numbers do not change), a
+    position 1e-9 m away is solved for itself, and a block opened by another process (a forked
+    worker's inherited copy) is not used."""
+    from isac_mission.beams import sensing
+    q = np.array([55.0, 40.0])
+    fresh = min_sensing_power(quick, q)
+    with sensing.shared_solves():
+        assert sensing.known_sensing(quick, q) is None
+        a = min_sensing_power(quick, q)
+        assert sensing.known_sensing(quick, q) is a
+        assert min_sensing_power(quick, q.copy()) is a
+        near = min_sensing_power(quick, q + [1e-9, 0.0])
+        assert near is not a
+    assert np.array_equal(a.R_unit, fresh.R_unit) and a.gamma_max == fresh.gamma_max
+    assert sensing.known_sensing(quick, q) is None          # closed with its block
+    token = sensing._SOLVES.set((-1, {}))                   # another process's block
+    try:
+        assert min_sensing_power(quick, q) is not min_sensing_power(quick, q)
+    finally:
+        sensing._SOLVES.reset(token)
+
+
+def test_a_beam_round_in_workers_brings_their_sensing_solves_back(quick, plans):
+    """beam_round across 2 processes inside shared_solves: every solved position's SDP is
+    known to this process afterwards (so the full-power sensing rows at it are not solved
+    again) and equals a fresh solve here; the beams equal a 1-process round outside."""
+    from isac_mission.beams import sensing
+    from isac_mission.planning.trajectory.slots import FullPowerSensing, beam_round
+    q = plans["isac"].q + np.array([0.7, -0.4])            # positions nobody solved yet
+    ref = beam_round(quick, q, "isac", workers=1)
+    with sensing.shared_solves():
+        two = beam_round(quick, q, "isac", workers=2)
+        for p in q:
+            known = sensing.known_sensing(quick, p)
+            assert known is not None
+            fresh = sensing._min_sensing_power(quick, p, "fast", sensing.SOLVER_ATTEMPTS)
+            assert np.array_equal(known.R_unit, fresh.R_unit)
+        full = FullPowerSensing(quick, "fast")(q)
+    assert np.array_equal(full, FullPowerSensing(quick, "fast")(q))
+    assert np.array_equal(two.w, ref.w) and np.array_equal(two.R, ref.R)
+
+
+def test_a_plan_solves_each_positions_sensing_sdp_once(quick, hover, gmap, monkeypatch):
+    """Algorithm 1 checks a slot position's feasibility, solves its beams and linearises its
+    full-power sensing rows at it: with one process, each position's SDP is solved once."""
+    from isac_mission.beams import sensing
+    solved = []
+    real = sensing._min_sensing_power
+
+    def counted(sc, q, method, attempts):
+        solved.append(q.tobytes())
+        return real(sc, q, method, attempts)
+
+    monkeypatch.setattr(sensing, "_min_sensing_power", counted)
+    sol = tj.plan_mobile(quick, "isac", workers=1, init=hover, gamma_map=gmap)
+    assert sol.iterations >= 1 and len(solved) > sol.N
+    assert len(solved) == len(set(solved))
+
+
 # ------------------------------------------------------------------------------------ benchmarks
 
 def test_straight_flight_has_constant_speed(quick, plans):

@@ -7,9 +7,12 @@ solves the same problem as an LP over rank-one atoms (:func:`min_power_for_gains
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import functools
 import math
+import os
 import time
 
 import cvxpy as cp
@@ -112,6 +115,56 @@ class SensingResult:
         return power_w * self.R_unit / self.power_unit
 
 
+#: The results of :func:`min_sensing_power` within :func:`shared_solves` (owning process id,
+#: {key: result}); None outside.
+_SOLVES: contextvars.ContextVar[tuple[int, dict] | None] = contextvars.ContextVar(
+    "sensing_solves", default=None)
+
+
+@contextlib.contextmanager
+def shared_solves():
+    """Within this block, :func:`min_sensing_power` solves each (geometry, position, method)
+    once in this process and returns the same result after (a plan checks a slot position's
+    feasibility, solves its beams and linearises its full-power sensing rows, each of which
+    needs this SDP; on paper_px4 213 of 799 solves repeated a position). The SDP depends on
+    the position and the scenario's sensing geometry only and is deterministic (the conic
+    solver starts afresh every solve, ``conic.solve_checked``), so the numbers are the same as
+    without. Nested blocks share the outer one's results; a forked worker process does not use
+    its parent's (the owner's process id is checked)."""
+    token = _SOLVES.set((os.getpid(), {})) if _SOLVES.get() is None else None
+    try:
+        yield
+    finally:
+        if token is not None:
+            _SOLVES.reset(token)
+
+
+def _shared(sc: Scenario, q: np.ndarray, method: str, attempts) -> tuple[dict, tuple] | None:
+    """The shared results and this solve's key, when a :func:`shared_solves` block of this
+    process is open and the default solver settings are used."""
+    memo = _SOLVES.get()
+    if memo is None or memo[0] != os.getpid() or attempts is not SOLVER_ATTEMPTS:
+        return None
+    return memo[1], (method, q.tobytes(), sc.M, sc.spacing_wavelengths, sc.altitude_m,
+                     sc.max_power_w, np.ascontiguousarray(sc.targets_m, dtype=float).tobytes())
+
+
+def known_sensing(sc: Scenario, q, method: Method = "fast") -> SensingResult | None:
+    """The result at ``q`` already solved within the open :func:`shared_solves` (None if not,
+    or outside one); solves nothing."""
+    shared = _shared(sc, np.asarray(q, dtype=float).reshape(2), resolve_method(method, sc.M),
+                     SOLVER_ATTEMPTS)
+    return None if shared is None else shared[0].get(shared[1])
+
+
+def remember(sc: Scenario, result: SensingResult, method: Method = "fast") -> None:
+    """Add a result solved elsewhere (a worker process) to the open :func:`shared_solves`."""
+    shared = _shared(sc, np.asarray(result.q, dtype=float).reshape(2),
+                     resolve_method(method, sc.M), SOLVER_ATTEMPTS)
+    if shared is not None:
+        shared[0].setdefault(shared[1], result)
+
+
 def min_sensing_power(sc: Scenario, q, method: Method = "fast",
                       attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> SensingResult:
     """FP4 / P9 at ``q``: the cheapest covariance meeting a_j^H R a_j >= d_j^2 for all j.
@@ -125,8 +178,18 @@ def min_sensing_power(sc: Scenario, q, method: Method = "fast",
     conic solver's settings in order (:func:`conic.solve_checked`).
     """
     method = resolve_method(method, sc.M)
-    t0 = time.perf_counter()
     q = np.asarray(q, dtype=float).reshape(2)
+    shared = _shared(sc, q, method, attempts)
+    if shared is not None and shared[1] in shared[0]:
+        return shared[0][shared[1]]
+    res = _min_sensing_power(sc, q, method, attempts)
+    if shared is not None:
+        shared[0][shared[1]] = res
+    return res
+
+
+def _min_sensing_power(sc: Scenario, q: np.ndarray, method: str, attempts) -> SensingResult:
+    t0 = time.perf_counter()
     cos_t = channel.cos_aod(q, sc.targets_m, sc.altitude_m)
     a = channel.steering_from_cos(cos_t, sc.M, sc.spacing_wavelengths)
     d2 = (sc.altitude_m / cos_t) ** 2

@@ -113,6 +113,7 @@ from typing import Any
 import numpy as np
 
 from ...beams import METHODS, Method
+from ...beams.sensing import shared_solves
 from ...errors import InfeasibleProblem
 from ...model import dynamics, vehicle
 from ...model.scenario import Scenario
@@ -274,15 +275,18 @@ def plan_mobile(sc: Scenario, design: str = "isac", *, method: Method = "fast",
         raise ValueError(f"acceptance must be one of {ACCEPTANCE}, not {acceptance!r}")
     if sub_slots is not None and (int(sub_slots) != sub_slots or sub_slots < 0):
         raise ValueError(f"sub_slots must be None or an integer >= 0, not {sub_slots!r}")
-    if design == "sensing-only":
-        return _plan_sensing_only(sc, method=method, workers=workers, max_outer=max_outer,
-                                  outer_rtol=outer_rtol, init=init, acceptance=acceptance)
-    if design in ("straight", "fly-hover-fly"):
-        sol = _plan_benchmark(sc, design, method=method, workers=workers, init=init)
-    else:
-        sol = _algorithm1(sc, design, method=method, workers=workers, max_outer=max_outer,
-                          outer_rtol=outer_rtol, init=init, gamma_map=gamma_map,
-                          acceptance=acceptance, extra_starts=extra_starts or {})
+    # A slot position's sensing SDP serves its feasibility check, its beams and its full-power
+    # sensing rows: solved once per plan (same numbers, see sensing.shared_solves).
+    with shared_solves():
+        if design == "sensing-only":
+            return _plan_sensing_only(sc, method=method, workers=workers, max_outer=max_outer,
+                                      outer_rtol=outer_rtol, init=init, acceptance=acceptance)
+        if design in ("straight", "fly-hover-fly"):
+            sol = _plan_benchmark(sc, design, method=method, workers=workers, init=init)
+        else:
+            sol = _algorithm1(sc, design, method=method, workers=workers, max_outer=max_outer,
+                              outer_rtol=outer_rtol, init=init, gamma_map=gamma_map,
+                              acceptance=acceptance, extra_starts=extra_starts or {})
     if sub_slots == 0 or (sub_slots is None and sc.max_accel_mps2 is None):
         return sol
     from ...beams.schedule import with_schedule

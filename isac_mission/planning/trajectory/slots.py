@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from ...beams import Method, min_sensing_power, optimize_beams
+from ...beams.sensing import known_sensing, remember
 from ...errors import InfeasibleProblem, SolverFailed
 from ...model.scenario import Scenario
 from ...parallel import pmap
@@ -25,21 +26,26 @@ BEAM_RTOL = 1e-4
 
 
 def _slot_beams(item, sc: Scenario, method: Method, design: str):
-    q, warm = item
+    """P3 at one slot: (w, R, iterations, status, sensing_dual, the sensing SDP's result or
+    None); ``item`` = (q, warm, the SDP's result at q if known or None)."""
+    q, warm, sens = item
     try:
-        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=BEAM_RTOL)
+        if sens is None and (design == "sensing-only" or (design == "isac" and sc.gamma > 0)):
+            sens = min_sensing_power(sc, q, method)     # what optimize_beams would solve
+        r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=BEAM_RTOL,
+                           sensing=sens)
     except InfeasibleProblem:
         if warm is None:
             raise
-        return None, None, 0, "infeasible", None
+        return None, None, 0, "infeasible", None, sens
     except SolverFailed:
         # A trial position on the edge of the feasible set (Gamma_max(q) equal to Gamma to
         # ~1e-12) can defeat the conic solver; the slot keeps its warm beams and counts as not
         # feasible there (a trial slot that is lost), which is what it nearly is.
         if warm is None:
             raise
-        return None, None, 0, "solver failed", None
-    return r.w, r.R, r.iterations, r.status, r.sensing_dual
+        return None, None, 0, "solver failed", None, sens
+    return r.w, r.R, r.iterations, r.status, r.sensing_dual, sens
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -91,11 +97,14 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
         k = _key(q[n], wm)
         if k not in keys:
             keys[k] = len(items)
-            items.append((q[n], wm))
+            items.append((q[n], wm, known_sensing(sc, q[n], method)))
         which[n] = keys[k]
     fn = functools.partial(_slot_beams, sc=sc, method=method, design=design)
     res = pmap(fn, items, workers=workers, description=description) if items else []
-    slots = ((n, res[which[n]] if which[n] >= 0 else None) for n in range(N))
+    for r in res:       # solved in a worker: known to this process's plan from now on
+        if r[5] is not None:
+            remember(sc, r[5], method)
+    slots = ((n, res[which[n]][:5] if which[n] >= 0 else None) for n in range(N))
     return assemble_round(sc, N, warm, slots, solved=len(items), t0=t0)
 
 
