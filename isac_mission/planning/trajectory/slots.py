@@ -3,7 +3,9 @@ full-power sensing-only covariances (P9 per slot) that P10 and the sensing rows 
 
 Identical problems (hovering slots with identical warm starts) are solved once; the worker
 processes are kept between rounds (:mod:`isac_mission.parallel`). Results do not depend on the
-worker count.
+worker count. Within a plan (:func:`beams.sensing.shared_solves`) a slot's sensing SDP that the
+plan already solved at its position goes to the worker with the slot, and the ones the workers
+solve come back, so that the full-power sensing rows at those positions are not solved again.
 """
 
 from __future__ import annotations
