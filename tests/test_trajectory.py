@@ -509,3 +509,34 @@ def test_isac_stops_with_a_stationarity_certificate(plans):
         assert st["model_gain"] <= st["tolerance"]
     else:
         assert st["radius_max_m"] == 0.0
+
+
+@pytest.mark.parametrize("rho, radius_after", [(1.0, 30.0), (0.5, 30.0), (0.1, 15.0)])
+def test_a_kept_move_keeps_its_radius_unless_the_model_overpredicted_it(quick, rho,
+                                                                        radius_after):
+    """Re-optimised acceptance: rho = true / predicted gain of the kept move decides the radius.
+
+    The per-slot value is c * y (known exactly), each interior slot moves by its radius across
+    the straight path and the model predicts 1 / rho times the true gain. rho >= 0.25 keeps the
+    radius (0.5 V_max dt = 30 m); rho < 0.25 halves it to 15 m.
+    """
+    from isac_mission.planning.trajectory import trust_region as tr
+
+    N, c = quick.slots, 0.01
+    q0 = np.linspace(quick.start_m, quick.end_m, N)
+    state0 = (np.zeros((N, 1)),)
+
+    def solve_trial(q, state, psi):
+        q_try = q + np.stack([np.zeros(N), psi], axis=1)
+        return q_try, c * psi / rho
+
+    def reoptimise(q_try, moved, state):
+        return state, c * q_try[:, 1], np.ones(N, bool)
+
+    res = tr.reoptimising_loop(quick, q0, state0, c * q0[:, 1], solve_trial, reoptimise,
+                               max_outer=1, outer_rtol=1e-12, what="test")
+    entry = res.log[0]
+    assert_allclose(res.q[1:-1, 1], q0[1:-1, 1] + 30.0)
+    assert_allclose(res.values[1:-1] - c * q0[1:-1, 1], c * 30.0)
+    assert entry["shrunk"] == (N - 2 if rho < tr.TR_SHRINK_RATIO else 0)
+    assert_allclose(res.stationarity.radius_max_m, radius_after)

@@ -255,8 +255,12 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
                  "infeasible": int((moved & ~feas).sum()), "radius_max_m": float(psi.max()),
                  "model_gain": model_gain, "model_s": t1 - t0, "reoptimise_s": t2 - t1}
         before = float(values.mean())
-        keep = _limit_feasible_subset(sc, q, q_try, good, v_try - values)
-        gain_keep = float(np.sum((v_try - values)[keep]))
+        # The true per-slot gain of the trial, taken before ``values`` moves to the kept slots
+        # (afterwards a kept slot would show no gain and have its radius halved however well
+        # the model predicted it).
+        gain = v_try - values
+        keep = _limit_feasible_subset(sc, q, q_try, good, gain)
+        gain_keep = float(np.sum(gain[keep]))
         whole_ok = (np.all(np.isfinite(v_try)) and v_try.sum() > values.sum()
                     and limits_hold(sc, q_try))
         if whole_ok and v_try.sum() - values.sum() > gain_keep:
@@ -278,7 +282,6 @@ def reoptimising_loop(sc: Scenario, q: np.ndarray, state: tuple, values: np.ndar
         # Radius update per slot (ratio of true to predicted gain): shrink where the model
         # failed (lost, or rho < TR_SHRINK_RATIO), regrow up to the initial radius where it was
         # good and the move reached the boundary.
-        gain = v_try - values
         with np.errstate(divide="ignore", invalid="ignore"):
             rho = np.where(pred > 0, gain / np.where(pred > 0, pred, 1.0), 0.0)
         poor = good & (rho < TR_SHRINK_RATIO)
