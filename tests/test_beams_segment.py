@@ -111,6 +111,56 @@ def test_a_cached_sensing_covariance_serves_the_next_set_when_it_meets_its_rows(
     assert_allclose(c.objective, plain.objective, rtol=1e-9)
 
 
+def test_the_step_attempts_reach_every_sca_step_and_default_to_the_shared_ones(quick,
+                                                                             monkeypatch):
+    """optimize_segment_beams(step_attempts=...): the conic solver settings of every SCA step
+    (fast.GramProgram.step); without it the steps keep conic.SOLVER_ATTEMPTS, the very object
+    every other solve uses (so plans that never pass it compute the same floats)."""
+    from isac_mission import conic
+    from isac_mission.beams import fast
+    from isac_mission.flight import compiler
+
+    seen = []
+    real = fast.solve_checked
+
+    def recording(problem, what, attempts=conic.SOLVER_ATTEMPTS):
+        seen.append(attempts)
+        return real(problem, what, attempts)
+
+    monkeypatch.setattr(fast, "solve_checked", recording)
+    optimize_segment_beams(quick, SEGMENT[2], SEGMENT, rtol=1e-3)
+    assert seen and all(a is conic.SOLVER_ATTEMPTS for a in seen)
+    seen.clear()
+    mine = compiler._retime_step_attempts()
+    optimize_segment_beams(quick, SEGMENT[2], SEGMENT, rtol=1e-3, step_attempts=mine)
+    assert seen and all(a is mine for a in seen)
+
+
+def test_the_retime_solver_tolerance_keeps_the_segment_optimum():
+    """The beam sets along a PX4 flight solve their SCA steps to 1e-6 instead of 1e-8
+    (compiler._retime_step_attempts): only the first attempt's three tolerances differ, and on
+    paper.toml's segment (M = 12, where interference nulls are sharp) the set it reaches from
+    the same start has the objective of the 1e-8 solve within the SCA's stop (rtol 1e-3: the
+    two step sequences stop at different iterates; measured 23.7673 vs 23.7616 bps/Hz), and
+    meets sensing and power at every position by the channel model."""
+    from isac_mission import conic
+    from isac_mission.flight import compiler
+
+    att = compiler._retime_step_attempts()
+    tol = compiler.RETIME_SOLVER_TOL
+    assert att[0] == dict(conic.SOLVER_ATTEMPTS[0], tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol)
+    assert att[1:] == conic.SOLVER_ATTEMPTS[1:] and tol == 1e-6
+    sc = im.load_scenario(ROOT / "missions" / "paper.toml")
+    center = np.array([500.0, 500.0])
+    pts = center + np.linspace(-1.25, 1.25, 3)[:, None] * np.array([1.0, 0.0])
+    tight = optimize_segment_beams(sc, center, pts, rtol=1e-3)
+    loose = optimize_segment_beams(sc, center, pts, rtol=1e-3, step_attempts=att)
+    assert_allclose(loose.objective, tight.objective, rtol=1e-3)
+    assert_allclose(rates_by_hand(sc, pts, loose.w, loose.R).mean(), loose.objective, rtol=1e-9)
+    assert gains_over_thresholds(sc, pts, loose.w, loose.R).min() >= 1.0 - 1e-9
+    assert channel.transmit_power(loose.w, loose.R) <= sc.max_power_w * (1 + 1e-9)
+
+
 @pytest.fixture(scope="module")
 def small_plan():
     sc = im.load_scenario(ROOT / "missions" / "quick.toml").replace(

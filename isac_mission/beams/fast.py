@@ -13,7 +13,7 @@ import math
 import cvxpy as cp
 import numpy as np
 
-from ..conic import psd_part, solve_checked
+from ..conic import SOLVER_ATTEMPTS, psd_part, solve_checked
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
@@ -83,8 +83,11 @@ class GramProgram:
     """
 
     def __init__(self, sc: Scenario, ld: LocationData, active_set: bool = True,
-                 R_full: np.ndarray | None = None) -> None:
+                 R_full: np.ndarray | None = None,
+                 attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> None:
         self.ld = ld
+        # the conic solver's settings for every SCA step (conic.solve_checked)
+        self.attempts = attempts
         K, M = ld.g.shape
         self.K, self.M, self.J = K, M, ld.a.shape[0]
         self.T = trigpoly.gram_map(M)
@@ -172,7 +175,8 @@ class GramProgram:
         if self.ld.sensing:
             par["Bt"].value = self.Bt
             par["t"].value = self.ld.t * (1.0 + THRESHOLD_MARGIN)
-        solve_checked(prob, f"fast beamforming at q=({self.ld.q[0]:.1f}, {self.ld.q[1]:.1f})")
+        solve_checked(prob, f"fast beamforming at q=({self.ld.q[0]:.1f}, {self.ld.q[1]:.1f})",
+                      self.attempts)
         if self.ld.sensing:
             lam = par["sensing_rows"].dual_value
             self.sensing_dual = None if lam is None else np.maximum(np.asarray(lam, float), 0.0)

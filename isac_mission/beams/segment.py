@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from ..conic import RETRY_FIRST_ATTEMPTS
+from ..conic import RETRY_FIRST_ATTEMPTS, SOLVER_ATTEMPTS
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
@@ -52,8 +52,8 @@ class SegmentGram(GramProgram):
     """:class:`GramProgram` with the K L rate rows of the segment problem."""
 
     def __init__(self, sc: Scenario, ld, positions_m: np.ndarray, active_set: bool,
-                 R_full: np.ndarray | None) -> None:
-        super().__init__(sc, ld, active_set, R_full)
+                 R_full: np.ndarray | None, attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> None:
+        super().__init__(sc, ld, active_set, R_full, attempts)
         p = np.asarray(positions_m, dtype=float).reshape(-1, 2)
         L, K, M = p.shape[0], self.K, self.M
         g = segment_channels(sc, p)                                   # (L, K, M)
@@ -73,9 +73,9 @@ class SegmentFastMethod(FastMethod):
     fallback = None
 
     def __init__(self, sc: Scenario, ld, positions_m: np.ndarray, R_full: np.ndarray | None,
-                 active_set: bool = True) -> None:
+                 active_set: bool = True, attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> None:
         super().__init__(sc, ld, R_full, active_set)
-        self.prog = SegmentGram(sc, ld, positions_m, active_set, R_full)
+        self.prog = SegmentGram(sc, ld, positions_m, active_set, R_full, attempts)
 
     def finish(self, Th: np.ndarray, value: float,
                steps: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -116,7 +116,8 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
                            warm: tuple[np.ndarray, np.ndarray] | None = None,
                            sensing_positions_m=None, rtol: float = SCA_RTOL,
                            max_iter: int = SCA_MAX_ITER,
-                           sensing_cache: SensingCache | None = None) -> BeamResult:
+                           sensing_cache: SensingCache | None = None,
+                           step_attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> BeamResult:
     """One beam set for a segment: the average weighted sum rate over ``positions_m`` (L, 2)
     [m] maximised subject to the sensing constraint at ``sensing_positions_m`` (default the same
     positions) and the power budget (module docstring).
@@ -131,6 +132,9 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
     the one the starts and iterates are repaired with, in place of P9 on this set's rows (a
     conic solve) and the cold start built from it; the result's ``gamma_max`` is then NaN (not
     solved). Otherwise P9 is solved as without and the cache keeps its covariance.
+
+    ``step_attempts``: the conic solver's settings for the SCA steps (:func:`conic.solve_checked`;
+    P9 and the P3 fallback keep theirs).
     """
     from .schedule import segment_scenario
 
@@ -179,8 +183,9 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
         elif reused:            # cannot happen (R_full meets every row): solved as without
             return optimize_segment_beams(sc, center_m, positions_m, design=design, warm=warm,
                                           sensing_positions_m=sensing_positions_m, rtol=rtol,
-                                          max_iter=max_iter)
-    meth = SegmentFastMethod(sc if gamma <= 0 else ssc, ld, pts, R_full)
+                                          max_iter=max_iter, step_attempts=step_attempts)
+    meth = SegmentFastMethod(sc if gamma <= 0 else ssc, ld, pts, R_full,
+                             attempts=step_attempts)
     try:
         w, R, best, history, status, converged, it = _sca(meth, w, R, rtol, max_iter, q)
     except SolverFailed as exc:

@@ -738,6 +738,31 @@ RETIME_SET_SPACING_M = 3.5
 RETIME_MAX_FACTOR = 4
 
 
+def _retime_step_attempts() -> tuple[dict, ...]:
+    """The conic solver's settings for the SCA steps of the beam sets along the flight
+    (:func:`beams.segment.optimize_segment_beams`): the first attempt of
+    conic.SOLVER_ATTEMPTS to 1e-6 instead of 1e-8 (gap and feasibility), the retries as they are.
+
+    Why it is safe: a step is the surrogate's maximiser, kept only if the beams' exact rate,
+    recomputed from the vectors, beats the last point's, with the sensing rows recomputed and
+    repaired (fast.GramProgram.repair); the SCA stops at a relative gain of RETIME_RTOL = 1e-3.
+    A step solved to 1e-6 (relative) is off by ~3e-5 bps/Hz of a 32 bps/Hz objective, 1/1000 of
+    that stop. Measured on paper_px4's 100 beam sets: interior-point iterations per step
+    24.9 -> 21.4 (the SCA steps are ~95 % of this stage's CPU), the sets' mean rate 31.98550 ->
+    31.98529 bps/Hz; 1e-5 lost 0.1 % there (rejected). Kinematic plans never come here (their
+    floats are unchanged)."""
+    from ..conic import SOLVER_ATTEMPTS
+
+    first = dict(SOLVER_ATTEMPTS[0], tol_gap_abs=RETIME_SOLVER_TOL, tol_gap_rel=RETIME_SOLVER_TOL,
+                 tol_feas=RETIME_SOLVER_TOL)
+    return (first,) + tuple(SOLVER_ATTEMPTS[1:])
+
+
+#: Gap and feasibility tolerance of the conic solves of the SCA steps along the flight
+#: (:func:`_retime_step_attempts`; conic.SOLVER_ATTEMPTS' first attempt has 1e-8).
+RETIME_SOLVER_TOL = 1e-6
+
+
 def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: float,
               rates=None, cache=None):
     """Beams at ``q`` warm from ``warm``: the segment problem over the positions ``rates`` (with
@@ -753,7 +778,8 @@ def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: f
         try:
             return optimize_segment_beams(sc, q, rates, design=design, warm=warm,
                                           sensing_positions_m=seg, max_iter=max_iter, rtol=rtol,
-                                          sensing_cache=cache)
+                                          sensing_cache=cache,
+                                          step_attempts=_retime_step_attempts())
         except InfeasibleProblem:
             seg = None
     for s in ((segment_scenario(sc, q, seg),) if seg is not None else ()) + (sc,):
