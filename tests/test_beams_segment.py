@@ -137,18 +137,19 @@ def test_the_step_attempts_reach_every_sca_step_and_default_to_the_shared_ones(q
 
 
 def test_the_retime_solver_tolerance_keeps_the_segment_optimum():
-    """The beam sets along a PX4 flight solve their SCA steps to 1e-6 instead of 1e-8
-    (compiler._retime_step_attempts): only the first attempt's three tolerances differ, and on
+    """The beam sets along a PX4 flight solve their SCA steps to 1e-6 instead of 1e-8, without
+    iterative refinement (compiler._retime_step_attempts): only the first attempt differs, and on
     paper.toml's segment (M = 12, where interference nulls are sharp) the set it reaches from
     the same start has the objective of the 1e-8 solve within the SCA's stop (rtol 1e-3: the
-    two step sequences stop at different iterates; measured 23.7673 vs 23.7616 bps/Hz), and
-    meets sensing and power at every position by the channel model."""
+    two step sequences may stop at different iterates; measured 23.76167 vs 23.76164 bps/Hz),
+    and meets sensing and power at every position by the channel model."""
     from isac_mission import conic
     from isac_mission.flight import compiler
 
     att = compiler._retime_step_attempts()
     tol = compiler.RETIME_SOLVER_TOL
-    assert att[0] == dict(conic.SOLVER_ATTEMPTS[0], tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol)
+    assert att[0] == dict(conic.SOLVER_ATTEMPTS[0], tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol,
+                          iterative_refinement_enable=False)
     assert att[1:] == conic.SOLVER_ATTEMPTS[1:] and tol == 1e-6
     sc = im.load_scenario(ROOT / "missions" / "paper.toml")
     center = np.array([500.0, 500.0])

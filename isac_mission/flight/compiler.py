@@ -740,21 +740,24 @@ RETIME_MAX_FACTOR = 4
 
 def _retime_step_attempts() -> tuple[dict, ...]:
     """The conic solver's settings for the SCA steps of the beam sets along the flight
-    (:func:`beams.segment.optimize_segment_beams`): the first attempt of
-    conic.SOLVER_ATTEMPTS to 1e-6 instead of 1e-8 (gap and feasibility), the retries as they are.
+    (:func:`beams.segment.optimize_segment_beams`): the first attempt of conic.SOLVER_ATTEMPTS
+    solved to RETIME_SOLVER_TOL (gap and feasibility) instead of 1e-8 and without Clarabel's
+    iterative refinement of each Newton step; the retries (which refine) as they are.
 
     Why it is safe: a step is the surrogate's maximiser, kept only if the beams' exact rate,
     recomputed from the vectors, beats the last point's, with the sensing rows recomputed and
     repaired (fast.GramProgram.repair); the SCA stops at a relative gain of RETIME_RTOL = 1e-3.
     A step solved to 1e-6 (relative) is off by ~3e-5 bps/Hz of a 32 bps/Hz objective, 1/1000 of
-    that stop. Measured on paper_px4's 100 beam sets: interior-point iterations per step
-    24.9 -> 21.4 (the SCA steps are ~95 % of this stage's CPU), the sets' mean rate 31.98550 ->
-    31.98529 bps/Hz; 1e-5 lost 0.1 % there (rejected). Kinematic plans never come here (their
-    floats are unchanged)."""
+    that stop. Without refinement the interior-point method takes the same number of
+    iterations here (it reaches ``optimal`` on every step); a solve that does not is retried
+    with refinement (conic.solve_checked). Measured on paper_px4's 100 beam sets (121 segment
+    solves, 407 steps, no retry): interior-point iterations per step 24.9 -> 21.4, Clarabel
+    time per step -40 %, the sets' mean rate 31.98550 -> 31.98524 bps/Hz; 1e-5 lost 0.1 % there
+    (rejected). Kinematic plans never come here (their floats are unchanged)."""
     from ..conic import SOLVER_ATTEMPTS
 
     first = dict(SOLVER_ATTEMPTS[0], tol_gap_abs=RETIME_SOLVER_TOL, tol_gap_rel=RETIME_SOLVER_TOL,
-                 tol_feas=RETIME_SOLVER_TOL)
+                 tol_feas=RETIME_SOLVER_TOL, iterative_refinement_enable=False)
     return (first,) + tuple(SOLVER_ATTEMPTS[1:])
 
 
