@@ -750,7 +750,7 @@ def _retime_step_attempts() -> tuple[dict, ...]:
     A step solved to 1e-6 (relative) is off by ~3e-5 bps/Hz of a 32 bps/Hz objective, 1/1000 of
     that stop. Without refinement the interior-point method takes the same number of
     iterations here (it reaches ``optimal`` on every step); a solve that does not is retried
-    with refinement (conic.solve_checked). Measured on paper_px4's 100 beam sets (121 segment
+    with refinement (conic.solve_checked). Measured on paper_px4's 101 beam sets (121 segment
     solves, 407 steps, no retry): interior-point iterations per step 24.9 -> 21.4, Clarabel
     time per step -40 %, the sets' mean rate 31.98550 -> 31.98524 bps/Hz; 1e-5 lost 0.1 % there
     (rejected). Kinematic plans never come here (their floats are unchanged)."""
