@@ -595,17 +595,23 @@ def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, r
     if record is None:
         raise ScenarioError(f"--beams {beams}: needs --record (the beams in force are recorded there)")
     from .beams.online import OnlineBeams
-    from .solution import Solution
-    if not (plan_dir / "solution.npz").exists():
-        raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
-    from .outputs import verify_set
-    verify_set(plan_dir)
-    with OnlineBeams(Solution.load(plan_dir), rate_hz=rate_hz, robust_m=robust_m,
+    with OnlineBeams(_load_plan_set(plan_dir), rate_hz=rate_hz, robust_m=robust_m,
                      solve=beams == "online") as ob:
         first = ob.start()
         if verbose:
             err.print(f"online beams: worker started, first solve {1e3 * first:.0f} ms", highlight=False)
         yield ob
+
+
+def _load_plan_set(plan_dir: Path):
+    """The Solution of a plan folder whose set matches its manifest (exit 2 naming the file
+    otherwise: missing, stale or truncated), checked before any link is opened."""
+    from .outputs import verify_set
+    from .solution import Solution
+    if not (plan_dir / "solution.npz").exists():
+        raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
+    verify_set(plan_dir)
+    return Solution.load(plan_dir)
 
 
 def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
@@ -620,12 +626,7 @@ def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeou
         return
     from .flight.link import connect as link_connect, sigterm_as_interrupt
     from .flight.offboard import fly_offboard
-    from .solution import Solution
-    if not (plan_dir / "solution.npz").exists():
-        raise ScenarioError(f"{plan_dir / 'solution.npz'}: missing (run `isac-mission plan` into {plan_dir})")
-    from .outputs import verify_set
-    verify_set(plan_dir)          # a stale or truncated file of a plan's set: exit 2, before the link
-    sol = Solution.load(plan_dir)
+    sol = _load_plan_set(plan_dir)
     from .flight.params import params_path_for, read_params, set_and_verify
     pf = params_path_for(plan_dir / "mission.plan")
     params = read_params(pf) if pf.is_file() else None
