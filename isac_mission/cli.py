@@ -339,14 +339,7 @@ def check(scenario: Path = typer.Argument(..., help="scenario TOML file"),
     from .planning.feasibility import check_scenario
     sc = _load(scenario)
     check_px4_limits(sc)          # what `plan` refuses for PX4 (uav.max_accel_mps2): exit 2 here too
-    plan_sol = None
-    if plan_dir is not None:
-        if not (plan_dir / "solution.npz").is_file():
-            raise ScenarioError(f"--plan {plan_dir}: no solution.npz there")
-        from .outputs import verify_set
-        from .solution import Solution
-        verify_set(plan_dir)      # a plan folder's set must match its manifest
-        plan_sol = Solution.load(plan_dir)
+    plan_sol = None if plan_dir is None else _load_plan_set(plan_dir)
     report, _ = check_scenario(sc, method=_resolved(method, sc), workers=workers)
     for line in report.lines():
         out.print(line, highlight=False)
@@ -383,10 +376,11 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
                 timeout_s: float | None = None, retries: int = 5, item_timeout_s: float = 1.5,
                 heartbeat_timeout_s: float = 10.0, on_interrupt: str = "rtl",
                 source_system: int = 255, source_component: int = 190, verbose: bool = False,
-                beams=None, replan_opts: dict | None = None):
+                beams=None, replan_opts: dict | None = None, plan=None):
     """Upload (and fly) a mission; with ``record``, log the telemetry to a flight .rrd
     (with ``beams``, an started :class:`~isac_mission.beams.online.OnlineBeams`, in force);
-    with ``replan_opts``, re-plan the rest in flight (:mod:`flight.replan_mission`).
+    with ``replan_opts``, re-plan the rest in flight (:mod:`flight.replan_mission`). ``plan()``,
+    when given, is the plan folder's Solution already checked (``fly``), not read again.
 
     SIGTERM is handled as Ctrl-C (the vehicle is made safe once it may move)."""
     from .flight.link import sigterm_as_interrupt, upload_and_fly
@@ -407,7 +401,7 @@ def fly_mission(plan_path: Path, connect: str, *, start: bool, record: Path | No
         if not (sol_dir / "solution.npz").exists():
             raise ScenarioError(f"--record needs the plan's solution: {sol_dir / 'solution.npz'} "
                                 f"is missing (run `isac-mission plan` into {sol_dir})")
-        recorder = FlightRecorder(record, Solution.load(sol_dir),
+        recorder = FlightRecorder(record, plan() if plan is not None else Solution.load(sol_dir),
                                   start_item_seq=_first_waypoint_seq(plan_path), beams=beams)
 
     def phase(text: str) -> None:
@@ -565,9 +559,11 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
                               replan_timeout)
         replan_opts = dict(threshold=replan_threshold or None, cadence_s=replan_cadence,
                            budget_s=replan_budget, timeout_s=replan_timeout)
-    with _online_beams(plan_dir, beams.value, beams_rate_hz, robust_m, record, verbose) as online:
-        _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
-             source_component, verbose, online, replan_opts)
+    # --offboard and --beams online/nearest both need the plan's Solution: checked and read once
+    plan = functools.cache(lambda: _load_plan_set(plan_dir))
+    with _online_beams(plan, beams.value, beams_rate_hz, robust_m, record, verbose) as online:
+        _fly(plan_dir, plan, connect, offboard, record, rate_hz, timeout, heartbeat_timeout,
+             source_system, source_component, verbose, online, replan_opts)
     if online is not None and not online.solve:
         err.print(f"beams by position: {online.nearest_changes} changes", highlight=False)
     elif online is not None:
@@ -579,8 +575,9 @@ def fly(plan_dir: Path = typer.Argument(..., help="a plan directory (mission.pla
 
 
 @contextlib.contextmanager
-def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, record, verbose: bool):
-    """The started OnlineBeams of ``fly --beams online`` (None for the schedule), closed after."""
+def _online_beams(plan, beams: str, rate_hz: float, robust_m: float, record, verbose: bool):
+    """The started OnlineBeams of ``fly --beams online`` (None for the schedule), closed after;
+    ``plan()`` gives the plan folder's Solution (:func:`_load_plan_set`)."""
     if not (math.isfinite(robust_m) and robust_m >= 0):
         raise ScenarioError(f"--robust-m: must be a radius >= 0 m, got {robust_m:g}")
     if not (math.isfinite(rate_hz) and 0 < rate_hz <= 50):
@@ -595,7 +592,7 @@ def _online_beams(plan_dir: Path, beams: str, rate_hz: float, robust_m: float, r
     if record is None:
         raise ScenarioError(f"--beams {beams}: needs --record (the beams in force are recorded there)")
     from .beams.online import OnlineBeams
-    with OnlineBeams(_load_plan_set(plan_dir), rate_hz=rate_hz, robust_m=robust_m,
+    with OnlineBeams(plan(), rate_hz=rate_hz, robust_m=robust_m,
                      solve=beams == "online") as ob:
         first = ob.start()
         if verbose:
@@ -614,19 +611,19 @@ def _load_plan_set(plan_dir: Path):
     return Solution.load(plan_dir)
 
 
-def _fly(plan_dir, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
+def _fly(plan_dir, plan, connect, offboard, record, rate_hz, timeout, heartbeat_timeout, source_system,
          source_component, verbose, online, replan_opts=None) -> None:
     if not offboard:     # mission mode, as `upload --start` (the link options are checked by fly)
         plan_file = plan_dir / "mission.plan"
         res = fly_mission(plan_file, connect, start=True, record=record, timeout_s=timeout,
                           heartbeat_timeout_s=heartbeat_timeout, source_system=source_system,
                           source_component=source_component, verbose=verbose, beams=online,
-                          replan_opts=replan_opts)
+                          replan_opts=replan_opts, plan=plan if online is not None else None)
         _report_upload(plan_file, connect, res, start=True, record=record)
         return
     from .flight.link import connect as link_connect, sigterm_as_interrupt
     from .flight.offboard import fly_offboard
-    sol = _load_plan_set(plan_dir)
+    sol = plan()
     from .flight.params import params_path_for, read_params, set_and_verify
     pf = params_path_for(plan_dir / "mission.plan")
     params = read_params(pf) if pf.is_file() else None
