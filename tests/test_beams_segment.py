@@ -162,6 +162,38 @@ def test_the_retime_solver_tolerance_keeps_the_segment_optimum():
     assert channel.transmit_power(loose.w, loose.R) <= sc.max_power_w * (1 + 1e-9)
 
 
+def test_a_warm_start_that_misses_the_sensing_rows_is_linearised_as_it_is():
+    """linearise_warm (the beam sets along a PX4 flight): a neighbouring set's beams (1.3 m
+    back on paper.toml, M = 12) miss this set's sensing rows; the first SCA step is then
+    linearised at them as they are (one more conic solve, counted in ``iterations``), and the
+    set keeps sensing and power by the channel model with an objective at least that of the
+    repaired start's SCA within its stop (measured 24.0148 vs 24.0132 bps/Hz). A warm start
+    that meets every row is not touched: the same floats as without."""
+    from isac_mission.beams.fast import unrepaired_warm
+    from isac_mission.beams.location import location_data
+
+    sc = im.load_scenario(ROOT / "missions" / "paper.toml")
+    e = np.array([1.0, 0.0])
+    c1, c2 = np.array([500.0, 500.0]), np.array([501.3, 500.0])
+    p1 = c1 + np.linspace(-0.65, 0.65, 3)[:, None] * e
+    p2 = c2 + np.linspace(-0.65, 0.65, 3)[:, None] * e
+    a = optimize_segment_beams(sc, c1, p1, rtol=1e-3)
+    ld = location_data(bs.segment_scenario(sc, c2, p2), c2)
+    assert unrepaired_warm(ld, (a.w, a.R), sc.max_power_w) is not None     # misses a row
+    plain = optimize_segment_beams(sc, c2, p2, warm=(a.w, a.R), rtol=1e-3)
+    lin = optimize_segment_beams(sc, c2, p2, warm=(a.w, a.R), rtol=1e-3, linearise_warm=True)
+    assert lin.objective >= plain.objective * (1 - 1e-3)
+    assert lin.iterations >= 2                   # the linearised step and the SCA's own
+    assert_allclose(rates_by_hand(sc, p2, lin.w, lin.R).mean(), lin.objective, rtol=1e-9)
+    assert gains_over_thresholds(sc, p2, lin.w, lin.R).min() >= 1.0 - 1e-9
+    assert channel.transmit_power(lin.w, lin.R) <= sc.max_power_w * (1 + 1e-9)
+    own = (plain.w, plain.R)                     # meets every row of this set
+    assert unrepaired_warm(ld, own, sc.max_power_w) is None
+    x = optimize_segment_beams(sc, c2, p2, warm=own, rtol=1e-3, linearise_warm=True)
+    y = optimize_segment_beams(sc, c2, p2, warm=own, rtol=1e-3)
+    assert np.array_equal(x.w, y.w) and np.array_equal(x.R, y.R) and x.iterations == y.iterations
+
+
 @pytest.fixture(scope="module")
 def small_plan():
     sc = im.load_scenario(ROOT / "missions" / "quick.toml").replace(

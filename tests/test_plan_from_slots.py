@@ -124,3 +124,33 @@ def test_an_improvement_walk_keeps_only_what_gains_and_meets_the_sensing_rows(sm
         rows = compiler._set_rows(sc, "isac", flown.q[c * L], pts, pts)
         assert score == compiler._set_score(rows, sc, beams)
         assert score[0] > 0.01 * dict((s[0], s[4]) for s in spec)[c][0] and score[1] >= 1 - 1e-9
+
+
+
+def test_the_walks_from_the_slots_linearise_their_warm_starts_the_improvement_walks_not(
+        small_plan, monkeypatch):
+    """compiler.RETIME_LINEARISE_WARM: the chains from the optimiser's slots (_retime_slot)
+    solve each set with ``linearise_warm`` (segment.optimize_segment_beams); the improvement
+    walks (_improve_walk) keep the repaired start (where a walk stops decides a set's local
+    optimum: on paper_px4 the linearised start stopped one walk a set early, -0.09 %)."""
+    plan, _, _, compiled = small_plan
+    phase, seen = ["?"], []
+    real_solve, real_slot, real_walk = (compiler._solve_at, compiler._retime_slot,
+                                        compiler._improve_walk)
+
+    def solve(*args, **kw):
+        seen.append((phase[0], args[10] if len(args) > 10 else kw.get("linearise_warm", False)))
+        return real_solve(*args, **kw)
+
+    def in_phase(name, fn):
+        def run(item, **kw):
+            phase[0] = name
+            return fn(item, **kw)
+        return run
+
+    monkeypatch.setattr(compiler, "_solve_at", solve)
+    monkeypatch.setattr(compiler, "_retime_slot", in_phase("walk", real_slot))
+    monkeypatch.setattr(compiler, "_improve_walk", in_phase("improve", real_walk))
+    compiler.fly_as_planned(schedule.schedule_frame(plan), compiled, workers=1, plan=plan)
+    assert {lin for ph, lin in seen if ph == "walk"} == {compiler.RETIME_LINEARISE_WARM} == {True}
+    assert {lin for ph, lin in seen if ph == "improve"} <= {False}

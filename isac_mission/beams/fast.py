@@ -225,6 +225,22 @@ class GramProgram:
         return bound, add
 
 
+def unrepaired_warm(ld: LocationData, warm, P: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Physical warm beams (w, R) scaled (power P -> 1, R PSD, within the budget) but not
+    repaired, when they miss a sensing row of ``ld`` (what :meth:`FastMethod.linearised_start`
+    starts from); None without warm beams or sensing rows, or when they meet every row (their
+    repair changes nothing then)."""
+    if warm is None or not ld.sensing:
+        return None
+    w, R = np.asarray(warm[0]) / math.sqrt(P), psd_part(np.asarray(warm[1]) / P)
+    power = channel.transmit_power(w, R)
+    if power > 1.0:
+        w, R = w / math.sqrt(power), R / power
+    if not np.any(channel.beampattern_gains(ld.a, w, R) < ld.t):
+        return None
+    return w, R
+
+
 def _factor(theta: np.ndarray, M: int, total: float) -> np.ndarray:
     """Spectral factor of one beampattern polynomial, robust to solver round-off.
 
@@ -291,10 +307,37 @@ class FastMethod:
         self.full = False            # the next step solves for every beam
         self.force = None            # beams the certificate says to add to the next solve
         self.start_beams = None
+        self.initial = None          # the start's polynomials when :meth:`linearised_start` won
+
+    def linearised_start(self, w: np.ndarray, R: np.ndarray, value: float) -> float | None:
+        """One SCA step linearised at the scaled beams (w, R), which need not meet the sensing
+        rows (the step's own constraints do): the start of the SCA (:meth:`start`) when, made
+        feasible, it beats ``value`` (the repaired start's objective). Returns its objective,
+        or None (not used).
+
+        Why: beams solved metres away (a neighbouring beam set, the last round's position)
+        miss these sensing rows by a few per cent, and their repair mixes in the full-power
+        sensing covariance, which takes power from every user (on paper_px4 a beam set rated
+        29 bps/Hz as it is starts at 17 after it). The surrogate of eqs 19-21 is a lower bound
+        of the rate, tight at its linearisation point whether or not that point is feasible,
+        so the step from the beams as they are lands near their optimum instead.
+        """
+        try:
+            Th = self.prog.step(self.prog.theta(w, R))
+        except SolverFailed:
+            return None
+        fixed = self.prog.repair(Th)
+        if fixed is None:
+            return None
+        v = self.prog.objective(fixed)
+        if not v > value:
+            return None
+        self.initial = fixed
+        return v
 
     def start(self, w: np.ndarray, R: np.ndarray) -> np.ndarray:
         self.start_beams = (w, R)
-        return self.prog.theta(w, R)
+        return self.prog.theta(w, R) if self.initial is None else self.initial
 
     def step(self, Th: np.ndarray) -> np.ndarray:
         return self.prog.step(Th, full=self.full, force=self.force)
@@ -337,6 +380,6 @@ class FastMethod:
     def finish(self, Th: np.ndarray, value: float,
                steps: int) -> tuple[np.ndarray, np.ndarray, float]:
         """Beams (scaled) of the final iterate; raises SolverFailed if the factors fail."""
-        if steps == 0:
+        if steps == 0 and self.initial is None:
             return (*self.start_beams, value)
         return _beams_of(self.prog, self.ld, Th, self.R_full, value)

@@ -29,7 +29,7 @@ from ..conic import RETRY_FIRST_ATTEMPTS, SOLVER_ATTEMPTS
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
-from .fast import FastMethod, GramProgram, _factor
+from .fast import FastMethod, GramProgram, _factor, unrepaired_warm
 from .location import THRESHOLD_MARGIN, BeamResult, _initial_point, _repair, location_data
 from .sca import SCA_MAX_ITER, SCA_RTOL, _sca, optimize_beams
 from .sensing import infeasible_here, min_sensing_power
@@ -80,7 +80,7 @@ class SegmentFastMethod(FastMethod):
     def finish(self, Th: np.ndarray, value: float,
                steps: int) -> tuple[np.ndarray, np.ndarray, float]:
         """Spectral factors of the last iterate, repaired and re-evaluated from the vectors."""
-        if steps == 0:
+        if steps == 0 and self.initial is None:
             return (*self.start_beams, value)
         total = float(Th[:, 0].sum())
         xs = np.array([_factor(t, self.prog.M, total) for t in Th])
@@ -117,7 +117,8 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
                            sensing_positions_m=None, rtol: float = SCA_RTOL,
                            max_iter: int = SCA_MAX_ITER,
                            sensing_cache: SensingCache | None = None,
-                           step_attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> BeamResult:
+                           step_attempts: tuple[dict, ...] = SOLVER_ATTEMPTS,
+                           linearise_warm: bool = False) -> BeamResult:
     """One beam set for a segment: the average weighted sum rate over ``positions_m`` (L, 2)
     [m] maximised subject to the sensing constraint at ``sensing_positions_m`` (default the same
     positions) and the power budget (module docstring).
@@ -135,6 +136,11 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
 
     ``step_attempts``: the conic solver's settings for the SCA steps (:func:`conic.solve_checked`;
     P9 and the P3 fallback keep theirs).
+
+    ``linearise_warm``: when ``warm`` misses this set's sensing rows, the first SCA step is
+    linearised at ``warm`` as it is rather than at its repair
+    (:meth:`fast.FastMethod.linearised_start`; counted in ``iterations``); that step's
+    result starts the SCA if it beats the repaired start. Default off: as before.
     """
     from .schedule import segment_scenario
 
@@ -186,8 +192,12 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
                                           max_iter=max_iter, step_attempts=step_attempts)
     meth = SegmentFastMethod(sc if gamma <= 0 else ssc, ld, pts, R_full,
                              attempts=step_attempts)
+    raw = unrepaired_warm(ld, warm, P) if linearise_warm else None
+    if raw is not None:
+        meth.linearised_start(*raw, best)
     try:
         w, R, best, history, status, converged, it = _sca(meth, w, R, rtol, max_iter, q)
+        it += raw is not None
     except SolverFailed as exc:
         # Robustness over optimality: the point's own P3 (with its sdr fallback) on the
         # segment's sensing rows; its beams are feasible for the segment.

@@ -736,6 +736,11 @@ RETIME_IMPROVE_GAIN = 1e-3
 RETIME_IMPROVE_PASSES = 8
 RETIME_SET_SPACING_M = 3.5
 RETIME_MAX_FACTOR = 4
+#: The walks from the optimiser's slots (:func:`_retime_slot`) linearise a warm start that misses
+#: the set's sensing rows as it is (segment.optimize_segment_beams(linearise_warm=True)): fewer
+#: SCA steps (paper_px4: 333 -> 280). The improvement walks keep the repaired start: where a
+#: walk stops decides a set's local optimum, and there it stopped one walk early (-0.09 %).
+RETIME_LINEARISE_WARM = True
 
 
 def _retime_step_attempts() -> tuple[dict, ...]:
@@ -767,7 +772,7 @@ RETIME_SOLVER_TOL = 1e-6
 
 
 def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: float,
-              rates=None, cache=None):
+              rates=None, cache=None, linearise_warm: bool = False):
     """Beams at ``q`` warm from ``warm``: the segment problem over the positions ``rates`` (with
     sensing at ``seg``; ``cache`` a :class:`beams.segment.SensingCache` carried along the
     chain) when given, else P3 with the sensing constraint on the positions ``seg`` when
@@ -782,7 +787,8 @@ def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: f
             return optimize_segment_beams(sc, q, rates, design=design, warm=warm,
                                           sensing_positions_m=seg, max_iter=max_iter, rtol=rtol,
                                           sensing_cache=cache,
-                                          step_attempts=_retime_step_attempts())
+                                          step_attempts=_retime_step_attempts(),
+                                          linearise_warm=linearise_warm)
         except InfeasibleProblem:
             seg = None
     for s in ((segment_scenario(sc, q, seg),) if seg is not None else ()) + (sc,):
@@ -795,12 +801,14 @@ def _solve_at(q, seg, warm, sc, design: str, method: str, max_iter: int, rtol: f
 
 
 def _solve_from(q, seg, start, fallback, sc, design: str, method: str, max_iter: int,
-                rtol: float, rates=None, cache=None):
+                rtol: float, rates=None, cache=None, linearise_warm: bool = False):
     """:func:`_solve_at` warm from ``start``, again from ``fallback`` if that fails and it is
     another start; None when both fail."""
-    best = _solve_at(q, seg, start, sc, design, method, max_iter, rtol, rates, cache)
+    best = _solve_at(q, seg, start, sc, design, method, max_iter, rtol, rates, cache,
+                     linearise_warm)
     if best is None and start is not fallback:
-        best = _solve_at(q, seg, fallback, sc, design, method, max_iter, rtol, rates, cache)
+        best = _solve_at(q, seg, fallback, sc, design, method, max_iter, rtol, rates, cache,
+                         linearise_warm)
     return best
 
 
@@ -841,7 +849,8 @@ def _retime_slot(item, sc, design: str, method: str, max_iter: int, rtol: float)
 
     def solve(k, warm):
         best = _solve_from(points[k], segments[k], warm, warm0, sc, design, method,
-                           max_iter, rtol, None if rates is None else rates[k], cache)
+                           max_iter, rtol, None if rates is None else rates[k], cache,
+                           RETIME_LINEARISE_WARM)
         return (best.w, best.R) if best is not None else warm
 
     return {int(index[k]): b for k, b in walk_chains(order, warm0, solve).items()}
