@@ -14,6 +14,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Callable, Iterable, Sequence, TypeVar
@@ -131,25 +132,131 @@ def pmap(fn: Callable[[T], R], items: Sequence[T] | Iterable[T], *, workers: int
                 out[i] = fn(x)
                 bar.advance()
             return out
-        for attempt in (1, 2):
-            pool = _pool(workers)
-            futures: dict = {}
-            try:
-                futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
-                for fut in as_completed(futures):
-                    out[futures[fut]] = fut.result()
-                    bar.advance()
-                break
-            except BrokenProcessPool:
-                # A worker died (killed, out of memory): start a fresh pool once.
-                _POOLS.pop(workers, None)
-                if attempt == 2:
-                    raise
-            except BaseException:
-                for f in futures:
-                    f.cancel()
+        with _foreground():
+            return _pool_map(fn, items, workers, out, bar)
+
+
+def _pool_map(fn, items: list, workers: int, out: list, bar: Progress) -> list:
+    """The pool part of :func:`pmap` (``out`` filled in order)."""
+    for attempt in (1, 2):
+        pool = _pool(workers)
+        futures: dict = {}
+        try:
+            futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+            for fut in as_completed(futures):
+                out[futures[fut]] = fut.result()
+                bar.advance()
+            break
+        except BrokenProcessPool:
+            # A worker died (killed, out of memory): start a fresh pool once.
+            _POOLS.pop(workers, None)
+            if attempt == 2:
                 raise
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            raise
     return out
+
+
+# --------------------------------------------------------------------------- background maps
+#: Maps of the pool in progress (:func:`pmap`) and the background maps waiting for them.
+_STATE = {"foreground": 0}
+_LOCK = threading.RLock()
+_WAITING: list["Background"] = []
+
+
+class _foreground:
+    """While a :func:`pmap` uses the pool, :class:`Background` maps start no new items."""
+
+    def __enter__(self) -> None:
+        with _LOCK:
+            _STATE["foreground"] += 1
+
+    def __exit__(self, *exc) -> None:
+        with _LOCK:
+            _STATE["foreground"] -= 1
+            waiting = list(_WAITING) if _STATE["foreground"] == 0 else []
+        for b in waiting:
+            b._feed()
+
+
+class Background:
+    """``[fn(x) for x in items]`` in the kept worker processes *while they would be idle*: at
+    most ``workers`` items in flight, a next one started only when no :func:`pmap` is using the
+    pool (a map's items are queued behind at most one background item per worker). For work
+    known early that the plan needs later, run while this process does serial work (e.g. the
+    straight-flight candidate's round-0 beams during P1's single solves). :meth:`result`
+    returns the results in order (the items not started are then run as a map; the values are
+    those of ``pmap``, which do not depend on where an item ran). One worker: nothing runs
+    before :meth:`result`, which then maps here. :meth:`cancel` starts no more items."""
+
+    def __init__(self, fn: Callable[[T], R], items: Sequence[T] | Iterable[T], *,
+                 workers: int | None = None) -> None:
+        self.fn, self.items = fn, list(items)
+        workers = default_workers() if workers is None else max(1, int(workers))
+        self.workers = min(workers, len(self.items)) if self.items else 1
+        self._futures: dict[int, object] = {}
+        self._next = 0
+        self._cancelled = False
+        self._pool = None
+        if self.workers > 1:
+            self._pool = _pool(self.workers)
+            with _LOCK:
+                _WAITING.append(self)
+            self._feed()
+
+    def _feed(self) -> None:
+        # also called from the executor's thread (a finished item): never starts a pool there
+        with _LOCK:
+            pool = self._pool
+            if self._cancelled or pool is None or _POOLS.get(self.workers, (0, None))[1] is not pool:
+                return
+            running = sum(1 for f in self._futures.values() if not f.done())
+            while (running < self.workers and self._next < len(self.items)
+                   and _STATE["foreground"] == 0):
+                i = self._next
+                self._next += 1
+                fut = pool.submit(self.fn, self.items[i])
+                self._futures[i] = fut
+                running += 1
+                fut.add_done_callback(lambda _f: self._feed())
+            if self._next >= len(self.items) and self in _WAITING:
+                _WAITING.remove(self)
+
+    def done_results(self) -> dict[int, R]:
+        """The results finished so far (index -> value; items that raised left out)."""
+        with _LOCK:
+            futs = dict(self._futures)
+        return {i: f.result() for i, f in futs.items()
+                if f.done() and not f.cancelled() and f.exception() is None}
+
+    def cancel(self) -> None:
+        """Start no more items (those running finish; their results are dropped)."""
+        with _LOCK:
+            self._cancelled = True
+            if self in _WAITING:
+                _WAITING.remove(self)
+
+    def result(self) -> list[R]:
+        """Every item's result, in order; an item's exception propagates (the first)."""
+        with _LOCK:
+            self._cancelled = True           # what is not started yet is mapped below
+            if self in _WAITING:
+                _WAITING.remove(self)
+            futs = dict(self._futures)
+        rest = [i for i in range(len(self.items)) if i not in futs]
+        out: list = [None] * len(self.items)
+        for i, x in zip(rest, pmap(self.fn, [self.items[i] for i in rest], workers=self.workers,
+                                   description="working")):
+            out[i] = x
+        for i, f in futs.items():
+            try:
+                out[i] = f.result()
+            except BrokenProcessPool:
+                _POOLS.pop(self.workers, None)
+                out[i] = self.fn(self.items[i])
+        return out
 
 
 def pmap_beside(fn: Callable[[T], R], items: Sequence[T] | Iterable[T], local: Callable[[], R],

@@ -348,12 +348,15 @@ def with_feasible(sc: Scenario, good: list[Start], bad, gamma: float, method: Me
 
 
 def best_start(sc: Scenario, starts: list[Start], design: str, *, method: Method, workers,
-               warm=None):
+               warm=None, prefetched=None):
     """Beams (P6, cold) at every candidate in one round across processes; the best candidate.
 
     Returns (index, its BeamRound, objectives of all candidates). Ties go to the earlier
     candidate (FHF first). The candidate's beams are those its own benchmark design computes
     (cold P6 with design ``design``), so the start is >= each benchmark by construction.
+    ``prefetched``: a :class:`slots.PrefetchedRound` of one candidate's cold problems (solved
+    in the workers' idle time; the same results), used if that candidate is among the cold
+    ones, else cancelled.
     """
     from .gradients import slot_objectives
     from .slots import beam_round
@@ -364,9 +367,16 @@ def best_start(sc: Scenario, starts: list[Start], design: str, *, method: Method
                            description="P6 beams, round 0")
     cold = starts[1:] if first is not None else starts
     rounds = [first] if first is not None else []
+    solved = None
+    if prefetched is not None:
+        if any(np.array_equal(c.q, prefetched.q) for c in cold):
+            solved = prefetched.solved()
+        else:
+            prefetched.cancel()
     if cold:
         b = beam_round(sc, np.vstack([c.q for c in cold]), design, method=method,
-                       workers=workers, description=f"P6 beams at {len(cold)} candidate start(s)")
+                       workers=workers, description=f"P6 beams at {len(cold)} candidate start(s)",
+                       solved=solved)
         for i in range(len(cold)):
             sl = slice(i * N, (i + 1) * N)
             rounds.append(dataclasses.replace(

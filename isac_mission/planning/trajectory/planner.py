@@ -117,6 +117,7 @@ from ...beams.sensing import shared_solves
 from ...errors import InfeasibleProblem
 from ...model import dynamics, vehicle
 from ...model.scenario import Scenario
+from ...parallel import default_workers
 from ...solution import Solution
 from ..feasibility import (GammaMap, db, gamma_max_map, plan_gamma_map,
                            reachable_mask, require_feasible_endpoints, require_feasible_slots,
@@ -129,7 +130,7 @@ from .gradients import (normalised_gains_and_grad, sensing_multiplier_grad,
                         slot_sensing_ok)
 from .initial import (Start, best_start, choose_hover_point, fly_hover_fly_trajectory,
                       start_candidates, straight_trajectory, with_feasible)
-from .slots import FullPowerSensing, beam_round
+from .slots import FullPowerSensing, PrefetchedRound, beam_round
 from .subproblems import p8_trial, p10_trial
 from .trust_region import (MAX_OUTER, OUTER_RTOL, TR_INIT_FRAC, TR_MIN_FRAC, fixed_beam_loop,
                            reoptimising_loop, sensing_trajectory_step, trajectory_step)
@@ -327,6 +328,34 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
                              "tr_init_m": TR_INIT_FRAC * sc.max_step_m,
                              "tr_min_m": TR_MIN_FRAC * sc.max_step_m}
 
+    # -- dynamics-aware: the straight flight's cold round-0 beams (a candidate start that does
+    # not depend on P1) are solved in the workers' idle time from now on, while this process
+    # does FP2 and P1's single solves (the same results; kinematic plans do not do this)
+    prefetch = None
+    if (sc.max_accel_mps2 is not None and init is None and design in ("isac", "comm-only")
+            and (default_workers() if workers is None else int(workers)) > 1):
+        try:
+            prefetch = PrefetchedRound(scd, straight_trajectory(scd), design, method=method,
+                                       workers=workers)
+        except InfeasibleProblem:
+            prefetch = None
+    try:
+        return _algorithm1_from(sc, scd, design, gamma, method=method, workers=workers,
+                                max_outer=max_outer, outer_rtol=outer_rtol, init=init,
+                                gamma_map=gamma_map, acceptance=acceptance,
+                                extra_starts=extra_starts, extra=extra, timing=timing, t0=t0,
+                                prefetch=prefetch)
+    finally:
+        if prefetch is not None:
+            prefetch.cancel()
+
+
+def _algorithm1_from(sc: Scenario, scd: Scenario, design: str, gamma: float, *, method: Method,
+                     workers, max_outer: int, outer_rtol: float, init, gamma_map, acceptance: str,
+                     extra_starts: dict, extra: dict, timing: dict, t0: float,
+                     prefetch) -> Solution:
+    """:func:`_algorithm1` from FP2 on (``prefetch``: a :class:`slots.PrefetchedRound` of the
+    straight flight or None)."""
     # -- feasibility (FP2): the computation of `check`; a benchmark trajectory is a witness too
     hover = functools.lru_cache(maxsize=None)(
         lambda: _hover_point(scd, design, method, workers, init))
@@ -368,6 +397,8 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
         p, hinfo = hover()
         hinfo = dict(hinfo)
         timing["hover_s"] = hinfo.pop("hover_s", 0.0)
+        if prefetch is not None:
+            prefetch.remember_done()
         starts = start_candidates(scd, p, gamma, method=method, fp2=fp,
                                   extra=[(n, np.asarray(getattr(t, "q", t), float))
                                          for n, t in dict(extra_starts).items()])
@@ -376,7 +407,8 @@ def _algorithm1(sc: Scenario, design: str, *, method: Method, workers, max_outer
     # -- round 0: beams at the initial trajectory (at every candidate; the best one starts)
     if warm is not None and not np.all(slot_sensing_ok(sc, q, warm[0], warm[1], gamma)):
         warm = None
-    k, b, cand_objs = best_start(scd, starts, design, method=method, workers=workers, warm=warm)
+    k, b, cand_objs = best_start(scd, starts, design, method=method, workers=workers, warm=warm,
+                                 prefetched=prefetch if warm is None else None)
     q = starts[k].q
     extra["init"] = {**hinfo, **starts[k].info}
     if len(starts) > 1:

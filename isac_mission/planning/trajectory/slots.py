@@ -74,9 +74,46 @@ def _key(q: np.ndarray, warm) -> bytes:
     return k
 
 
+class PrefetchedRound:
+    """The cold P6 problems of a trajectory started in the workers' idle time
+    (:class:`parallel.Background`) for a later :func:`beam_round` (``solved=``): a round-0
+    candidate known before P1 (the straight flight), solved while this process does P1's
+    single solves. The results are :func:`_slot_beams`' own, so the round is the same."""
+
+    def __init__(self, sc: Scenario, q: np.ndarray, design: str, *, method: Method,
+                 workers: int | None) -> None:
+        from ...parallel import Background
+        self.sc, self.method = sc, method
+        self.q = np.asarray(q, dtype=float)
+        self.keys: list[bytes] = []
+        items = []
+        for n in range(len(self.q)):
+            k = _key(self.q[n], None)
+            if k not in self.keys:
+                self.keys.append(k)
+                items.append((self.q[n], None, known_sensing(sc, self.q[n], method)))
+        self._bg = Background(functools.partial(_slot_beams, sc=sc, method=method,
+                                                design=design), items, workers=workers)
+
+    def remember_done(self) -> None:
+        """The sensing SDPs of the problems solved so far, into this process's shared solves
+        (the candidate's feasibility check needs them next)."""
+        for r in self._bg.done_results().values():
+            if r[5] is not None:
+                remember(self.sc, r[5], self.method)
+
+    def solved(self) -> dict[bytes, tuple]:
+        """{problem key: _slot_beams result} of every problem (waits for them)."""
+        return dict(zip(self.keys, self._bg.result()))
+
+    def cancel(self) -> None:
+        self._bg.cancel()
+
+
 def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fast",
                workers: int | None = None, warm: tuple[np.ndarray, np.ndarray] | None = None,
-               only: np.ndarray | None = None, description: str = "P6 beams") -> BeamRound:
+               only: np.ndarray | None = None, description: str = "P6 beams",
+               solved: dict[bytes, tuple] | None = None) -> BeamRound:
     """P6 at a trajectory: N per-slot P3 problems, across processes (order-preserving).
 
     ``warm`` = (w, R) per slot (or (w, R, sensing_dual)) warm-starts every slot from its own
@@ -84,7 +121,9 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
     (N,) bool restricts the solves to some slots (the others keep ``warm``). Identical problems
     (same position and warm start, e.g. hovering slots) are solved once; the worker processes
     are kept between rounds (:mod:`parallel`), so each compiles its cvxpy problems once.
-    Deterministic: the result does not depend on ``workers``.
+    Deterministic: the result does not depend on ``workers``. ``solved``: {problem key:
+    result} of problems already solved (:class:`PrefetchedRound`), used as they are and
+    counted in ``solved`` as if solved here.
     """
     t0 = time.perf_counter()
     q = np.asarray(q, dtype=float)
@@ -94,20 +133,26 @@ def beam_round(sc: Scenario, q: np.ndarray, design: str, *, method: Method = "fa
         raise ValueError("only= needs warm= beams for the slots that are not solved")
     keys: dict[bytes, int] = {}
     items, which = [], np.full(N, -1)
+    reused: dict[bytes, tuple] = {}          # problems of ``solved`` this round uses
+    given: dict[int, tuple] = {}             # slot -> its result from ``solved``
     for n in np.flatnonzero(todo):
         wm = None if warm is None else (warm[0][n], warm[1][n])
         k = _key(q[n], wm)
+        if solved is not None and k in solved:
+            reused[k] = given[n] = solved[k]
+            continue
         if k not in keys:
             keys[k] = len(items)
             items.append((q[n], wm, known_sensing(sc, q[n], method)))
         which[n] = keys[k]
     fn = functools.partial(_slot_beams, sc=sc, method=method, design=design)
     res = pmap(fn, items, workers=workers, description=description) if items else []
-    for r in res:       # solved in a worker: known to this process's plan from now on
+    for r in res + list(reused.values()):   # solved in a worker: known to this process's plan
         if r[5] is not None:
             remember(sc, r[5], method)
-    slots = ((n, res[which[n]][:5] if which[n] >= 0 else None) for n in range(N))
-    return assemble_round(sc, N, warm, slots, solved=len(items), t0=t0)
+    slots = ((n, res[which[n]][:5] if which[n] >= 0 else
+              given[n][:5] if n in given else None) for n in range(N))
+    return assemble_round(sc, N, warm, slots, solved=len(items) + len(reused), t0=t0)
 
 
 def assemble_round(sc: Scenario, N: int, warm, slots, *, solved: int, t0: float) -> BeamRound:
