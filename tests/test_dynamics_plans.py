@@ -283,6 +283,35 @@ def test_dynamics_aware_hover_search_region_is_where_the_uav_can_stop_and_still_
     assert reachable_at_rest(kin, pts).sum() == reachable_mask_count(kin, pts)
 
 
+def test_a_dynamics_aware_plan_maps_gamma_only_where_a_trajectory_at_rest_at_both_ends_passes():
+    """plan_gamma_map under an acceleration limit: the points with |p - s| + |e - p| above the
+    longest rest-to-rest flight in N - 1 steps (by hand: every step k at most
+    min(V, A dt min(k, N - k)) dt, whatever the direction) are not evaluated (0); the others
+    keep the full map's values; FP2 gives the same answer from both maps. Kinematic scenarios
+    keep the kinematic ellipse."""
+    from isac_mission.planning import feasibility as fz
+    sc = im.load_scenario(ROOT / "missions" / "quick_px4.toml")
+    dt, V, A, N = sc.slot_s, sc.max_speed_mps, sc.plan_accel_mps2, sc.slots
+    pts = sc.search_grid()
+    budget = rest_to_rest_reach_by_hand(N - 1, dt, V, A)
+    want = (np.linalg.norm(pts - sc.start_m, axis=1) + np.linalg.norm(pts - sc.end_m, axis=1)
+            <= budget * (1 + 1e-6))
+    got = fz.passable_at_rest_ends(sc, pts)
+    np.testing.assert_array_equal(got, want)
+    assert 0 < got.sum() < 0.2 * reachable_mask_count(sc, pts)      # 11 of 93 points
+    pruned, was_pruned = fz.plan_gamma_map(sc, workers=1)
+    full = fz.gamma_max_map(sc, workers=1)
+    assert was_pruned
+    flat, ref = pruned.gamma_max.ravel(), full.gamma_max.ravel()
+    np.testing.assert_array_equal(flat[got], ref[got])
+    assert not flat[~got].any()
+    a, b = fz.reachability(sc, pruned), fz.reachability(sc, full)
+    assert (a.witness, a.steps) == (b.witness, b.steps)
+    kin = im.load_scenario(ROOT / "missions" / "quick.toml")
+    kp = kin.search_grid()
+    np.testing.assert_array_equal(fz.passable_at_rest_ends(kin, kp), fz.reachable_mask(kin, kp))
+
+
 def reachable_mask_count(sc, pts) -> int:
     from isac_mission.planning.feasibility import reachable_mask
     return int(reachable_mask(sc, pts).sum())

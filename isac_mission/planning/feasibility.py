@@ -374,13 +374,35 @@ def reachable_mask(sc: Scenario, points: np.ndarray) -> np.ndarray:
             <= budget * (1 + 1e-9) + 1e-6)
 
 
+def passable_at_rest_ends(sc: Scenario, points: np.ndarray) -> np.ndarray:
+    """Under ``max_accel_mps2``: points p (P, 2) a trajectory at rest at both ends can pass,
+    |p - start| + |end - p| <= D_max(N - 1) (:func:`dynamics.max_distance_m` at the planned
+    acceleration, the longest rest-to-rest flight in N - 1 steps: whatever its directions, a
+    trajectory's k-th step is at most min(V, A dt min(k, N - k)) dt long, its speed ramping up
+    from rest and down to rest by at most A dt per step, so its path is no longer);
+    :func:`reachable_mask` without a limit."""
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    ok = reachable_mask(sc, pts)
+    if sc.max_accel_mps2 is None:
+        return ok
+    budget = dynamics.max_distance_m(sc.slots - 1, sc.slot_s, sc.max_speed_mps,
+                                     sc.plan_accel_mps2)
+    return ok & (np.linalg.norm(pts - sc.start_m, axis=1) + np.linalg.norm(pts - sc.end_m, axis=1)
+                 <= budget * (1 + 1e-6) + 1e-6)
+
+
 def plan_gamma_map(sc: Scenario, *, method: Method = "fast",
                    workers: int | None = None) -> tuple[GammaMap, bool]:
     """The Gamma_max map one plan needs: only grid points inside the reachable ellipse
     (:func:`reachable_mask`) are evaluated, the others are set to 0 (infeasible for any
-    Gamma > 0), which does not change FP2 or the graph paths. Returns (map, pruned)."""
+    Gamma > 0), which does not change FP2 or the graph paths. Under an acceleration limit
+    only the points a trajectory at rest at both ends can pass (:func:`passable_at_rest_ends`;
+    paper_px4: 141 of the ellipse's 435): a grid route flown rest to rest per leg within N - 1
+    steps passes such points only (its length is at most D_max(N - 1)), so no route that fits
+    is lost; the shortest-hop route among them may fit where one through all points did not.
+    Returns (map, pruned)."""
     pts = sc.search_grid()
-    reach = reachable_mask(sc, pts)
+    reach = passable_at_rest_ends(sc, pts)
     if reach.all():
         return gamma_max_map(sc, method=method, workers=workers), False
     g = np.zeros(len(pts))
