@@ -24,8 +24,9 @@ Feasibility (FP2, section III-B)
 --------------------------------
 Before Algorithm 1 (Gamma > 0): both endpoints are checked (:func:`require_feasible_endpoints`),
 the Gamma_max map is built once per plan call (``gamma_map=`` reuses one) on the search-grid
-points some trajectory can visit (|p - start| + |p - end| <= (N - 1) V_max dt; the others cannot
-matter), and a shortest-hop path from start to end through Q^h with steps <= V_max dt is
+points some trajectory can visit (|p - start| + |p - end| <= (N - 1) V_max dt, under an acceleration
+limit <= the longest rest-to-rest flight D_max(N - 1), :func:`feasibility.passable_at_rest_ends`;
+the others cannot matter), and a shortest-hop path from start to end through Q^h with steps <= V_max dt is
 searched; when it does not fit, the straight flight and then FHF toward the P1 point are
 witnesses if every slot of theirs is in Q^h (:func:`feasibility.reachability`, the computation
 ``check`` runs too). No witness within N - 1 steps ->
