@@ -231,6 +231,24 @@ class Background:
         return {i: f.result() for i, f in futs.items()
                 if f.done() and not f.cancelled() and f.exception() is None}
 
+    def settled(self) -> dict[int, R]:
+        """Start no more items, wait for those running; the results of every item started
+        (index -> value; an item's exception propagates). The items not started are left to
+        the caller (e.g. in its own map, so that one map's tail, not two, waits on the last)."""
+        with _LOCK:
+            self._cancelled = True
+            if self in _WAITING:
+                _WAITING.remove(self)
+            futs = dict(self._futures)
+        out = {}
+        for i, f in futs.items():
+            try:
+                out[i] = f.result()
+            except BrokenProcessPool:
+                _POOLS.pop(self.workers, None)
+                out[i] = self.fn(self.items[i])
+        return out
+
     def cancel(self) -> None:
         """Start no more items (those running finish; their results are dropped)."""
         with _LOCK:

@@ -38,6 +38,10 @@ def test_one_worker_runs_nothing_before_result_and_errors_propagate():
     c = parallel.Background(math.factorial, range(8), workers=2)
     c.cancel()                                  # no more items start; result() maps the rest
     assert c.result() == [math.factorial(x) for x in range(8)]
+    d = parallel.Background(math.factorial, range(8), workers=2)
+    done = d.settled()                          # what was started, nothing more after
+    assert done and all(v == math.factorial(i) for i, v in done.items())
+    assert d.settled() == done
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +60,10 @@ def test_a_prefetched_round_gives_the_round_it_replaces(dyn):
     both = np.vstack([q_other, q_sf])
     plain = slots.beam_round(dyn, both, "isac", workers=2)
     pre = slots.PrefetchedRound(dyn, q_sf, "isac", method="fast", workers=2)
-    got = slots.beam_round(dyn, both, "isac", workers=2, solved=pre.solved())
+    parallel.pmap(abs, [-1, -2], workers=2)         # a map meanwhile: some problems not started
+    known = pre.solved()
+    assert 0 < len(known) <= len(pre.keys)
+    got = slots.beam_round(dyn, both, "isac", workers=2, solved=known)
     for name in ("w", "R", "iterations", "feasible", "sensing_dual"):
         assert np.array_equal(getattr(got, name), getattr(plain, name)), name
     assert got.solved == plain.solved

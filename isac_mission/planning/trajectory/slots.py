@@ -103,8 +103,9 @@ class PrefetchedRound:
                 remember(self.sc, r[5], self.method)
 
     def solved(self) -> dict[bytes, tuple]:
-        """{problem key: _slot_beams result} of every problem (waits for them)."""
-        return dict(zip(self.keys, self._bg.result()))
+        """{problem key: _slot_beams result} of the problems started (waits for those running;
+        starts no more: the rest are the round's own, solved in its one map)."""
+        return {self.keys[i]: r for i, r in self._bg.settled().items()}
 
     def cancel(self) -> None:
         self._bg.cancel()
