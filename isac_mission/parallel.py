@@ -231,15 +231,16 @@ class Background:
         return {i: f.result() for i, f in futs.items()
                 if f.done() and not f.cancelled() and f.exception() is None}
 
-    def settled(self) -> dict[int, R]:
-        """Start no more items, wait for those running; the results of every item started
-        (index -> value; an item's exception propagates). The items not started are left to
-        the caller (e.g. in its own map, so that one map's tail, not two, waits on the last)."""
+    def _stop(self) -> dict:
+        """Start no more items; the futures of those started (index -> future)."""
         with _LOCK:
             self._cancelled = True
             if self in _WAITING:
                 _WAITING.remove(self)
-            futs = dict(self._futures)
+            return dict(self._futures)
+
+    def _collect(self, futs: dict) -> dict[int, R]:
+        """Each started item's result (a worker that died: the item again, here)."""
         out = {}
         for i, f in futs.items():
             try:
@@ -249,31 +250,26 @@ class Background:
                 out[i] = self.fn(self.items[i])
         return out
 
+    def settled(self) -> dict[int, R]:
+        """Start no more items, wait for those running; the results of every item started
+        (index -> value; an item's exception propagates). The items not started are left to
+        the caller (e.g. in its own map, so that one map's tail, not two, waits on the last)."""
+        return self._collect(self._stop())
+
     def cancel(self) -> None:
         """Start no more items (those running finish; their results are dropped)."""
-        with _LOCK:
-            self._cancelled = True
-            if self in _WAITING:
-                _WAITING.remove(self)
+        self._stop()
 
     def result(self) -> list[R]:
         """Every item's result, in order; an item's exception propagates (the first)."""
-        with _LOCK:
-            self._cancelled = True           # what is not started yet is mapped below
-            if self in _WAITING:
-                _WAITING.remove(self)
-            futs = dict(self._futures)
+        futs = self._stop()                  # what is not started yet is mapped below
         rest = [i for i in range(len(self.items)) if i not in futs]
         out: list = [None] * len(self.items)
         for i, x in zip(rest, pmap(self.fn, [self.items[i] for i in rest], workers=self.workers,
                                    description="working")):
             out[i] = x
-        for i, f in futs.items():
-            try:
-                out[i] = f.result()
-            except BrokenProcessPool:
-                _POOLS.pop(self.workers, None)
-                out[i] = self.fn(self.items[i])
+        for i, x in self._collect(futs).items():
+            out[i] = x
         return out
 
 
