@@ -17,7 +17,8 @@ from ..conic import SOLVER_ATTEMPTS, psd_part, solve_checked
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
-from .location import THRESHOLD_MARGIN, LocationData, _repair, _sensing_mix, scaled_objective
+from .location import (THRESHOLD_MARGIN, LocationData, _repair, _sensing_mix, scaled_objective,
+                       within_power)
 
 #: The fast method's beams (spectral factors of its last iterate) may lose this much (relative)
 #: objective against the iterate itself, through round-off and the final repair.
@@ -232,10 +233,7 @@ def unrepaired_warm(ld: LocationData, warm, P: float) -> tuple[np.ndarray, np.nd
     repair changes nothing then)."""
     if warm is None or not ld.sensing:
         return None
-    w, R = np.asarray(warm[0]) / math.sqrt(P), psd_part(np.asarray(warm[1]) / P)
-    power = channel.transmit_power(w, R)
-    if power > 1.0:
-        w, R = w / math.sqrt(power), R / power
+    w, R = within_power(np.asarray(warm[0]) / math.sqrt(P), np.asarray(warm[1]) / P)
     if not np.any(channel.beampattern_gains(ld.a, w, R) < ld.t):
         return None
     return w, R

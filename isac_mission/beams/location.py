@@ -128,6 +128,16 @@ class BeamResult:
 # Feasibility helpers (scaled units)
 # ---------------------------------------------------------------------------------------------
 
+def within_power(w: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Scaled beams (w, R) with R made PSD and scaled down to power <= 1 (the first part of
+    :func:`_repair`, which the sensing rows then check)."""
+    R = psd_part(R)
+    p = channel.transmit_power(w, R)
+    if p > 1.0:
+        w, R = w / math.sqrt(p), R / p
+    return w, R
+
+
 def _repair(ld: LocationData, w: np.ndarray, R: np.ndarray,
             R_full: np.ndarray | None) -> tuple[np.ndarray, np.ndarray] | None:
     """Make (w, R) exactly feasible: R PSD, power <= 1, gains >= t. None if it cannot.
@@ -137,10 +147,7 @@ def _repair(ld: LocationData, w: np.ndarray, R: np.ndarray,
     the smallest theta that fixes the worst point). Solver outputs need theta ~ 1e-8; warm starts
     from a neighbouring location may need more.
     """
-    R = psd_part(R)
-    p = channel.transmit_power(w, R)
-    if p > 1.0:
-        w, R = w / math.sqrt(p), R / p
+    w, R = within_power(w, R)
     if not ld.sensing:
         return w, R
     gains = channel.beampattern_gains(ld.a, w, R)
