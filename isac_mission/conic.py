@@ -44,6 +44,15 @@ SOLVER_ATTEMPTS: tuple[dict, ...] = (
 #: there at 84 of paper_px4's 101 beam sets along its PX4 flight, and was solved again.
 RETRY_FIRST_ATTEMPTS: tuple[dict, ...] = SOLVER_ATTEMPTS[1:] + SOLVER_ATTEMPTS[:1]
 
+#: The same attempts with the first one's iterative refinement off (same tolerances): the SCA
+#: steps of dynamics-aware plans (:func:`beams.fast.step_attempts`). Clarabel refines every
+#: interior-point step's linear solve by default; on the fast method's SCA steps (M = 12, K = 8,
+#: J = 18) that is ~22 % of a step's time (53 -> 41 ms per step, benchmarks/RESULTS.md, tenth
+#: session) for objectives that agree to ~1e-6 relative. A step that then stops short of
+#: ``optimal`` is solved again by the later attempts, as with SOLVER_ATTEMPTS.
+UNREFINED_FIRST_ATTEMPTS: tuple[dict, ...] = (
+    (dict(SOLVER_ATTEMPTS[0], iterative_refinement_enable=False),) + SOLVER_ATTEMPTS[1:])
+
 
 def embed_functional(v: np.ndarray) -> np.ndarray:
     """Rows F with F . vec(Z) = v^H X v for the embedding above.

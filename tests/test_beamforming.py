@@ -353,3 +353,37 @@ def test_solve_beams_returns_a_consistent_one_slot_solution(quick, tmp_path):
     assert_allclose(gains, back.gains)
     assert_allclose(thr, back.thresholds)
     assert_allclose(back.avg_weighted_sum_rate, sol.avg_weighted_sum_rate)
+
+
+@pytest.mark.parametrize("q", QUICK_POINTS)
+def test_dynamics_aware_sca_steps_skip_iterative_refinement_and_keep_the_optimum(quick, q,
+                                                                               monkeypatch):
+    """A dynamics-aware scenario's SCA steps solve with the first attempt's iterative refinement
+    off (fast.step_attempts, conic.UNREFINED_FIRST_ATTEMPTS: only that key differs); the paper's
+    kinematic scenario keeps conic.SOLVER_ATTEMPTS, the very object (its floats unchanged). From
+    the same cold start both reach the same optimum within the SCA's stop, every constraint
+    holds by the channel model, and the objective never decreases."""
+    from isac_mission import conic
+    from isac_mission.beams import fast
+
+    assert [{k: v for k, v in a.items() if k != "iterative_refinement_enable"}
+            for a in conic.UNREFINED_FIRST_ATTEMPTS] == list(conic.SOLVER_ATTEMPTS)
+    assert conic.UNREFINED_FIRST_ATTEMPTS[0]["iterative_refinement_enable"] is False
+    dyn = quick.replace(max_accel_mps2=3.0)
+    seen = []
+    real = fast.solve_checked
+
+    def recording(problem, what, attempts=conic.SOLVER_ATTEMPTS):
+        seen.append(attempts)
+        return real(problem, what, attempts)
+
+    monkeypatch.setattr(fast, "solve_checked", recording)
+    kin_r = bf.optimize_beams(quick, q, method="fast")
+    assert seen and all(a is conic.SOLVER_ATTEMPTS for a in seen)
+    seen.clear()
+    dyn_r = bf.optimize_beams(dyn, q, method="fast")
+    assert seen and all(a is conic.UNREFINED_FIRST_ATTEMPTS for a in seen)
+    assert dyn_r.converged, dyn_r.status
+    assert np.all(np.diff(dyn_r.history) >= 0), dyn_r.history
+    _check_constraints(dyn, dyn_r)
+    assert_allclose(dyn_r.objective, kin_r.objective, rtol=10 * bf.SCA_RTOL)

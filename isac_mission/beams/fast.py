@@ -13,7 +13,7 @@ import math
 import cvxpy as cp
 import numpy as np
 
-from ..conic import SOLVER_ATTEMPTS, psd_part, solve_checked
+from ..conic import SOLVER_ATTEMPTS, UNREFINED_FIRST_ATTEMPTS, psd_part, solve_checked
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
@@ -29,6 +29,18 @@ FACTOR_RTOL = 1e-6
 #: Frozen beams stay in the total covariance, so the current point remains feasible and the
 #: step cannot lose; a dual certificate (GramProgram.certificate) confirms convergence.
 ACTIVE_FLOOR = 1e-4
+
+
+def step_attempts(sc: Scenario) -> tuple[dict, ...]:
+    """The conic solver's settings for the SCA steps at scenario ``sc``.
+
+    Dynamics-aware plans (``max_accel_mps2`` set) use
+    :data:`conic.UNREFINED_FIRST_ATTEMPTS`: their plan time is a goal (issue 13) and the
+    beams they fly are re-optimised along the predicted flight anyway. The paper's kinematic
+    model keeps :data:`conic.SOLVER_ATTEMPTS`, the settings its figures and reference numbers
+    (benchmarks/figures, tests/data) were computed with, so that they reproduce to the float.
+    """
+    return UNREFINED_FIRST_ATTEMPTS if sc.max_accel_mps2 is not None else SOLVER_ATTEMPTS
 
 
 @functools.lru_cache(maxsize=None)
@@ -85,10 +97,11 @@ class GramProgram:
 
     def __init__(self, sc: Scenario, ld: LocationData, active_set: bool = True,
                  R_full: np.ndarray | None = None,
-                 attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> None:
+                 attempts: tuple[dict, ...] | None = None) -> None:
         self.ld = ld
-        # the conic solver's settings for every SCA step (conic.solve_checked)
-        self.attempts = attempts
+        # the conic solver's settings for every SCA step (conic.solve_checked; None: by the
+        # scenario, :func:`step_attempts`)
+        self.attempts = step_attempts(sc) if attempts is None else attempts
         K, M = ld.g.shape
         self.K, self.M, self.J = K, M, ld.a.shape[0]
         self.T = trigpoly.gram_map(M)

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from ..conic import RETRY_FIRST_ATTEMPTS, SOLVER_ATTEMPTS
+from ..conic import RETRY_FIRST_ATTEMPTS
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
@@ -52,7 +52,7 @@ class SegmentGram(GramProgram):
     """:class:`GramProgram` with the K L rate rows of the segment problem."""
 
     def __init__(self, sc: Scenario, ld, positions_m: np.ndarray, active_set: bool,
-                 R_full: np.ndarray | None, attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> None:
+                 R_full: np.ndarray | None, attempts: tuple[dict, ...] | None = None) -> None:
         super().__init__(sc, ld, active_set, R_full, attempts)
         p = np.asarray(positions_m, dtype=float).reshape(-1, 2)
         L, K, M = p.shape[0], self.K, self.M
@@ -73,7 +73,7 @@ class SegmentFastMethod(FastMethod):
     fallback = None
 
     def __init__(self, sc: Scenario, ld, positions_m: np.ndarray, R_full: np.ndarray | None,
-                 active_set: bool = True, attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> None:
+                 active_set: bool = True, attempts: tuple[dict, ...] | None = None) -> None:
         super().__init__(sc, ld, R_full, active_set)
         self.prog = SegmentGram(sc, ld, positions_m, active_set, R_full, attempts)
 
@@ -117,7 +117,7 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
                            sensing_positions_m=None, rtol: float = SCA_RTOL,
                            max_iter: int = SCA_MAX_ITER,
                            sensing_cache: SensingCache | None = None,
-                           step_attempts: tuple[dict, ...] = SOLVER_ATTEMPTS,
+                           step_attempts: tuple[dict, ...] | None = None,
                            linearise_warm: bool = False) -> BeamResult:
     """One beam set for a segment: the average weighted sum rate over ``positions_m`` (L, 2)
     [m] maximised subject to the sensing constraint at ``sensing_positions_m`` (default the same
@@ -135,7 +135,7 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
     solved). Otherwise P9 is solved as without and the cache keeps its covariance.
 
     ``step_attempts``: the conic solver's settings for the SCA steps (:func:`conic.solve_checked`;
-    P9 and the P3 fallback keep theirs).
+    None: by the scenario, :func:`fast.step_attempts`; P9 and the P3 fallback keep theirs).
 
     ``linearise_warm``: when ``warm`` misses this set's sensing rows, the first SCA step is
     linearised at ``warm`` as it is rather than at its repair
