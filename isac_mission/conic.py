@@ -45,7 +45,7 @@ SOLVER_ATTEMPTS: tuple[dict, ...] = (
 RETRY_FIRST_ATTEMPTS: tuple[dict, ...] = SOLVER_ATTEMPTS[1:] + SOLVER_ATTEMPTS[:1]
 
 #: The same attempts with the first one's iterative refinement off (same tolerances): the SCA
-#: steps of dynamics-aware plans (:func:`beams.fast.step_attempts`). Clarabel refines every
+#: steps of dynamics-aware plans (:func:`beams.location.solver_attempts`). Clarabel refines every
 #: interior-point step's linear solve by default; on the fast method's SCA steps (M = 12, K = 8,
 #: J = 18) that is ~22 % of a step's time (53 -> 41 ms per step, benchmarks/RESULTS.md, tenth
 #: session) for objectives that agree to ~1e-6 relative. A step that then stops short of

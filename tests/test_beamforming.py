@@ -359,7 +359,7 @@ def test_solve_beams_returns_a_consistent_one_slot_solution(quick, tmp_path):
 def test_dynamics_aware_sca_steps_skip_iterative_refinement_and_keep_the_optimum(quick, q,
                                                                                monkeypatch):
     """A dynamics-aware scenario's SCA steps solve with the first attempt's iterative refinement
-    off (fast.step_attempts, conic.UNREFINED_FIRST_ATTEMPTS: only that key differs); the paper's
+    off (location.solver_attempts, conic.UNREFINED_FIRST_ATTEMPTS: only that key differs); the paper's
     kinematic scenario keeps conic.SOLVER_ATTEMPTS, the very object (its floats unchanged). From
     the same cold start both reach the same optimum within the SCA's stop, every constraint
     holds by the channel model, and the objective never decreases."""
@@ -387,3 +387,27 @@ def test_dynamics_aware_sca_steps_skip_iterative_refinement_and_keep_the_optimum
     assert np.all(np.diff(dyn_r.history) >= 0), dyn_r.history
     _check_constraints(dyn, dyn_r)
     assert_allclose(dyn_r.objective, kin_r.objective, rtol=10 * bf.SCA_RTOL)
+
+
+@pytest.mark.parametrize("q", QUICK_POINTS)
+def test_dynamics_aware_sensing_sdp_keeps_gamma_max(quick, q):
+    """The sensing SDP (P9 / FP4) of a dynamics-aware scenario solves with the same settings as
+    its SCA steps (location.solver_attempts: iterative refinement off) and gives the same
+    Gamma_max(q) and the same exactly-met unit thresholds as the kinematic scenario's; within a
+    plan's shared solves each scenario remembers its own result."""
+    from isac_mission import conic
+    from isac_mission.beams import sensing
+
+    dyn = quick.replace(max_accel_mps2=3.0)
+    assert sensing.solver_attempts(dyn) is conic.UNREFINED_FIRST_ATTEMPTS
+    assert sensing.solver_attempts(quick) is conic.SOLVER_ATTEMPTS
+    with sensing.shared_solves():
+        kin_r = sensing.min_sensing_power(quick, q)
+        dyn_r = sensing.min_sensing_power(dyn, q)
+        assert sensing.known_sensing(dyn, q) is dyn_r
+        assert sensing.known_sensing(quick, q) is kin_r
+    assert_allclose(dyn_r.gamma_max, kin_r.gamma_max, rtol=1e-7)
+    a = ch.steering(np.asarray(q, float), dyn.targets_m, dyn.M, dyn.spacing_wavelengths,
+                    dyn.altitude_m)
+    d2 = ch.distances(np.asarray(q, float), dyn.targets_m, dyn.altitude_m) ** 2
+    assert_allclose((ch.quadratic_forms(a, dyn_r.R_unit) / d2).min(), 1.0, rtol=1e-9)

@@ -301,7 +301,7 @@ def test_a_beam_round_in_workers_brings_their_sensing_solves_back(quick, plans):
         for p in q:
             known = sensing.known_sensing(quick, p)
             assert known is not None
-            fresh = sensing._min_sensing_power(quick, p, "fast", sensing.SOLVER_ATTEMPTS)
+            fresh = sensing._min_sensing_power(quick, p, "fast", sensing.solver_attempts(quick))
             assert np.array_equal(known.R_unit, fresh.R_unit)
         full = FullPowerSensing(quick, "fast")(q)
     assert np.array_equal(full, FullPowerSensing(quick, "fast")(q))

@@ -13,11 +13,12 @@ import math
 import cvxpy as cp
 import numpy as np
 
-from ..conic import SOLVER_ATTEMPTS, UNREFINED_FIRST_ATTEMPTS, psd_part, solve_checked
+from ..conic import psd_part, solve_checked
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
 from .location import (THRESHOLD_MARGIN, LocationData, _repair, _sensing_mix, scaled_objective,
+                       solver_attempts,
                        within_power)
 
 #: The fast method's beams (spectral factors of its last iterate) may lose this much (relative)
@@ -29,18 +30,6 @@ FACTOR_RTOL = 1e-6
 #: Frozen beams stay in the total covariance, so the current point remains feasible and the
 #: step cannot lose; a dual certificate (GramProgram.certificate) confirms convergence.
 ACTIVE_FLOOR = 1e-4
-
-
-def step_attempts(sc: Scenario) -> tuple[dict, ...]:
-    """The conic solver's settings for the SCA steps at scenario ``sc``.
-
-    Dynamics-aware plans (``max_accel_mps2`` set) use
-    :data:`conic.UNREFINED_FIRST_ATTEMPTS`: their plan time is a goal (issue 13) and the
-    beams they fly are re-optimised along the predicted flight anyway. The paper's kinematic
-    model keeps :data:`conic.SOLVER_ATTEMPTS`, the settings its figures and reference numbers
-    (benchmarks/figures, tests/data) were computed with, so that they reproduce to the float.
-    """
-    return UNREFINED_FIRST_ATTEMPTS if sc.max_accel_mps2 is not None else SOLVER_ATTEMPTS
 
 
 @functools.lru_cache(maxsize=None)
@@ -100,8 +89,8 @@ class GramProgram:
                  attempts: tuple[dict, ...] | None = None) -> None:
         self.ld = ld
         # the conic solver's settings for every SCA step (conic.solve_checked; None: by the
-        # scenario, :func:`step_attempts`)
-        self.attempts = step_attempts(sc) if attempts is None else attempts
+        # scenario, :func:`location.solver_attempts`)
+        self.attempts = solver_attempts(sc) if attempts is None else attempts
         K, M = ld.g.shape
         self.K, self.M, self.J = K, M, ld.a.shape[0]
         self.T = trigpoly.gram_map(M)
@@ -312,9 +301,10 @@ class FastMethod:
     fallback = "sdr"
 
     def __init__(self, sc: Scenario, ld: LocationData, R_full: np.ndarray | None,
-                 active_set: bool = True) -> None:
+                 active_set: bool = True, prog: GramProgram | None = None) -> None:
         self.ld, self.R_full = ld, R_full
-        self.prog = GramProgram(sc, ld, active_set, R_full)
+        # ``prog``: another problem on the same iterate (:mod:`segment`'s rate rows)
+        self.prog = GramProgram(sc, ld, active_set, R_full) if prog is None else prog
         self.full = False            # the next step solves for every beam
         self.force = None            # beams the certificate says to add to the next solve
         self.start_beams = None

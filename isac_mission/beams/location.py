@@ -13,9 +13,23 @@ from typing import Literal
 
 import numpy as np
 
-from ..conic import psd_part
+from ..conic import SOLVER_ATTEMPTS, UNREFINED_FIRST_ATTEMPTS, psd_part
 from ..model import channel
 from ..model.scenario import Scenario
+
+
+def solver_attempts(sc: Scenario) -> tuple[dict, ...]:
+    """The conic solver's settings for the beam problems at scenario ``sc`` (the SCA steps of
+    :mod:`fast` and :mod:`segment`, the sensing SDP of :mod:`sensing`).
+
+    Dynamics-aware plans (``max_accel_mps2`` set) use
+    :data:`conic.UNREFINED_FIRST_ATTEMPTS`: their plan time is a goal (issue 13) and the
+    beams they fly are re-optimised along the predicted flight anyway. The paper's kinematic
+    model keeps :data:`conic.SOLVER_ATTEMPTS`, the settings its figures and reference numbers
+    (benchmarks/figures, tests/data) were computed with, so that they reproduce to the float.
+    """
+    return UNREFINED_FIRST_ATTEMPTS if sc.max_accel_mps2 is not None else SOLVER_ATTEMPTS
+
 
 #: A beamforming method (``--method``): see :mod:`isac_mission.beams.sca`; ``auto`` is resolved
 #: by :func:`resolve_method` (the one place that decides).

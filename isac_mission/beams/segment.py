@@ -74,8 +74,8 @@ class SegmentFastMethod(FastMethod):
 
     def __init__(self, sc: Scenario, ld, positions_m: np.ndarray, R_full: np.ndarray | None,
                  active_set: bool = True, attempts: tuple[dict, ...] | None = None) -> None:
-        super().__init__(sc, ld, R_full, active_set)
-        self.prog = SegmentGram(sc, ld, positions_m, active_set, R_full, attempts)
+        super().__init__(sc, ld, R_full, active_set,
+                         prog=SegmentGram(sc, ld, positions_m, active_set, R_full, attempts))
 
     def finish(self, Th: np.ndarray, value: float,
                steps: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -135,7 +135,7 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
     solved). Otherwise P9 is solved as without and the cache keeps its covariance.
 
     ``step_attempts``: the conic solver's settings for the SCA steps (:func:`conic.solve_checked`;
-    None: by the scenario, :func:`fast.step_attempts`; P9 and the P3 fallback keep theirs).
+    None: by the scenario, :func:`location.solver_attempts`; P9 and the P3 fallback keep theirs).
 
     ``linearise_warm``: when ``warm`` misses this set's sensing rows, the first SCA step is
     linearised at ``warm`` as it is rather than at its repair

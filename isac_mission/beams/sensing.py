@@ -18,11 +18,11 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from ..conic import SOLVER_ATTEMPTS, embed_functional, psd_part, solve_checked, unembed
+from ..conic import embed_functional, psd_part, solve_checked, unembed
 from ..errors import InfeasibleProblem, SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
-from .location import THRESHOLD_MARGIN, Method, resolve_method
+from .location import THRESHOLD_MARGIN, Method, resolve_method, solver_attempts
 
 
 @functools.lru_cache(maxsize=None)
@@ -141,32 +141,35 @@ def shared_solves():
 
 def _shared(sc: Scenario, q: np.ndarray, method: str, attempts) -> tuple[dict, tuple] | None:
     """The shared results and this solve's key, when a :func:`shared_solves` block of this
-    process is open and the default solver settings are used."""
+    process is open and the scenario's default solver settings are used (part of the key:
+    :func:`location.solver_attempts`)."""
     memo = _SOLVES.get()
-    if memo is None or memo[0] != os.getpid() or attempts is not SOLVER_ATTEMPTS:
+    default = solver_attempts(sc)
+    if memo is None or memo[0] != os.getpid() or attempts is not default:
         return None
     return memo[1], (method, q.tobytes(), sc.M, sc.spacing_wavelengths, sc.altitude_m,
-                     sc.max_power_w, np.ascontiguousarray(sc.targets_m, dtype=float).tobytes())
+                     sc.max_power_w, np.ascontiguousarray(sc.targets_m, dtype=float).tobytes(),
+                     id(default))
 
 
 def known_sensing(sc: Scenario, q, method: Method = "fast") -> SensingResult | None:
     """The result at ``q`` already solved within the open :func:`shared_solves` (None if not,
     or outside one); solves nothing."""
     shared = _shared(sc, np.asarray(q, dtype=float).reshape(2), resolve_method(method, sc.M),
-                     SOLVER_ATTEMPTS)
+                     solver_attempts(sc))
     return None if shared is None else shared[0].get(shared[1])
 
 
 def remember(sc: Scenario, result: SensingResult, method: Method = "fast") -> None:
     """Add a result solved elsewhere (a worker process) to the open :func:`shared_solves`."""
     shared = _shared(sc, np.asarray(result.q, dtype=float).reshape(2),
-                     resolve_method(method, sc.M), SOLVER_ATTEMPTS)
+                     resolve_method(method, sc.M), solver_attempts(sc))
     if shared is not None:
         shared[0].setdefault(shared[1], result)
 
 
 def min_sensing_power(sc: Scenario, q, method: Method = "fast",
-                      attempts: tuple[dict, ...] = SOLVER_ATTEMPTS) -> SensingResult:
+                      attempts: tuple[dict, ...] | None = None) -> SensingResult:
     """FP4 / P9 at ``q``: the cheapest covariance meeting a_j^H R a_j >= d_j^2 for all j.
 
     By homogeneity this one SDP gives FP4 for every Gamma, the P9 optimum
@@ -175,9 +178,12 @@ def min_sensing_power(sc: Scenario, q, method: Method = "fast",
     M x M Gram matrix of the beampattern polynomial, and returns the rank-one R = r r^H of its
     spectral factor r; ``"columns"`` by :func:`min_power_for_gains` (no M x M cone; R_unit of
     rank <= J). ``"auto"`` is resolved by :func:`location.resolve_method`. ``attempts``: the
-    conic solver's settings in order (:func:`conic.solve_checked`).
+    conic solver's settings in order (:func:`conic.solve_checked`; None: the scenario's,
+    :func:`location.solver_attempts`).
     """
     method = resolve_method(method, sc.M)
+    if attempts is None:
+        attempts = solver_attempts(sc)
     q = np.asarray(q, dtype=float).reshape(2)
     shared = _shared(sc, q, method, attempts)
     if shared is not None and shared[1] in shared[0]:

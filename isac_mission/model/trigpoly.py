@@ -20,6 +20,7 @@ of length 2M - 1.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -186,12 +187,14 @@ def half_basis(omega: np.ndarray, antennas: int) -> np.ndarray:
     return np.stack(cols, axis=1)
 
 
+@functools.lru_cache(maxsize=None)
 def gram_map(antennas: int) -> np.ndarray:
     """Matrix T (2M - 1, M^2) with theta = T vec(Q) (column-major) for P = phi^T Q phi.
 
     Computed by exact interpolation: each product phi_a phi_b is a trigonometric polynomial of
     degree <= M - 1, so its coefficients follow from 4M samples by least squares (residual at
-    round-off, checked).
+    round-off, checked). Computed once per M (every beam problem built needs it: ~0.6 ms each,
+    hundreds per plan) and returned read-only, the same array to every caller.
     """
     M = antennas
     om = np.linspace(-np.pi, np.pi, 4 * M + 3, endpoint=False)
@@ -202,4 +205,5 @@ def gram_map(antennas: int) -> np.ndarray:
     if np.abs(B @ T - prods).max() > 1e-10:
         raise ArithmeticError("half-degree products are not in the trigonometric span")
     T[np.abs(T) < 1e-13] = 0.0
+    T.setflags(write=False)
     return T
