@@ -154,3 +154,17 @@ def test_the_walks_from_the_slots_linearise_their_warm_starts_the_improvement_wa
     compiler.fly_as_planned(schedule.schedule_frame(plan), compiled, workers=1, plan=plan)
     assert {lin for ph, lin in seen if ph == "walk"} == {compiler.RETIME_LINEARISE_WARM} == {True}
     assert {lin for ph, lin in seen if ph == "improve"} <= {False}
+
+
+def test_a_schedule_of_one_beam_set_per_slot_ranks_the_candidates_as_the_dense_one(small_plan):
+    """Tied mission candidates are ranked with JUDGE_SUB_SLOTS beam sets per slot along the
+    plan's path (compiler.prepare): judging every candidate left by its flight with those beams
+    chooses the mission that judging them with the dense schedule chooses."""
+    plan, sched, _, _ = small_plan
+    assert compiler.JUDGE_SUB_SLOTS == 1 < sched.diagnostics["beam_sub_slots"]
+    coarse = schedule.with_schedule(plan, compiler.JUDGE_SUB_SLOTS, workers=1)
+    assert coarse.diagnostics["beam_sub_slots"] == compiler.JUDGE_SUB_SLOTS
+    by_coarse, by_dense = compiler.compile_mission(coarse), compiler.compile_mission(sched)
+    assert by_coarse.tolerance_m == by_dense.tolerance_m and by_coarse.params == by_dense.params
+    assert ([(w.east_m, w.north_m) for w in by_coarse.waypoints]
+            == [(w.east_m, w.north_m) for w in by_dense.waypoints])

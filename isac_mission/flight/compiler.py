@@ -643,6 +643,16 @@ def _end_line(p: Prediction) -> str:
             f"(from t = {p.end_rest_s:.2f} s): the saved plan does not end at rest")
 
 
+#: Beam sets per slot of the schedule along the plan's own path that ranks mission candidates
+#: tied on their flight (:func:`prepare`). The ranking compares flights, whose beams are then
+#: solved along the chosen one (:func:`fly_as_planned`); beams that hold over each slot's
+#: interval (the segment problem over it, its sensing rows on it) rank them as the dense
+#: schedule does at a fraction of its solves: paper_px4 (a variant with 3 tied candidates)
+#: chose the same mission with 1 set per slot as with its 5 (25 s -> 5.7 s of judging under
+#: load), and so does quick.toml (tests/test_plan_from_slots.py).
+JUDGE_SUB_SLOTS = 1
+
+
 def prepare(sol: Any, *, workers: int | None = None, method: str = "fast",
             sub_slots: int | None = None) -> tuple[Any, Compiled | None]:
     """Before saving a plan: a dynamics-aware one is compiled and replaced by its predicted PX4
@@ -652,8 +662,9 @@ def prepare(sol: Any, *, workers: int | None = None, method: str = "fast",
     Given the plan, the schedule's beam sets (``sub_slots`` per slot, None = automatic, as
     with_schedule's) are solved along the predicted flight only, from the plan's beams at its
     slots (``plan=`` of :func:`fly_as_planned`): the mission is compiled from the plan's path,
-    and the schedule along the plan's own path is solved only if candidates tied on their
-    flight need its beams to be ranked. ``sub_slots`` = 0: the plan's own slots, per point."""
+    and a schedule along the plan's own path (:data:`JUDGE_SUB_SLOTS` beam sets per slot) is
+    solved only if candidates tied on their flight need beams to be ranked. ``sub_slots`` = 0:
+    the plan's own slots, per point."""
     if not is_dynamics_aware(sol) or sol.diagnostics.get("flown_as") == FLOWN_AS:
         return sol, None
     import time
@@ -671,8 +682,8 @@ def prepare(sol: Any, *, workers: int | None = None, method: str = "fast",
 
         def judge():
             t = time.perf_counter()
-            ranked = schedule.with_schedule(sol, int(frame.diagnostics["beam_sub_slots"]),
-                                            method=method, workers=workers)
+            ranked = schedule.with_schedule(sol, JUDGE_SUB_SLOTS, method=method,
+                                            workers=workers)
             timing["ranking_schedule_s"] = time.perf_counter() - t
             return ranked
 
