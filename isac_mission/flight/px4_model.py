@@ -38,6 +38,7 @@ import numpy as np
 EPS = 1.1920929e-07          # FLT_EPSILON
 #: Navigator period [s] (orb_set_interval 50 ms in Navigator::run).
 NAV_CYCLE_S = 0.05
+_PI_LESS_EPS = math.pi - EPS
 #: Trajectory step [s] (the flight task's rate in the model).
 STEP_S = 0.02
 
@@ -47,20 +48,29 @@ def braking_speed(distance_m: float, end_speed_mps: float, accel: float, jerk: f
     """``computeMaxSpeedFromDistance``: the v with v^2 + (4 a^2 / j) v = 2 a d + v_end^2 (a
     constant deceleration a after 2 a / j, the time to swing the acceleration from +a to -a)."""
     b = 4.0 * accel * accel / jerk
-    c = 2.0 * accel * max(distance_m, 0.0) + end_speed_mps * end_speed_mps
+    d = 0.0 if 0.0 > distance_m else distance_m            # max(distance_m, 0.0)
+    c = 2.0 * accel * d + end_speed_mps * end_speed_mps
     return 0.5 * (-b + math.sqrt(b * b + 4.0 * c))
 
 
 def corner_speed(radius_m: float, interior_rad: float, accel: float, traj_p: float) -> float:
     """``computeMaxSpeedInWaypoint`` with a = P MPC_ACC_HOR: sqrt(P a R tan(alpha / 2)), alpha the
     interior angle (clamped below pi: straight on does not limit; a U-turn gives 0)."""
-    alpha = min(max(interior_rad, 0.0), math.pi - EPS)
-    return math.sqrt(max(traj_p * accel * radius_m * math.tan(alpha / 2.0), 0.0))
+    alpha = 0.0 if 0.0 > interior_rad else interior_rad     # min(max(., 0), pi - EPS)
+    alpha = _PI_LESS_EPS if _PI_LESS_EPS < alpha else alpha
+    c = traj_p * accel * radius_m * math.tan(alpha / 2.0)
+    return math.sqrt(0.0 if 0.0 > c else c)
 
 
 def _unit(x: float, y: float) -> tuple[float, float]:
     n = math.hypot(x, y)
     return (x / n, y / n) if n > EPS else (0.0, 0.0)
+
+
+def _unit_norm(x: float, y: float) -> tuple[float, float, float]:
+    """:func:`_unit` and the norm."""
+    n = math.hypot(x, y)
+    return (x / n, y / n, n) if n > EPS else (0.0, 0.0, n)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,18 +95,37 @@ def start_speed(start, target, nxt, exit_speed: float, cruise: float, radius: fl
 
 def _start_speed(sx: float, sy: float, target, nxt, exit_speed: float, cruise: float,
                  radius: float, acc: float, jerk: float, traj_p: float) -> float:
-    """:func:`start_speed` from (``sx``, ``sy``) with the parameters as numbers: the one
-    implementation, which the flight's every step calls twice (:func:`look_ahead_speed` over
-    (vehicle, target, next)) without building a point list."""
+    """:func:`start_speed` from (``sx``, ``sy``) with the parameters as numbers."""
+    ux, uy, d = _unit_norm(target[0] - sx, target[1] - sy)
+    return _start_speed_at(d, ux, uy, _next_leg(target, nxt, radius), exit_speed, cruise,
+                           radius, acc, jerk, traj_p)
+
+
+def _next_leg(target, nxt, radius: float):
+    """What :func:`start_speed` needs of target -> ``nxt``: the unit vector from ``nxt`` to
+    ``target`` when the vehicle may pass ``target``, None when the legs overlap
+    ("waypoint_overlap": a stop at ``target``). Fixed while the flight's triplet is."""
     d_next = math.hypot(target[0] - nxt[0], target[1] - nxt[1])
+    if d_next > 0.001 and not d_next < radius:
+        return _unit(target[0] - nxt[0], target[1] - nxt[1])
+    return None
+
+
+def _start_speed_at(d: float, ux: float, uy: float, leg, exit_speed: float, cruise: float,
+                    radius: float, acc: float, jerk: float, traj_p: float) -> float:
+    """:func:`start_speed` from a point ``d`` from the target, (``ux``, ``uy``) the unit vector
+    to it, ``leg`` = :func:`_next_leg`: the one implementation, which the flight's every step
+    calls with the distance and direction it has already computed."""
     at_target = 0.0
-    if d_next > 0.001 and not d_next < radius:       # "waypoint_overlap": a stop at target
-        ux, uy = _unit(target[0] - sx, target[1] - sy)
-        vx, vy = _unit(target[0] - nxt[0], target[1] - nxt[1])
-        alpha = math.acos(max(-1.0, min(1.0, ux * vx + uy * vy)))
-        at_target = min(corner_speed(radius, alpha, acc, traj_p), exit_speed, cruise)
-    d = math.hypot(sx - target[0], sy - target[1])
-    return min(cruise, braking_speed(d, at_target, acc, jerk))
+    if leg is not None:                     # Python's min/max spelled out (first of equals)
+        c = ux * leg[0] + uy * leg[1]
+        c = c if c < 1.0 else 1.0
+        alpha = math.acos(c if c > -1.0 else -1.0)
+        at_target = corner_speed(radius, alpha, acc, traj_p)
+        at_target = exit_speed if exit_speed < at_target else at_target
+        at_target = cruise if cruise < at_target else at_target
+    v = braking_speed(d, at_target, acc, jerk)
+    return v if v < cruise else cruise
 
 
 def look_ahead_speed(points, cruise: float, radius: float, p: Px4Params) -> float:
@@ -141,9 +170,10 @@ class _Axis:
     def total(self) -> float:
         return self.T1 + self.T2 + self.T3
 
-    def plan(self, vel_sp: float) -> None:
-        """``updateDurations`` (``updateDurationsMinimizeTotalTime``). Runs twice per model
-        step: written with locals and Python's min/max spelled out (the same values)."""
+    def plan(self, vel_sp: float) -> float:
+        """``updateDurations`` (``updateDurationsMinimizeTotalTime``); returns :attr:`total`.
+        Runs twice per model step: written with locals and Python's min/max spelled out (the
+        same values)."""
         vmax = self.vmax
         v_sp = -vmax if -vmax > vel_sp else vel_sp          # max(vel_sp, -vmax)
         v_sp = vmax if vmax < v_sp else v_sp                # min(., vmax)
@@ -152,35 +182,37 @@ class _Axis:
         a0, v, j = self.a, self.v, self.jerk
         self.a0, self.v0, self.x0 = a0, v, self.x
         v_zero_acc = v
-        if abs(a0) > EPS:                           # computeVelAtZeroAcc
-            tz = abs(a0) / j
-            v_zero_acc = v + a0 * tz - 0.5 * math.copysign(j, a0) * tz * tz
+        if a0 > EPS or a0 < -EPS:                   # computeVelAtZeroAcc (|a0| > EPS)
+            tz = (a0 if a0 > 0.0 else -a0) / j      # abs(a0) / j
+            v_zero_acc = v + a0 * tz - 0.5 * (j if a0 > 0.0 else -j) * tz * tz   # copysign
         diff = v_sp - v_zero_acc
         d = (diff > 0) - (diff < 0) or (a0 > 0) - (a0 < 0)
         self.dir = d
         if d == 0:
             self.T1 = self.T2 = self.T3 = 0.0
-            return
+            return 0.0
         jm = d * j
         dv = v_sp - v
         delta = 2.0 * a0 * a0 + 4.0 * jm * dv       # computeT1 (minimum total time)
         t1 = 0.0
+        a0_jm = a0 / jm
         if delta >= 0.0:
             sd = math.sqrt(delta)
             t1p, t1m = (-a0 + 0.5 * sd) / jm, (-a0 - 0.5 * sd) / jm
-            if t1p >= 0.0 and a0 / jm + t1p >= 0.0:
+            if t1p >= 0.0 and a0_jm + t1p >= 0.0:
                 t1 = t1p
-            elif t1m >= 0.0 and a0 / jm + t1m >= 0.0:
+            elif t1m >= 0.0 and a0_jm + t1m >= 0.0:
                 t1 = t1m
         t1 = _sat_t1(a0, jm, t1, self.acc)
         self.T1 = T1 = 0.0 if 0.0 > t1 else t1
-        T3 = a0 / jm + T1                           # computeT3
+        T3 = a0_jm + T1                             # computeT3
         self.T3 = T3 = 0.0 if 0.0 > T3 else T3
         den = a0 + jm * T1                          # computeT2
         t2 = 0.0
-        if abs(den) > EPS:
+        if den > EPS or den < -EPS:
             t2 = (-0.5 * T1 * T1 * jm - T1 * T3 * jm - T1 * a0 + 0.5 * T3 * T3 * jm - T3 * a0 + dv) / den
-        self.T2 = 0.0 if 0.0 > t2 else t2
+        self.T2 = T2 = 0.0 if 0.0 > t2 else t2
+        return T1 + T2 + T3
 
     def plan_total(self, T: float) -> None:
         """``updateDurationsGivenTotalTime``: the same set-point reached in exactly ``T``."""
@@ -192,40 +224,56 @@ class _Axis:
         b = jm * T - a0
         delta = T * T * jm * jm + 2.0 * T * a0 * jm - a0 * a0 - 4.0 * jm * dv
         t1 = 0.0
+        a0_jm = a0 / jm
         if delta >= 0.0:
             sd = math.sqrt(delta)
             inv = 1.0 / (-2.0 * jm)
             t1p, t1m = (-b + sd) * inv, (-b - sd) * inv
             t1p = 0.0 if 0.0 > t1p else t1p
             t1m = 0.0 if 0.0 > t1m else t1m
-            if t1p + a0 / jm + t1p <= T and a0 / jm + t1p >= 0.0:
+            if t1p + a0_jm + t1p <= T and a0_jm + t1p >= 0.0:
                 t1 = t1p
-            elif t1m + a0 / jm + t1m <= T and a0 / jm + t1m >= 0.0:
+            elif t1m + a0_jm + t1m <= T and a0_jm + t1m >= 0.0:
                 t1 = t1m
         self.T1 = T1 = _sat_t1(a0, jm, t1, self.acc)
-        T3 = a0 / jm + T1
+        T3 = a0_jm + T1
         self.T3 = T3 = 0.0 if 0.0 > T3 else T3
         T2 = T - T1 - T3
         self.T2 = 0.0 if 0.0 > T2 else T2
 
     def advance(self, dt: float) -> None:
-        """``updateTraj``: the state ``t`` into the current plan (the phases T1 at +jerk, T2 at
-        0, T3 at -jerk unrolled: this runs twice per model step)."""
+        """``updateTraj``: the state ``t`` into the current plan: the phases T1 at +jerk, T2 at
+        0, T3 at -jerk, then constant velocity. Runs twice per model step: the phases written
+        out (the same operations as a loop over them, the zero jerk of T2 included)."""
         self.t += dt
         r = self.t
         jm = self.jerk * self.dir
         a, v, x = self.a0, self.v0, self.x0
-        for dur, jj in ((self.T1, jm), (self.T2, 0.0), (self.T3, -jm)):
-            if r <= 0.0:
-                break
-            s = dur if dur < r else r                      # min(r, dur)
-            x += v * s + 0.5 * a * s * s + jj * s * s * s / 6.0
-            v += a * s + 0.5 * jj * s * s
-            a += jj * s
-            r -= s
         if r > 0.0:
-            x += v * r
-            a = 0.0
+            s = self.T1
+            s = s if s < r else r                          # min(r, T1)
+            x += v * s + 0.5 * a * s * s + jm * s * s * s / 6.0
+            v += a * s + 0.5 * jm * s * s
+            a += jm * s
+            r -= s
+            if r > 0.0:
+                s = self.T2
+                s = s if s < r else r
+                x += v * s + 0.5 * a * s * s + 0.0 * s * s * s / 6.0
+                v += a * s + 0.5 * 0.0 * s * s
+                a += 0.0 * s
+                r -= s
+                if r > 0.0:
+                    jj = -jm
+                    s = self.T3
+                    s = s if s < r else r
+                    x += v * s + 0.5 * a * s * s + jj * s * s * s / 6.0
+                    v += a * s + 0.5 * jj * s * s
+                    a += jj * s
+                    r -= s
+                    if r > 0.0:
+                        x += v * r
+                        a = 0.0
         self.a, self.v, self.x = a, v, x
 
 
@@ -321,9 +369,13 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
         k, prev = (1, P[0]) if n > 1 else (0, P[0])
     done = n == 1
     t_in = None if k > 0 else 0.0
-    ft_key, ft_state, ft_wps = None, None, None
-    max_prev = math.hypot(v0e, v0n)
-    ts, xs, ys, vs, vel = [0.0], [ax.x], [ay.x], [math.hypot(v0e, v0n)], [(v0e, v0n)]
+    hypot = math.hypot
+    # the triplet (prev, target, next) and what follows from it alone: recomputed when the
+    # navigator moves on (k or done; prev and the commanded cruise change only with them)
+    seg_k, seg_done = -1, False
+    ft_state = None
+    max_prev = hypot(v0e, v0n)
+    ts, xs, ys, vs, vxs, vys = [0.0], [ax.x], [ay.x], [hypot(v0e, v0n)], [v0e], [v0n]
     t = 0.0
     nav_t = NAV_CYCLE_S
     limit = until_s if until_s is not None else 600.0
@@ -342,7 +394,7 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
                     break
                 tgt = P[k]
                 if t_in is None:
-                    if math.hypot(tgt[0] - ax.x, tgt[1] - ay.x) <= wps[k].radius_m:
+                    if hypot(tgt[0] - ax.x, tgt[1] - ay.x) <= wps[k].radius_m:
                         t_in = t
                         entry[k] = t
                     else:
@@ -358,77 +410,91 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
                     break
                 prev, k, t_in = P[k], k + 1, None
         # ---- flight task: triplet, internal waypoints (FlightTaskAuto)
-        tgt, nxt = P[k], nxt_of(k) if not done else P[k]
-        R = wps[k].radius_m if not (done and land_after) else p.NAV_ACC_RAD
-        if done and land_after:
-            nxt = tgt
+        new_seg = k != seg_k or done != seg_done
+        if new_seg:
+            seg_k, seg_done = k, done
+            tgt, nxt = P[k], nxt_of(k) if not done else P[k]
+            R = wps[k].radius_m if not (done and land_after) else p.NAV_ACC_RAD
+            if done and land_after:
+                nxt = tgt
+            cruise = cruise_cmd if cruise_cmd > EPS else p.MPC_XY_CRUISE
+            cruise = min(cruise, p.MPC_XY_VEL_MAX)
+            prx, pry = prev
+            tgx, tgy = tgt
+            lx, ly = tgx - prx, tgy - pry
+            ll = hypot(lx, ly)
+            if ll > EPS:
+                lux, luy = lx / ll, ly / ll
         pe, pn = ax.x, ay.x
-        lx, ly = tgt[0] - prev[0], tgt[1] - prev[1]
-        ll = math.hypot(lx, ly)
-        state, closest = "none", None
+        state = "none"
         if ll > EPS:
-            ux, uy = lx / ll, ly / ll
-            along = (pe - prev[0]) * ux + (pn - prev[1]) * uy
-            closest = (prev[0] + ux * along, prev[1] + uy * along)
-            if ux * (tgt[0] - pe) + uy * (tgt[1] - pn) < 0.0:
+            along = (pe - prx) * lux + (pn - pry) * luy
+            cx, cy = prx + lux * along, pry + luy * along       # the closest point on the line
+            if lux * (tgx - pe) + luy * (tgy - pn) < 0.0:
                 state = "target_behind"
-            elif along < 0.0 and math.hypot(pe - prev[0], pn - prev[1]) > R:
+            elif along < 0.0 and hypot(pe - prx, pn - pry) > R:
                 state = "previous_infront"
-            elif math.hypot(pe - closest[0], pn - closest[1]) > R:
+            elif hypot(pe - cx, pn - cy) > R:
                 state = "offtrack"
-        key = (k, done, prev)
-        if key != ft_key or state != ft_state or state == "offtrack":
+        if new_seg or state != ft_state or state == "offtrack":
             here = (pe, pn)
-            ft_wps = {"target_behind": (here, tgt, nxt), "previous_infront": (here, prev, tgt),
-                      "offtrack": (here, closest, tgt)}.get(state, (prev, tgt, nxt))
-            ft_key, ft_state = key, state
-        w_prev, w_tgt, w_next = ft_wps
+            if state == "target_behind":
+                w_prev, w_tgt, w_next = here, tgt, nxt
+            elif state == "previous_infront":
+                w_prev, w_tgt, w_next = here, prev, tgt
+            elif state == "offtrack":
+                w_prev, w_tgt, w_next = here, (cx, cy), tgt
+            else:
+                w_prev, w_tgt, w_next = prev, tgt, nxt
+            ft_state = state
+            wtx, wty = w_tgt
+            # look_ahead_speed over (vehicle, target, next), a stop at next: next's part
+            # (target -> next) is fixed with the triplet, the vehicle's part per step below
+            exit_speed = _start_speed(wtx, wty, w_next, w_next, 0.0, cruise, R, acc, jerk,
+                                      traj_p)
+            leg = _next_leg(w_tgt, w_next, R)
         # ---- PositionSmoothing: velocity set-point
-        cruise = cruise_cmd if cruise_cmd > EPS else p.MPC_XY_CRUISE
-        cruise = min(cruise, p.MPC_XY_VEL_MAX)
-        dxt, dyt = w_tgt[0] - pe, w_tgt[1] - pn
+        dxt, dyt = wtx - pe, wty - pn
+        # _unit(dxt, dyt) and its norm: the direction to the target, the look-ahead's distance
+        dt_m = hypot(dxt, dyt)
+        utx, uty = (dxt / dt_m, dyt / dt_m) if dt_m > EPS else (0.0, 0.0)
         vx, vy = ax.v, ay.v
         turning = False
-        if math.hypot(vx, vy) > 0.2 and math.hypot(dxt, dyt) > R:
-            uvx, uvy = _unit(vx, vy)
-            utx, uty = _unit(dxt, dyt)
-            turning = uvx * utx + uvy * uty < 0.98
-        cp = w_tgt
+        v_m = hypot(vx, vy)
+        if v_m > 0.2 and dt_m > R:
+            turning = (vx / v_m) * utx + (vy / v_m) * uty < 0.98
+        speed = _start_speed_at(dt_m, utx, uty, leg, exit_speed, cruise, R, acc, jerk, traj_p)
+        ux, uy = utx, uty
         if turning:                                # _getL1Point (v1.14-v1.16: no overshoot guard)
-            qx, qy = w_tgt[0] - w_prev[0], w_tgt[1] - w_prev[1]
-            ql = math.hypot(qx, qy)
+            speed = min(max_prev, speed)
+            qx, qy = wtx - w_prev[0], wty - w_prev[1]
+            ql = hypot(qx, qy)
             if ql > EPS:
-                ux, uy = qx / ql, qy / ql
-                along = (pe - w_prev[0]) * ux + (pn - w_prev[1]) * uy
-                cx, cy = w_prev[0] + ux * along, w_prev[1] + uy * along
-                cross = math.hypot(cx - pe, cy - pn)
+                qux, quy = qx / ql, qy / ql
+                along = (pe - w_prev[0]) * qux + (pn - w_prev[1]) * quy
+                cx, cy = w_prev[0] + qux * along, w_prev[1] + quy * along
+                cross = hypot(cx - pe, cy - pn)
                 l1 = max(R, 5.0)
                 at = math.sqrt(l1 * l1 - cross * cross) if l1 > cross else 0.0
-                cp = (cx + at * ux, cy + at * uy)
-        # look_ahead_speed over (vehicle, target, next): a stop at next
-        speed = _start_speed(w_tgt[0], w_tgt[1], w_next, w_next, 0.0, cruise, R, acc, jerk,
-                             traj_p)
-        speed = _start_speed(pe, pn, w_tgt, w_next, speed, cruise, R, acc, jerk, traj_p)
-        if turning:
-            speed = min(max_prev, speed)
+                ux, uy = _unit(cx + at * qux - pe, cy + at * quy - pn)
         else:
             max_prev = speed
-        ux, uy = _unit(cp[0] - pe, cp[1] - pn)
         # ---- integrate along the previous plan, then re-plan (v1.14-v1.16 order)
         ax.advance(step_s)
         ay.advance(step_s)
-        ax.plan(ux * speed)
-        ay.plan(uy * speed)
-        tx, ty = ax.T1 + ax.T2 + ax.T3, ay.T1 + ay.T2 + ay.T3        # _Axis.total
+        tx = ax.plan(ux * speed)
+        ty = ay.plan(uy * speed)
         longest, other, lt, ot = (ax, ay, tx, ty) if tx >= ty else (ay, ax, ty, tx)
         if lt > EPS and ot < lt:
             other.plan_total(lt)
         ts.append(t)
         xs.append(ax.x)
         ys.append(ay.x)
-        v = math.hypot(ax.v, ay.v)
+        vx, vy = ax.v, ay.v
+        v = hypot(vx, vy)
         vs.append(v)
-        vel.append((ax.v, ay.v))
+        vxs.append(vx)
+        vys.append(vy)
         if done and until_s is None:
             stopped_for = stopped_for + step_s if v < 1e-3 else 0.0
             if stopped_for >= 0.2:
@@ -445,4 +511,5 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
         if sel.any():
             d = np.hypot(Q[sel, 0] - P[i][0], Q[sel, 1] - P[i][1])
             passed[i] = T[sel][int(np.argmin(d))]
-    return ModelFlight(T, Q, np.array(vs), entry, reached, passed, np.array(vel))
+    return ModelFlight(T, Q, np.array(vs), entry, reached, passed,
+                       np.column_stack([vxs, vys]))
