@@ -152,8 +152,8 @@ def _sat_t1(a0: float, jm: float, t1: float, acc_max: float) -> float:
 class _Axis:
     """One axis of ``VelocitySmoothing``: plan (T1, T2, T3) to a velocity set-point, integrate."""
 
-    __slots__ = ("a", "v", "x", "a0", "v0", "x0", "T1", "T2", "T3", "t", "dir", "vel_sp",
-                 "jerk", "acc", "vmax")
+    __slots__ = ("a", "v", "x", "a0", "v0", "x0", "T1", "T2", "T3", "dir", "vel_sp", "jerk",
+                 "acc", "vmax")
 
     def __init__(self, x: float, jerk: float, acc: float, vmax: float, v: float = 0.0):
         self.jerk, self.acc, self.vmax = jerk, acc, vmax
@@ -162,7 +162,7 @@ class _Axis:
         self.x = x
         self.a0, self.v0 = 0.0, v
         self.x0 = x
-        self.T1 = self.T2 = self.T3 = self.t = 0.0
+        self.T1 = self.T2 = self.T3 = 0.0
         self.dir = 0
         self.vel_sp = 0.0
 
@@ -170,17 +170,49 @@ class _Axis:
     def total(self) -> float:
         return self.T1 + self.T2 + self.T3
 
-    def plan(self, vel_sp: float) -> float:
-        """``updateDurations`` (``updateDurationsMinimizeTotalTime``); returns :attr:`total`.
-        Runs twice per model step: written with locals and Python's min/max spelled out (the
-        same values)."""
+    def step(self, dt: float, vel_sp: float) -> float:
+        """``updateTraj`` by ``dt`` along the current plan (the phases T1 at +jerk, T2 at 0, T3
+        at -jerk, then constant velocity), then ``updateDurations``
+        (``updateDurationsMinimizeTotalTime``) to ``vel_sp`` from there (v1.14-v1.16's order);
+        returns :attr:`total`. Runs twice per model step: one method, with locals and Python's
+        min/max spelled out (the same values); every plan starts at the state it is made at,
+        so the time into it is ``dt``."""
+        r = dt
+        jm = self.jerk * self.dir
+        a, v, x = self.a0, self.v0, self.x0
+        if r > 0.0:
+            s = self.T1
+            s = s if s < r else r                          # min(r, T1)
+            x += v * s + 0.5 * a * s * s + jm * s * s * s / 6.0
+            v += a * s + 0.5 * jm * s * s
+            a += jm * s
+            r -= s
+            if r > 0.0:
+                s = self.T2                                # (the zero jerk's terms kept)
+                s = s if s < r else r
+                x += v * s + 0.5 * a * s * s + 0.0 * s * s * s / 6.0
+                v += a * s + 0.5 * 0.0 * s * s
+                a += 0.0 * s
+                r -= s
+                if r > 0.0:
+                    jj = -jm
+                    s = self.T3
+                    s = s if s < r else r
+                    x += v * s + 0.5 * a * s * s + jj * s * s * s / 6.0
+                    v += a * s + 0.5 * jj * s * s
+                    a += jj * s
+                    r -= s
+                    if r > 0.0:
+                        x += v * r
+                        a = 0.0
+        self.a, self.v, self.x = a, v, x
+        # ---- re-plan from (a, v, x)
         vmax = self.vmax
         v_sp = -vmax if -vmax > vel_sp else vel_sp          # max(vel_sp, -vmax)
         v_sp = vmax if vmax < v_sp else v_sp                # min(., vmax)
         self.vel_sp = v_sp
-        self.t = 0.0
-        a0, v, j = self.a, self.v, self.jerk
-        self.a0, self.v0, self.x0 = a0, v, self.x
+        a0, j = a, self.jerk
+        self.a0, self.v0, self.x0 = a0, v, x
         v_zero_acc = v
         if a0 > EPS or a0 < -EPS:                   # computeVelAtZeroAcc (|a0| > EPS)
             tz = (a0 if a0 > 0.0 else -a0) / j      # abs(a0) / j
@@ -240,42 +272,6 @@ class _Axis:
         self.T3 = T3 = 0.0 if 0.0 > T3 else T3
         T2 = T - T1 - T3
         self.T2 = 0.0 if 0.0 > T2 else T2
-
-    def advance(self, dt: float) -> None:
-        """``updateTraj``: the state ``t`` into the current plan: the phases T1 at +jerk, T2 at
-        0, T3 at -jerk, then constant velocity. Runs twice per model step: the phases written
-        out (the same operations as a loop over them, the zero jerk of T2 included)."""
-        self.t += dt
-        r = self.t
-        jm = self.jerk * self.dir
-        a, v, x = self.a0, self.v0, self.x0
-        if r > 0.0:
-            s = self.T1
-            s = s if s < r else r                          # min(r, T1)
-            x += v * s + 0.5 * a * s * s + jm * s * s * s / 6.0
-            v += a * s + 0.5 * jm * s * s
-            a += jm * s
-            r -= s
-            if r > 0.0:
-                s = self.T2
-                s = s if s < r else r
-                x += v * s + 0.5 * a * s * s + 0.0 * s * s * s / 6.0
-                v += a * s + 0.5 * 0.0 * s * s
-                a += 0.0 * s
-                r -= s
-                if r > 0.0:
-                    jj = -jm
-                    s = self.T3
-                    s = s if s < r else r
-                    x += v * s + 0.5 * a * s * s + jj * s * s * s / 6.0
-                    v += a * s + 0.5 * jj * s * s
-                    a += jj * s
-                    r -= s
-                    if r > 0.0:
-                        x += v * r
-                        a = 0.0
-        self.a, self.v, self.x = a, v, x
-
 
 # --------------------------------------------------------------------------- the flight
 @dataclasses.dataclass(frozen=True)
@@ -384,7 +380,8 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
         t += step_s
         # ---- navigator (20 Hz)
         if t >= nav_t - 1e-9:
-            nav_t = max(nav_t + NAV_CYCLE_S, t)
+            nav_t += NAV_CYCLE_S
+            nav_t = t if t > nav_t else nav_t      # max(nav_t + NAV_CYCLE_S, t)
             if pending_do is not None:             # applied, the DO item reached, next made current
                 cruise_cmd = pending_do
                 pending_do = None
@@ -480,13 +477,13 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
         else:
             max_prev = speed
         # ---- integrate along the previous plan, then re-plan (v1.14-v1.16 order)
-        ax.advance(step_s)
-        ay.advance(step_s)
-        tx = ax.plan(ux * speed)
-        ty = ay.plan(uy * speed)
-        longest, other, lt, ot = (ax, ay, tx, ty) if tx >= ty else (ay, ax, ty, tx)
-        if lt > EPS and ot < lt:
-            other.plan_total(lt)
+        tx = ax.step(step_s, ux * speed)
+        ty = ay.step(step_s, uy * speed)
+        if tx >= ty:                               # the other axis timed to the longer
+            if tx > EPS and ty < tx:
+                ay.plan_total(tx)
+        elif ty > EPS and tx < ty:
+            ax.plan_total(ty)
         ts.append(t)
         xs.append(ax.x)
         ys.append(ay.x)
