@@ -150,18 +150,17 @@ def _sat_t1(a0: float, jm: float, t1: float, acc_max: float) -> float:
 
 
 class _Axis:
-    """One axis of ``VelocitySmoothing``: plan (T1, T2, T3) to a velocity set-point, integrate."""
+    """One axis of ``VelocitySmoothing``: plan (T1, T2, T3) to a velocity set-point, integrate.
+    The state (a, v, x) is where the current plan starts: the model re-plans at every state
+    it integrates to (:meth:`step`)."""
 
-    __slots__ = ("a", "v", "x", "a0", "v0", "x0", "T1", "T2", "T3", "dir", "vel_sp", "jerk",
-                 "acc", "vmax")
+    __slots__ = ("a", "v", "x", "T1", "T2", "T3", "dir", "vel_sp", "jerk", "acc", "vmax")
 
     def __init__(self, x: float, jerk: float, acc: float, vmax: float, v: float = 0.0):
         self.jerk, self.acc, self.vmax = jerk, acc, vmax
         self.a = 0.0
         self.v = v
         self.x = x
-        self.a0, self.v0 = 0.0, v
-        self.x0 = x
         self.T1 = self.T2 = self.T3 = 0.0
         self.dir = 0
         self.vel_sp = 0.0
@@ -179,7 +178,7 @@ class _Axis:
         so the time into it is ``dt``."""
         r = dt
         jm = self.jerk * self.dir
-        a, v, x = self.a0, self.v0, self.x0
+        a, v, x = self.a, self.v, self.x
         if r > 0.0:
             s = self.T1
             s = s if s < r else r                          # min(r, T1)
@@ -212,7 +211,6 @@ class _Axis:
         v_sp = vmax if vmax < v_sp else v_sp                # min(., vmax)
         self.vel_sp = v_sp
         a0, j = a, self.jerk
-        self.a0, self.v0, self.x0 = a0, v, x
         v_zero_acc = v
         if a0 > EPS or a0 < -EPS:                   # computeVelAtZeroAcc (|a0| > EPS)
             tz = (a0 if a0 > 0.0 else -a0) / j      # abs(a0) / j
