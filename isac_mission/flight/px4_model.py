@@ -368,8 +368,9 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
     # navigator moves on (k or done; prev and the commanded cruise change only with them)
     seg_k, seg_done = -1, False
     ft_state = None
-    max_prev = hypot(v0e, v0n)
-    ts, xs, ys, vs, vxs, vys = [0.0], [ax.x], [ay.x], [hypot(v0e, v0n)], [v0e], [v0n]
+    max_prev = v = hypot(v0e, v0n)
+    vx, vy = v0e, v0n
+    ts, xs, ys, vs, vxs, vys = [0.0], [ax.x], [ay.x], [v], [vx], [vy]
     t = 0.0
     nav_t = NAV_CYCLE_S
     limit = until_s if until_s is not None else 600.0
@@ -452,12 +453,13 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
         dxt, dyt = wtx - pe, wty - pn
         # _unit(dxt, dyt) and its norm: the direction to the target, the look-ahead's distance
         dt_m = hypot(dxt, dyt)
-        utx, uty = (dxt / dt_m, dyt / dt_m) if dt_m > EPS else (0.0, 0.0)
-        vx, vy = ax.v, ay.v
+        if dt_m > EPS:
+            utx, uty = dxt / dt_m, dyt / dt_m
+        else:
+            utx = uty = 0.0
         turning = False
-        v_m = hypot(vx, vy)
-        if v_m > 0.2 and dt_m > R:
-            turning = (vx / v_m) * utx + (vy / v_m) * uty < 0.98
+        if v > 0.2 and dt_m > R:                  # (vx, vy, v): the velocity, recorded below
+            turning = (vx / v) * utx + (vy / v) * uty < 0.98
         speed = _start_speed_at(dt_m, utx, uty, leg, exit_speed, cruise, R, acc, jerk, traj_p)
         ux, uy = utx, uty
         if turning:                                # _getL1Point (v1.14-v1.16: no overshoot guard)
