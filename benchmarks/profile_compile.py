@@ -101,7 +101,8 @@ def main() -> None:
     for r in range(args.repeats):
         c0 = time.process_time()
         _run(frame)
-        print(f"16 candidates: {time.process_time() - c0:.3f} CPU s (repeat {r + 1}; load {load()})")
+        cpu = time.process_time() - c0
+        print(f"16 candidates: {cpu:.3f} CPU s (repeat {r + 1}; load {load()})")
     if args.profile:
         pr = cProfile.Profile()
         pr.enable()

@@ -271,6 +271,7 @@ class _Axis:
         T2 = T - T1 - T3
         self.T2 = 0.0 if 0.0 > T2 else T2
 
+
 # --------------------------------------------------------------------------- the flight
 @dataclasses.dataclass(frozen=True)
 class MissionWaypoint:
@@ -452,15 +453,15 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
         # ---- PositionSmoothing: velocity set-point
         dxt, dyt = wtx - pe, wty - pn
         # _unit(dxt, dyt) and its norm: the direction to the target, the look-ahead's distance
-        dt_m = hypot(dxt, dyt)
-        if dt_m > EPS:
-            utx, uty = dxt / dt_m, dyt / dt_m
+        d_tgt_m = hypot(dxt, dyt)
+        if d_tgt_m > EPS:
+            utx, uty = dxt / d_tgt_m, dyt / d_tgt_m
         else:
             utx = uty = 0.0
         turning = False
-        if v > 0.2 and dt_m > R:                  # (vx, vy, v): the velocity, recorded below
+        if v > 0.2 and d_tgt_m > R:            # (vx, vy, v): the velocity, recorded below
             turning = (vx / v) * utx + (vy / v) * uty < 0.98
-        speed = _start_speed_at(dt_m, utx, uty, leg, exit_speed, cruise, R, acc, jerk, traj_p)
+        speed = _start_speed_at(d_tgt_m, utx, uty, leg, exit_speed, cruise, R, acc, jerk, traj_p)
         ux, uy = utx, uty
         if turning:                                # _getL1Point (v1.14-v1.16: no overshoot guard)
             speed = min(max_prev, speed)
