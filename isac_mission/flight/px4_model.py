@@ -505,9 +505,11 @@ def fly(wps: list[MissionWaypoint], params: Px4Params, *, until_s: float | None 
     for i in range(1, n):
         lo = reached[i - 1] if np.isfinite(reached[i - 1]) else 0.0
         hi = reached[i + 1] if i + 1 < n and np.isfinite(reached[i + 1]) else T[-1]
-        sel = (T >= lo - 1e-9) & (T <= hi + 1e-9)
-        if sel.any():
-            d = np.hypot(Q[sel, 0] - P[i][0], Q[sel, 1] - P[i][1])
-            passed[i] = T[sel][int(np.argmin(d))]
+        # the steps with lo - 1e-9 <= T <= hi + 1e-9: a run of them (T increases)
+        a = int(np.searchsorted(T, lo - 1e-9, side="left"))
+        b = int(np.searchsorted(T, hi + 1e-9, side="right"))
+        if b > a:
+            d = np.hypot(Q[a:b, 0] - P[i][0], Q[a:b, 1] - P[i][1])
+            passed[i] = T[a + int(np.argmin(d))]
     return ModelFlight(T, Q, np.array(vs), entry, reached, passed,
                        np.column_stack([vxs, vys]))
