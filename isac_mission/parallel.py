@@ -132,8 +132,7 @@ def pmap(fn: Callable[[T], R], items: Sequence[T] | Iterable[T], *, workers: int
                 out[i] = fn(x)
                 bar.advance()
             return out
-        with _foreground():
-            return _pool_map(fn, items, workers, out, bar)
+        return _pool_map(fn, items, workers, out, bar)
 
 
 def _pool_map(fn, items: list, workers: int, out: list, bar: Progress) -> list:
@@ -142,10 +141,12 @@ def _pool_map(fn, items: list, workers: int, out: list, bar: Progress) -> list:
         pool = _pool(workers)
         futures: dict = {}
         try:
-            futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
-            for fut in as_completed(futures):
-                out[futures[fut]] = fut.result()
-                bar.advance()
+            with _foreground(len(items)) as fg:
+                futures = {pool.submit(fn, x): i for i, x in enumerate(items)}
+                for fut in as_completed(futures):
+                    out[futures[fut]] = fut.result()
+                    bar.advance()
+                    fg.finished_one()
             break
         except BrokenProcessPool:
             # A worker died (killed, out of memory): start a fresh pool once.
@@ -167,24 +168,43 @@ _WAITING: list["Background"] = []
 
 
 class _foreground:
-    """While a :func:`pmap` uses the pool, :class:`Background` maps start no new items."""
+    """A :func:`pmap`'s ``items`` pending in the pool (submitted, not finished; default: as many
+    as fill any pool): :class:`Background` maps start items only in the workers they leave
+    free, e.g. beside P1's single solves (one item), or at a map's tail."""
 
-    def __enter__(self) -> None:
+    def __init__(self, items: int = 1 << 30) -> None:
+        self.left = int(items)
+
+    def __enter__(self) -> "_foreground":
         with _LOCK:
-            _STATE["foreground"] += 1
+            _STATE["foreground"] += self.left
+        return self
+
+    def finished_one(self) -> None:
+        with _LOCK:
+            if self.left > 0:
+                self.left -= 1
+                _STATE["foreground"] -= 1
+        _feed_waiting()
 
     def __exit__(self, *exc) -> None:
         with _LOCK:
-            _STATE["foreground"] -= 1
-            waiting = list(_WAITING) if _STATE["foreground"] == 0 else []
-        for b in waiting:
-            b._feed()
+            _STATE["foreground"] -= self.left
+            self.left = 0
+        _feed_waiting()
+
+
+def _feed_waiting() -> None:
+    with _LOCK:
+        waiting = list(_WAITING)
+    for b in waiting:
+        b._feed()
 
 
 class Background:
     """``[fn(x) for x in items]`` in the kept worker processes *while they would be idle*: at
-    most ``workers`` items in flight, a next one started only when no :func:`pmap` is using the
-    pool (a map's items are queued behind at most one background item per worker). For work
+    most ``workers`` items in flight, less the items a :func:`pmap` has pending in the pool (a
+    map's items are queued behind at most one background item per worker). For work
     known early that the plan needs later, run while this process does serial work (e.g. the
     straight-flight candidate's round-0 beams during P1's single solves). :meth:`result`
     returns the results in order (the items not started are then run as a map; the values are
@@ -213,8 +233,8 @@ class Background:
             if self._cancelled or pool is None or _POOLS.get(self.workers, (0, None))[1] is not pool:
                 return
             running = sum(1 for f in self._futures.values() if not f.done())
-            while (running < self.workers and self._next < len(self.items)
-                   and _STATE["foreground"] == 0):
+            while (running < self.workers - _STATE["foreground"]
+                   and self._next < len(self.items)):
                 i = self._next
                 self._next += 1
                 fut = pool.submit(self.fn, self.items[i])

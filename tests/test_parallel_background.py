@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -26,6 +27,23 @@ def test_no_background_item_starts_while_a_map_uses_the_pool():
         assert not b._futures                               # held back while the map runs
     assert b._futures                                        # fed once the map is done
     assert b.result() == [math.factorial(x) for x in range(6)]
+
+
+def test_background_items_start_only_in_the_workers_a_map_leaves_free():
+    """A map with one item pending on a 2-worker pool leaves one worker to the background
+    (P1's single solves); with two pending, none; as the map's items finish, the rest start."""
+    parallel.pmap(abs, [-1, -2], workers=2)                  # the pool up
+    slow = [0.4] * 4                      # items that cannot finish while the test looks
+    with parallel._foreground(2) as fg:
+        b = parallel.Background(time.sleep, slow, workers=2)
+        assert not b._futures
+        fg.finished_one()                                    # one of the map's items done
+        assert len(b._futures) == 1
+    assert b.result() == [None] * 4
+    with parallel._foreground(1):
+        b = parallel.Background(time.sleep, slow, workers=2)
+        assert len(b._futures) == 1                          # beside the map's one item
+    assert b.result() == [None] * 4
 
 
 def test_one_worker_runs_nothing_before_result_and_errors_propagate():
