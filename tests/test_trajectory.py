@@ -540,3 +540,44 @@ def test_a_kept_move_keeps_its_radius_unless_the_model_overpredicted_it(quick, r
     assert_allclose(res.values[1:-1] - c * q0[1:-1, 1], c * 30.0)
     assert entry["shrunk"] == (N - 2 if rho < tr.TR_SHRINK_RATIO else 0)
     assert_allclose(res.stationarity.radius_max_m, radius_after)
+
+
+def test_a_slot_stuck_in_a_worse_optimum_is_solved_again_from_its_neighbours_beams(quick):
+    """slots.neighbour_walks: a slot whose beams serve no user (a worse fixed point of the SCA,
+    which keeps the users its start serves) below its neighbours' by more than MODE_JUMP
+    is solved again from a neighbour's beams: it gains, keeps power and sensing by the channel
+    model, no slot loses, and the slots no walk improved keep their beams; a round with no such
+    slot is returned as it is."""
+    from isac_mission.planning.trajectory import slots
+    from isac_mission.planning.trajectory.gradients import slot_objectives
+    from dataclasses import replace as _replace
+
+    from isac_mission.planning.trajectory.initial import straight_trajectory
+
+    ch = channel
+    q = straight_trajectory(quick)
+    b = slots.beam_round(quick, q, "isac", workers=1)
+    v0 = slot_objectives(quick, q, b.w, b.R)
+    jumps = (v0[1:] > v0[:-1] * (1 + slots.MODE_JUMP)) | (v0[:-1] > v0[1:] * (1 + slots.MODE_JUMP))
+    if not jumps.any():                               # nothing to walk: the round itself
+        assert slots.neighbour_walks(quick, q, b, "isac", workers=1) is b
+    n = len(q) // 2
+    w = b.w.copy()
+    w[n] = 0.0              # no user served: a fixed point of the SCA (R_s keeps the sensing)
+    poor = _replace(b, w=w)
+    vp = slot_objectives(quick, q, poor.w, poor.R)
+    assert vp[n - 1] > vp[n] * (1 + slots.MODE_JUMP)
+    walked = slots.neighbour_walks(quick, q, poor, "isac", workers=2)
+    v = slot_objectives(quick, q, walked.w, walked.R)
+    assert v[n] > vp[n] * (1 + slots.MODE_JUMP)
+    assert np.all(v >= vp * (1 - 1e-12))
+    same = v == vp
+    assert np.array_equal(walked.w[same], poor.w[same]) and np.array_equal(walked.R[same],
+                                                                        poor.R[same])
+    assert walked.statuses["from a neighbour"] == int(np.count_nonzero(~same)) >= 1
+    assert ch.transmit_power(walked.w[n], walked.R[n]) <= quick.max_power_w * (1 + 1e-9)
+    gains = ch.beampattern_gains(ch.steering(q[n], quick.targets_m, quick.M,
+                                             quick.spacing_wavelengths, quick.altitude_m),
+                                 walked.w[n], walked.R[n])
+    assert np.all(gains >= ch.sensing_thresholds(q[n], quick.targets_m, quick.altitude_m,
+                                                 quick.gamma) * (1 - 1e-9))
