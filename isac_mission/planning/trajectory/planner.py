@@ -441,6 +441,7 @@ def _algorithm1_from(sc: Scenario, scd: Scenario, design: str, gamma: float, *, 
         res = fixed_beam_loop(q, (w, R), history[0], step, reoptimise_all, max_outer=max_outer,
                               outer_rtol=outer_rtol, label="p7", log_radius=True)
         q, (w, R), history, stopped = res.q, res.state, res.history, res.stopped
+        rounds = len(history) - 1
         extra.update(trajectory_steps=res.log, beam_iterations=beam_its,
                      steps_accepted=sum(s["accepted"] for s in res.log),
                      steps_rejected=sum(s["rejected"] for s in res.log))
@@ -488,10 +489,10 @@ def _algorithm1_from(sc: Scenario, scd: Scenario, design: str, gamma: float, *, 
                 history.append(float(slot_objectives(sc, q, w, R).mean()))
         extra.update(outer_log=res.log, beam_iterations_per_round=its_total,
                      beam_problems_per_round=solved, stationarity=res.stationarity.as_dict())
-    extra.update(timing=timing, outer_history=history, stopped=stopped)
+    # the outer rounds' objectives; ``history`` (the Solution's) ends with the walks' if any
+    extra.update(timing=timing, outer_history=history[:rounds + 1], stopped=stopped)
     return Solution.build(sc, q, w, R, design=design, mode="mobile", gamma=gamma,
-                          iterations=rounds if acceptance != "fixed-beams" else len(history) - 1,
-                          history=history,
+                          iterations=rounds, history=history,
                           solve_s=time.perf_counter() - t0, feasible=True, diagnostics=extra)
 
 
