@@ -411,3 +411,29 @@ def test_dynamics_aware_sensing_sdp_keeps_gamma_max(quick, q):
                     dyn.altitude_m)
     d2 = ch.distances(np.asarray(q, float), dyn.targets_m, dyn.altitude_m) ** 2
     assert_allclose((ch.quadratic_forms(a, dyn_r.R_unit) / d2).min(), 1.0, rtol=1e-9)
+
+
+def test_a_slots_warm_start_that_misses_its_sensing_rows_is_linearised_as_it_is(paper):
+    """optimize_beams(linearise_warm=True) (the slots of a dynamics-aware plan's trial rounds):
+    the last round's beams 8 m away miss this position's sensing rows; the first SCA step is
+    linearised at them as they are (counted in ``iterations``), the result meets power and
+    sensing by the channel model with an objective at least the repaired start's SCA's within
+    its stop, and the objective history never decreases. Beams that meet every row are not
+    touched (the same floats as without)."""
+    from isac_mission.beams.fast import unrepaired_warm
+    from isac_mission.beams.location import location_data
+
+    q1, q2 = np.array([500.0, 500.0]), np.array([508.0, 497.0])
+    a = bf.optimize_beams(paper, q1, rtol=1e-4)
+    ld = location_data(paper, q2, paper.gamma)
+    assert unrepaired_warm(ld, (a.w, a.R), paper.max_power_w) is not None   # misses a row
+    plain = bf.optimize_beams(paper, q2, warm=(a.w, a.R), rtol=1e-4)
+    lin = bf.optimize_beams(paper, q2, warm=(a.w, a.R), rtol=1e-4, linearise_warm=True)
+    assert lin.objective >= plain.objective * (1 - 1e-3)
+    assert lin.iterations >= 2 and np.all(np.diff(lin.history) >= 0)
+    _check_constraints(paper, lin)
+    own = (plain.w, plain.R)
+    assert unrepaired_warm(ld, own, paper.max_power_w) is None
+    x = bf.optimize_beams(paper, q2, warm=own, rtol=1e-4, linearise_warm=True)
+    y = bf.optimize_beams(paper, q2, warm=own, rtol=1e-4)
+    assert np.array_equal(x.w, y.w) and np.array_equal(x.R, y.R) and x.iterations == y.iterations

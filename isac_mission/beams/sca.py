@@ -52,7 +52,7 @@ import numpy as np
 from ..errors import SolverFailed
 from ..model.scenario import Scenario
 from .columns import ColumnsMethod
-from .fast import FastMethod
+from .fast import FastMethod, unrepaired_warm
 from .location import (BEAM_DESIGNS, METHODS, BeamResult, Design, LocationData, Method,
                        _initial_point, _repair, initial_points, location_data,
                        resolve_method, scaled_objective)
@@ -177,7 +177,7 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
                    warm: tuple[np.ndarray, np.ndarray] | None = None,
                    sensing: SensingResult | None = None, rtol: float = SCA_RTOL,
                    max_iter: int = SCA_MAX_ITER, active_set: bool = True,
-                   starts: int | None = None) -> BeamResult:
+                   starts: int | None = None, linearise_warm: bool = False) -> BeamResult:
     """Solve (P3) at location ``q`` (2,) [m] for one design.
 
     Parameters
@@ -190,6 +190,9 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
     active_set : fast method only: leave unpowered beams out of intermediate solves.
     starts : cold starts (multi-start; default :data:`DEFAULT_STARTS`) when ``warm`` is None:
         each runs to START_RTOL, the best one continues to ``rtol``.
+    linearise_warm : fast method: when ``warm`` misses a sensing row here, the first SCA step
+        is linearised at it as it is, not at its repair (:meth:`fast.FastMethod.linearised_start`,
+        counted in ``iterations``); its result starts the SCA if it beats the repaired start.
 
     Raises
     ------
@@ -256,8 +259,13 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
                 (w, R), best = fixed, val
 
     meth = _method(method, sc, ld, R_full, active_set)
+    raw = (unrepaired_warm(ld, warm, P)
+           if linearise_warm and hasattr(meth, "linearised_start") else None)
+    if raw is not None:
+        meth.linearised_start(*raw, best)
     try:
         w, R, best, history, status, converged, it = _sca(meth, w, R, rtol, max_iter, q)
+        it += raw is not None
     except SolverFailed as exc:
         if meth.fallback is None:
             raise

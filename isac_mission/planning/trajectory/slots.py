@@ -27,6 +27,9 @@ from ...parallel import pmap
 BEAM_RTOL = 1e-4
 
 
+LINEARISE_WARM = True
+
+
 def _slot_beams(item, sc: Scenario, method: Method, design: str):
     """P3 at one slot: (w, R, iterations, status, sensing_dual, the sensing SDP's result or
     None); ``item`` = (q, warm, the SDP's result at q if known or None)."""
@@ -35,7 +38,8 @@ def _slot_beams(item, sc: Scenario, method: Method, design: str):
         if sens is None and (design == "sensing-only" or (design == "isac" and sc.gamma > 0)):
             sens = min_sensing_power(sc, q, method)     # what optimize_beams would solve
         r = optimize_beams(sc, q, method=method, design=design, warm=warm, rtol=BEAM_RTOL,
-                           sensing=sens)
+                           sensing=sens, linearise_warm=LINEARISE_WARM and
+                           sc.max_accel_mps2 is not None)
     except InfeasibleProblem:
         if warm is None:
             raise
