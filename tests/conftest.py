@@ -69,3 +69,21 @@ def quick_plan_dir(tmp_path_factory) -> Path:
     r = run_isac_mission("plan", MISSIONS / "quick.toml", "--out", out, "--workers", "2")
     assert r.returncode == 0, r.stderr
     return out
+
+
+@pytest.fixture
+def sca_attempts_seen(monkeypatch):
+    """The conic solver attempts of every fast-method SCA step the test solves, in order
+    (``fast.solve_checked`` recorded)."""
+    from isac_mission import conic
+    from isac_mission.beams import fast
+
+    seen = []
+    real = fast.solve_checked
+
+    def recording(problem, what, attempts=conic.SOLVER_ATTEMPTS):
+        seen.append(attempts)
+        return real(problem, what, attempts)
+
+    monkeypatch.setattr(fast, "solve_checked", recording)
+    return seen

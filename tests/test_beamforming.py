@@ -357,27 +357,19 @@ def test_solve_beams_returns_a_consistent_one_slot_solution(quick, tmp_path):
 
 @pytest.mark.parametrize("q", QUICK_POINTS)
 def test_dynamics_aware_sca_steps_skip_iterative_refinement_and_keep_the_optimum(quick, q,
-                                                                               monkeypatch):
+                                                                               sca_attempts_seen):
     """A dynamics-aware scenario's SCA steps solve with the first attempt's iterative refinement
     off (location.solver_attempts, conic.UNREFINED_FIRST_ATTEMPTS: only that key differs); the paper's
     kinematic scenario keeps conic.SOLVER_ATTEMPTS, the very object (its floats unchanged). From
     the same cold start both reach the same optimum within the SCA's stop, every constraint
     holds by the channel model, and the objective never decreases."""
     from isac_mission import conic
-    from isac_mission.beams import fast
 
     assert [{k: v for k, v in a.items() if k != "iterative_refinement_enable"}
             for a in conic.UNREFINED_FIRST_ATTEMPTS] == list(conic.SOLVER_ATTEMPTS)
     assert conic.UNREFINED_FIRST_ATTEMPTS[0]["iterative_refinement_enable"] is False
     dyn = quick.replace(max_accel_mps2=3.0)
-    seen = []
-    real = fast.solve_checked
-
-    def recording(problem, what, attempts=conic.SOLVER_ATTEMPTS):
-        seen.append(attempts)
-        return real(problem, what, attempts)
-
-    monkeypatch.setattr(fast, "solve_checked", recording)
+    seen = sca_attempts_seen
     kin_r = bf.optimize_beams(quick, q, method="fast")
     assert seen and all(a is conic.SOLVER_ATTEMPTS for a in seen)
     seen.clear()

@@ -111,23 +111,15 @@ def test_a_cached_sensing_covariance_serves_the_next_set_when_it_meets_its_rows(
     assert_allclose(c.objective, plain.objective, rtol=1e-9)
 
 
-def test_the_step_attempts_reach_every_sca_step_and_default_to_the_shared_ones(quick,
-                                                                             monkeypatch):
+def test_the_step_attempts_reach_every_sca_step_and_default_to_the_shared_ones(
+        quick, sca_attempts_seen):
     """optimize_segment_beams(step_attempts=...): the conic solver settings of every SCA step
     (fast.GramProgram.step); without it the steps keep conic.SOLVER_ATTEMPTS, the very object
     every other solve uses (so plans that never pass it compute the same floats)."""
     from isac_mission import conic
-    from isac_mission.beams import fast
     from isac_mission.flight import compiler
 
-    seen = []
-    real = fast.solve_checked
-
-    def recording(problem, what, attempts=conic.SOLVER_ATTEMPTS):
-        seen.append(attempts)
-        return real(problem, what, attempts)
-
-    monkeypatch.setattr(fast, "solve_checked", recording)
+    seen = sca_attempts_seen
     optimize_segment_beams(quick, SEGMENT[2], SEGMENT, rtol=1e-3)
     assert seen and all(a is conic.SOLVER_ATTEMPTS for a in seen)
     seen.clear()
