@@ -546,12 +546,10 @@ def test_a_slot_stuck_in_a_worse_optimum_is_solved_again_from_its_neighbours_bea
     """slots.neighbour_walks: a slot whose beams serve no user (a worse fixed point of the SCA,
     which keeps the users its start serves) below its neighbours' by more than MODE_JUMP
     is solved again from a neighbour's beams: it gains, keeps power and sensing by the channel
-    model, no slot loses, and the slots no walk improved keep their beams; a round with no such
-    slot is returned as it is."""
+    model, no slot loses, and the slots no walk improved keep their beams; beams with no such
+    slot are returned as they are."""
     from isac_mission.planning.trajectory import slots
     from isac_mission.planning.trajectory.gradients import slot_objectives
-    from dataclasses import replace as _replace
-
     from isac_mission.planning.trajectory.initial import straight_trajectory
 
     ch = channel
@@ -559,25 +557,24 @@ def test_a_slot_stuck_in_a_worse_optimum_is_solved_again_from_its_neighbours_bea
     b = slots.beam_round(quick, q, "isac", workers=1)
     v0 = slot_objectives(quick, q, b.w, b.R)
     jumps = (v0[1:] > v0[:-1] * (1 + slots.MODE_JUMP)) | (v0[:-1] > v0[1:] * (1 + slots.MODE_JUMP))
-    if not jumps.any():                               # nothing to walk: the round itself
-        assert slots.neighbour_walks(quick, q, b, "isac", workers=1) is b
+    if not jumps.any():                               # nothing to walk: the beams themselves
+        w_same, R_same, none = slots.neighbour_walks(quick, q, b.w, b.R, "isac", workers=1)
+        assert w_same is b.w and R_same is b.R and none == []
     n = len(q) // 2
     w = b.w.copy()
     w[n] = 0.0              # no user served: a fixed point of the SCA (R_s keeps the sensing)
-    poor = _replace(b, w=w)
-    vp = slot_objectives(quick, q, poor.w, poor.R)
+    vp = slot_objectives(quick, q, w, b.R)
     assert vp[n - 1] > vp[n] * (1 + slots.MODE_JUMP)
-    walked = slots.neighbour_walks(quick, q, poor, "isac", workers=2)
-    v = slot_objectives(quick, q, walked.w, walked.R)
+    ww, wR, changed = slots.neighbour_walks(quick, q, w, b.R, "isac", workers=2)
+    v = slot_objectives(quick, q, ww, wR)
     assert v[n] > vp[n] * (1 + slots.MODE_JUMP)
     assert np.all(v >= vp * (1 - 1e-12))
     same = v == vp
-    assert np.array_equal(walked.w[same], poor.w[same]) and np.array_equal(walked.R[same],
-                                                                        poor.R[same])
-    assert walked.statuses["from a neighbour"] == int(np.count_nonzero(~same)) >= 1
-    assert ch.transmit_power(walked.w[n], walked.R[n]) <= quick.max_power_w * (1 + 1e-9)
+    assert np.array_equal(ww[same], w[same]) and np.array_equal(wR[same], b.R[same])
+    assert changed == list(np.flatnonzero(~same)) and len(changed) >= 1
+    assert ch.transmit_power(ww[n], wR[n]) <= quick.max_power_w * (1 + 1e-9)
     gains = ch.beampattern_gains(ch.steering(q[n], quick.targets_m, quick.M,
                                              quick.spacing_wavelengths, quick.altitude_m),
-                                 walked.w[n], walked.R[n])
+                                 ww[n], wR[n])
     assert np.all(gains >= ch.sensing_thresholds(q[n], quick.targets_m, quick.altitude_m,
                                                  quick.gamma) * (1 - 1e-9))

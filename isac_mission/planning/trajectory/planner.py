@@ -131,7 +131,7 @@ from .gradients import (normalised_gains_and_grad, sensing_multiplier_grad,
                         slot_sensing_ok)
 from .initial import (Start, best_start, choose_hover_point, fly_hover_fly_trajectory,
                       start_candidates, straight_trajectory, with_feasible)
-from .slots import BeamRound, FullPowerSensing, PrefetchedRound, beam_round, neighbour_walks
+from .slots import FullPowerSensing, PrefetchedRound, beam_round, neighbour_walks
 from .subproblems import p8_trial, p10_trial
 from .trust_region import (MAX_OUTER, OUTER_RTOL, TR_INIT_FRAC, TR_MIN_FRAC, fixed_beam_loop,
                            reoptimising_loop, sensing_trajectory_step, trajectory_step)
@@ -478,14 +478,11 @@ def _algorithm1_from(sc: Scenario, scd: Scenario, design: str, gamma: float, *, 
         if sc.max_accel_mps2 is not None:
             # dynamics-aware: slots left in a worse local optimum than a neighbour's are solved
             # again from its beams (the trajectory as it is; kinematic plans keep their floats)
-            last = BeamRound(w=w, R=R, iterations=np.zeros(sc.slots, int),
-                             feasible=np.ones(sc.slots, bool), statuses={}, solved=0,
-                             seconds=0.0, sensing_dual=res.state[2])
-            walked = neighbour_walks(scd, q, last, design, method=method, workers=workers)
-            timing["walks_s"] = walked.seconds
-            extra["slots_from_a_neighbour"] = int(walked.statuses.get("from a neighbour", 0))
-            if walked is not last and extra["slots_from_a_neighbour"]:
-                w, R = walked.w, walked.R
+            ts = time.perf_counter()
+            w, R, changed = neighbour_walks(scd, q, w, R, design, method=method, workers=workers)
+            timing["walks_s"] = time.perf_counter() - ts
+            extra["slots_from_a_neighbour"] = len(changed)
+            if changed:
                 history.append(float(slot_objectives(sc, q, w, R).mean()))
         extra.update(outer_log=res.log, beam_iterations_per_round=its_total,
                      beam_problems_per_round=solved, stationarity=res.stationarity.as_dict())

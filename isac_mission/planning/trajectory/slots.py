@@ -233,25 +233,27 @@ WALK_GAIN = 1e-3
 def _walk(item, sc: Scenario, method: Method, design: str):
     """Slots solved again in order, each from the last improved slot's beams, while that gains:
     ``item`` = (warm beams, [(slot, q, own objective, the SDP's result at q or None), ...]);
-    [(slot, (w, R, iterations, status, sensing_dual), objective), ...] of the slots improved."""
+    [(slot, (w, R), objective), ...] of the slots improved."""
     from .gradients import slot_objectives
     warm, seq = item
     out = []
     for n, q, own, sens in seq:
-        w, R, its, status, dual, _ = _slot_beams((q, warm, sens), sc, method, design)
+        w, R, *_ = _slot_beams((q, warm, sens), sc, method, design)
         if w is None:
             break
         value = float(slot_objectives(sc, q[None], w[None], R[None])[0])
         if value <= own * (1.0 + WALK_GAIN):
             break
-        out.append((n, (w, R, its, status, dual), value))
+        out.append((n, (w, R), value))
         warm = (w, R)
     return out
 
 
-def neighbour_walks(sc: Scenario, q: np.ndarray, b: BeamRound, design: str, *,
-                    method: Method = "fast", workers: int | None = None) -> BeamRound:
-    """P6's beams where a slot is stuck in a worse local optimum than its neighbour's.
+def neighbour_walks(sc: Scenario, q: np.ndarray, w: np.ndarray, R: np.ndarray, design: str, *,
+                    method: Method = "fast",
+                    workers: int | None = None) -> tuple[np.ndarray, np.ndarray, list[int]]:
+    """P6's beams (w (N, K, M), R (N, M, M)) where a slot is stuck in a worse local optimum
+    than its neighbour's.
 
     The per-slot problem is not convex, the SCA keeps the set of users its start serves, and
     each round warm-starts a slot from its own last beams, so a run of slots whose cold beams
@@ -259,42 +261,34 @@ def neighbour_walks(sc: Scenario, q: np.ndarray, b: BeamRound, design: str, *,
     between neighbours at 33.7 and 32.6, whose beams, as a warm start, give 32.4 there). Where a
     slot's objective is below its neighbour's by more than :data:`MODE_JUMP`, it is solved again
     from the neighbour's beams, and the walk goes on along that direction while each slot gains
-    :data:`WALK_GAIN` (walks across processes). Every slot keeps the best beams found for it;
-    the others are ``b``'s (the same arrays' values). Returns ``b`` itself when no slot is
-    below a neighbour's by that much."""
+    :data:`WALK_GAIN` (walks across processes). Every slot keeps the best beams found for it.
+
+    Returns (w, R, the slots that changed, ascending); ``w`` and ``R`` themselves when none did.
+    """
     from .gradients import slot_objectives
-    t0 = time.perf_counter()
     q = np.asarray(q, dtype=float)
     N = q.shape[0]
-    v = slot_objectives(sc, q, b.w, b.R)
-    ok = b.feasible
+    v = slot_objectives(sc, q, w, R)
     walks = []
     for n in range(N):
         for d in (-1, 1):
             m = n + d
-            if 0 <= m < N and ok[n] and ok[m] and v[n] > v[m] * (1.0 + MODE_JUMP):
-                seq = []
-                while 0 <= m < N and ok[m]:
-                    seq.append((m, q[m], float(v[m]), known_sensing(sc, q[m], method)))
-                    m += d
-                walks.append(((b.w[n], b.R[n]), seq))
+            if 0 <= m < N and v[n] > v[m] * (1.0 + MODE_JUMP):
+                seq = [(k, q[k], float(v[k]), known_sensing(sc, q[k], method))
+                       for k in range(m, N if d > 0 else -1, d)]
+                walks.append(((w[n], R[n]), seq))
     if not walks:
-        return b
+        return w, R, []
     parts = pmap(functools.partial(_walk, sc=sc, method=method, design=design), walks,
                  workers=workers, description="P6 beams from a neighbour's")
     best: dict[int, tuple] = {}
     for part in parts:
-        for n, r, value in part:
+        for n, beams, value in part:
             if value > best.get(n, (None, -np.inf))[1]:
-                best[n] = (r, value)
+                best[n] = (beams, value)
     if not best:
-        return dataclasses.replace(b, seconds=b.seconds + time.perf_counter() - t0)
-    slots = [(n, r) for n, (r, _) in sorted(best.items())]
-    warm = (b.w, b.R, b.sensing_dual)
-    nb = assemble_round(sc, N, warm, slots, solved=len(slots), t0=t0)
-    its = b.iterations.copy()
-    its[[n for n, _ in slots]] += nb.iterations[[n for n, _ in slots]]
-    statuses = dict(b.statuses)
-    statuses["from a neighbour"] = len(slots)
-    return dataclasses.replace(nb, iterations=its, feasible=b.feasible, statuses=statuses,
-                               solved=b.solved + len(slots), seconds=b.seconds + nb.seconds)
+        return w, R, []
+    w, R = w.copy(), R.copy()
+    for n, ((wn, Rn), _) in best.items():
+        w[n], R[n] = wn, Rn
+    return w, R, sorted(best)
