@@ -18,8 +18,7 @@ from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
 from .location import (THRESHOLD_MARGIN, LocationData, _repair, _sensing_mix, scaled_objective,
-                       solver_attempts,
-                       within_power)
+                       solver_attempts, within_power)
 
 #: The fast method's beams (spectral factors of its last iterate) may lose this much (relative)
 #: objective against the iterate itself, through round-off and the final repair.
@@ -335,6 +334,16 @@ class FastMethod:
             return None
         self.initial = fixed
         return v
+
+    def linearised_warm_start(self, warm, P: float, value: float) -> int:
+        """:meth:`linearised_start` at the physical ``warm`` beams (power budget ``P`` [W]) when
+        they miss a sensing row here (:func:`unrepaired_warm`); returns the conic solves made
+        (0 or 1), which the caller counts in its ``iterations``."""
+        raw = unrepaired_warm(self.ld, warm, P)
+        if raw is None:
+            return 0
+        self.linearised_start(*raw, value)
+        return 1
 
     def start(self, w: np.ndarray, R: np.ndarray) -> np.ndarray:
         self.start_beams = (w, R)

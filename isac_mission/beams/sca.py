@@ -52,7 +52,7 @@ import numpy as np
 from ..errors import SolverFailed
 from ..model.scenario import Scenario
 from .columns import ColumnsMethod
-from .fast import FastMethod, unrepaired_warm
+from .fast import FastMethod
 from .location import (BEAM_DESIGNS, METHODS, BeamResult, Design, LocationData, Method,
                        _initial_point, _repair, initial_points, location_data,
                        resolve_method, scaled_objective)
@@ -259,13 +259,11 @@ def optimize_beams(sc: Scenario, q, *, method: Method = "fast", design: Design =
                 (w, R), best = fixed, val
 
     meth = _method(method, sc, ld, R_full, active_set)
-    raw = (unrepaired_warm(ld, warm, P)
-           if linearise_warm and hasattr(meth, "linearised_start") else None)
-    if raw is not None:
-        meth.linearised_start(*raw, best)
+    lin = (meth.linearised_warm_start(warm, P, best)
+           if linearise_warm and isinstance(meth, FastMethod) else 0)
     try:
         w, R, best, history, status, converged, it = _sca(meth, w, R, rtol, max_iter, q)
-        it += raw is not None
+        it += lin
     except SolverFailed as exc:
         if meth.fallback is None:
             raise

@@ -29,7 +29,7 @@ from ..conic import RETRY_FIRST_ATTEMPTS
 from ..errors import SolverFailed
 from ..model import channel, trigpoly
 from ..model.scenario import Scenario
-from .fast import FastMethod, GramProgram, _factor, unrepaired_warm
+from .fast import FastMethod, GramProgram, _factor
 from .location import THRESHOLD_MARGIN, BeamResult, _initial_point, _repair, location_data
 from .sca import SCA_MAX_ITER, SCA_RTOL, _sca, optimize_beams
 from .sensing import infeasible_here, min_sensing_power
@@ -192,12 +192,10 @@ def optimize_segment_beams(sc: Scenario, center_m, positions_m, *, design: str =
                                           max_iter=max_iter, step_attempts=step_attempts)
     meth = SegmentFastMethod(sc if gamma <= 0 else ssc, ld, pts, R_full,
                              attempts=step_attempts)
-    raw = unrepaired_warm(ld, warm, P) if linearise_warm else None
-    if raw is not None:
-        meth.linearised_start(*raw, best)
+    lin = meth.linearised_warm_start(warm, P, best) if linearise_warm else 0
     try:
         w, R, best, history, status, converged, it = _sca(meth, w, R, rtol, max_iter, q)
-        it += raw is not None
+        it += lin
     except SolverFailed as exc:
         # Robustness over optimality: the point's own P3 (with its sdr fallback) on the
         # segment's sensing rows; its beams are feasible for the segment.

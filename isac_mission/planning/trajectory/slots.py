@@ -27,6 +27,9 @@ from ...parallel import pmap
 BEAM_RTOL = 1e-4
 
 
+#: Dynamics-aware plans: a slot's warm beams that miss its sensing rows (the last round's, a
+#: trial step away) start the SCA linearised as they are, not repaired
+#: (``optimize_beams(linearise_warm=True)``); kinematic plans never (their floats as before).
 LINEARISE_WARM = True
 
 
